@@ -1,0 +1,1 @@
+"""nutsedge calib: camera calibration and the pixel-to-ground model."""

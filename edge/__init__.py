@@ -1,0 +1,1 @@
+"""nutsedge edge: the on-cart runtime (torch-free)."""

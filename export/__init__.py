@@ -1,0 +1,1 @@
+"""nutsedge export: torch model -> ONNX contract, parity and benchmarks."""

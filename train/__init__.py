@@ -1,0 +1,1 @@
+"""nutsedge train: materials, synthesis, NSPM, model, training and evaluation."""

@@ -1,0 +1,1 @@
+"""Synthetic data (paper III-A): background synthesis, recombination, NSPM, datasets."""
