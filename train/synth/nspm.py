@@ -115,7 +115,9 @@ def fit_sigma_half_normal(distances_px: npt.NDArray[np.floating]) -> float:
     return float(np.sqrt(np.mean(d * d)))
 
 
-def mask_skeleton_distances_px(mask: npt.NDArray[np.bool_], segments_px: npt.NDArray[np.floating]) -> FloatArray:
+def mask_skeleton_distances_px(
+    mask: npt.NDArray[np.bool_], segments_px: npt.NDArray[np.floating]
+) -> FloatArray:
     """Distance from every mask pixel (centre) to the nearest skeleton segment: float32 [P]."""
     vs, us = np.nonzero(mask)
     pts = np.stack([us + 0.5, vs + 0.5], axis=1)

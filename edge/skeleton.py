@@ -1,0 +1,601 @@
+"""Skeleton decoder, paper III-B.4: P_o of one plant -> skeleton pixels S_o, leaf segments, centre.
+
+Steps (all array operations with OpenCV / numpy; no per-pixel Python loops):
+
+1. Pre-processing: morphological dilation then erosion (a closing) and a Gaussian blur, which
+   smooth the model's probability map P_o (III-B.4).
+2. Non-maximum-suppression skeleton selection as in Hi-Fi: the ridge direction comes from the
+   Hessian of the smoothed map (cv2.Sobel); a pixel survives when it is a maximum across the
+   ridge (direction quantised to 4, compared with its two neighbours by array shifts), lies
+   above ``threshold``, and the map really curves down across it (a plateau is no ridge).
+3. Thinning to one-pixel 8-connected lines (vectorised Zhang-Suen with a 256-entry look-up
+   table; ``cv2.ximgproc`` is not in opencv-python-headless) and removal of tiny components.
+4. Leaves: a first centre guess is the least-squares meeting point of the ridge tangents; the
+   skeleton is cut by a disk around it and every remaining component is one leaf, fitted with
+   ``cv2.fitLine`` and clipped to its pixels' extent. The plant centre (the spray target) is the
+   weighted least-squares meeting point of the leaf lines, refined with Cauchy weights; with
+   fewer than two leaves, near-parallel leaves, or a point far outside the map, it falls back to
+   the probability-weighted centroid of the map (``centre_method`` says which).
+5. Tips: an NSPM-shaped map (eq. (3)) keeps a ridge beyond a leaf's tip until the Gaussian tail
+   drops below ``threshold``, i.e. σ·sqrt(2·ln(p_leaf / threshold)) px too far; that overshoot is
+   trimmed. Inner ends: near the centre the leaves' Gaussians add up to a plateau (clipped at 1)
+   that has no ridge, so each leaf is extended along its line to the centre, and those bridges
+   are drawn into the skeleton mask, which is then connected through the centre.
+
+Coordinates: pixel (col, row) of a map is the point (col + 0.5, row + 0.5) of that map, the
+convention of the labels' segments (train/synth/nspm.py); ``offset_uv_px`` (the map's top-left
+pixel in the frame) turns map coordinates into frame coordinates (u, v) px.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float32]
+BoolArray = npt.NDArray[np.bool_]
+CentreMethod = Literal["segments", "centroid", "none"]
+
+DEFAULT_NSPM_SIGMA_PX = 12.0
+"""σ of the NSPM the model was trained on (eq. (3), paper IV-A.2); the model file carries it."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class DecoderParams:
+    """Parameters of the skeleton decoder, each default with the reason for it.
+
+    close_kernel_px: 5 — side of the elliptic kernel of the dilation+erosion (a closing). A 28×28
+        RoI map pasted over a 300 px box is ~11 px a cell, so bilinear up-sampling leaves
+        shallow dents and cell seams along a leaf; a 5 px closing bridges them without merging
+        leaves, which the NSPM (σ = 12 px) keeps > 20 px apart beyond the plateau at the centre.
+    blur_sigma_px: 2.0 — Gaussian blur after the closing. The second derivatives of the NMS
+        step amplify pixel noise; 2 px removes it while moving a 12 px-wide ridge by < 1 px.
+    threshold: 0.3 — minimum smoothed probability of a skeleton pixel. The NSPM is 1 on a midrib
+        and a trained model's peak is lower (~0.7 on noisy maps), so 0.3 keeps faint leaves while
+        staying above the background of a KL-trained map (which is ~0 outside the leaves).
+    orientation_sigma_px: 3.0 — window (Gaussian σ) of the structure tensor that gives the
+        direction across the ridge: the mean gradient direction of the ridge's two flanks. A
+        window of ~¼ of the NSPM σ sees both flanks of a midrib yet stays local. Unlike the
+        Hessian, this direction is right at a leaf's tip and at the end of the NSPM's flat
+        midrib (there the map falls off along the leaf, so NMS along the leaf drops it).
+    min_curvature: 1e-3 — minimum of minus the second difference across the ridge (probability
+        / px²). A Gaussian ridge of peak p and σ 12 px has p / σ² ≈ 0.005 (p = 0.7), a flat
+        plateau ~0; 1e-3 separates them, so a saturated blob yields no spurious maxima.
+    min_component_px: 10 — thinned components smaller than this are noise, not leaves (a
+        nutsedge leaf is 40-150 px long in a 1200×800 frame from 0.5 m).
+    leaf_separation_deg: 15.0 — leaves closer than this in angle around the centre are one leaf.
+        Two leaves < ~20° apart share one ridge of the σ = 12 px NSPM over most of their length
+        anyway; 15° still separates the leaves of a typical 3-8 leaf rosette.
+    centre_disk_px: 10.0 — radius of the disk around the first centre guess cut out of the
+        skeleton to separate the leaves, about one leaf width (7-13 px).
+    min_leaf_px: 6 — a leaf component needs this many pixels to get a line fitted.
+    min_line_spread: 0.03 — smallest eigenvalue ratio of the meeting-point normal equations; 0.03
+        is two lines ~20° apart. Below it the lines are near-parallel and the meeting point is
+        ill-conditioned, so the centroid is used.
+    centre_margin_px: 16.0 — a meeting point further than this outside the map is rejected (the
+        centre of a plant cut by the frame border may lie a little outside the frame, but a
+        point far outside comes from a fit gone wrong).
+    nspm_sigma_px: 12.0 — σ of the training NSPM, used to trim the ridge overshoot beyond the
+        tips (see step 5); None turns trimming off (for maps that are not NSPM-shaped).
+    """
+
+    close_kernel_px: int = 5
+    blur_sigma_px: float = 2.0
+    threshold: float = 0.3
+    orientation_sigma_px: float = 3.0
+    min_curvature: float = 1e-3
+    min_component_px: int = 10
+    leaf_separation_deg: float = 15.0
+    centre_disk_px: float = 10.0
+    min_leaf_px: int = 6
+    min_line_spread: float = 0.03
+    centre_margin_px: float = 16.0
+    nspm_sigma_px: float | None = DEFAULT_NSPM_SIGMA_PX
+
+    def __post_init__(self) -> None:
+        checks = {
+            "close_kernel_px": self.close_kernel_px >= 1,
+            "blur_sigma_px": self.blur_sigma_px >= 0,
+            "threshold": 0.0 < self.threshold < 1.0,
+            "min_curvature": self.min_curvature >= 0,
+            "orientation_sigma_px": self.orientation_sigma_px > 0,
+            "min_component_px": self.min_component_px >= 1,
+            "leaf_separation_deg": 2.0 <= self.leaf_separation_deg <= 90.0,
+            "centre_disk_px": self.centre_disk_px >= 0,
+            "min_leaf_px": self.min_leaf_px >= 2,
+            "min_line_spread": 0.0 <= self.min_line_spread < 1.0,
+            "centre_margin_px": self.centre_margin_px >= 0,
+            "nspm_sigma_px": self.nspm_sigma_px is None or self.nspm_sigma_px > 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"DecoderParams.{name}: out of range, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DecodedPlant:
+    """One decoded plant, paper III-B.4.
+
+    skeleton_mask: bool [h, w] S_o over the input map (map coordinates; see ``offset_uv_px``).
+    segments_px: float32 [K, 4] leaf segments (u1, v1, u2, v2) in frame px, inner end first.
+    centre_px: (u, v) frame px, or None when nothing was decoded (centre_method "none").
+    mean_prob: mean input probability over the skeleton pixels (0 for an empty skeleton).
+    score: the detector's score for the instance, when the caller gave one.
+    """
+
+    skeleton_mask: BoolArray
+    segments_px: FloatArray
+    centre_px: tuple[float, float] | None
+    centre_method: CentreMethod
+    offset_uv_px: tuple[int, int] = (0, 0)
+    mean_prob: float = 0.0
+    score: float | None = None
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def skeleton_uv_px(self) -> FloatArray:
+        """S_o as float32 [N, 2] pixel centres (u, v) in frame px."""
+        rows, cols = np.nonzero(self.skeleton_mask)
+        return np.stack(
+            [cols + 0.5 + self.offset_uv_px[0], rows + 0.5 + self.offset_uv_px[1]], axis=1
+        ).astype(np.float32)
+
+    @property
+    def n_leaves(self) -> int:
+        return int(len(self.segments_px))
+
+
+# --------------------------------------------------------------------------- thinning
+
+
+def _zhang_suen_luts() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """Deletion tables of the two Zhang-Suen sub-iterations over the 8-neighbour code.
+
+    Bit i of the code is neighbour P(i+2) of Zhang & Suen (1984): P2 = north, then clockwise.
+    """
+    lut1 = np.zeros(256, dtype=bool)
+    lut2 = np.zeros(256, dtype=bool)
+    for code in range(256):  # 256 table entries built once at import, not a per-pixel loop
+        p = [(code >> i) & 1 for i in range(8)]  # p[0]=P2 ... p[7]=P9
+        b = sum(p)
+        a = sum(1 for i in range(8) if p[i] == 0 and p[(i + 1) % 8] == 1)
+        if not (2 <= b <= 6 and a == 1):
+            continue
+        p2, _p3, p4, _p5, p6, _p7, p8, _p9 = p
+        lut1[code] = p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0
+        lut2[code] = p2 * p4 * p8 == 0 and p2 * p6 * p8 == 0
+    return lut1, lut2
+
+
+_ZS_LUT1, _ZS_LUT2 = _zhang_suen_luts()
+# (d_row, d_col) of P2..P9, the bit order of the tables.
+_NEIGHBOURS = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
+
+
+def _neighbour_code(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    h, w = img.shape
+    padded = np.pad(img, 1)
+    code = np.zeros((h, w), dtype=np.uint8)
+    for bit, (dr, dc) in enumerate(_NEIGHBOURS):
+        code |= padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w] << np.uint8(bit)
+    return code
+
+
+def thin(mask: BoolArray, *, max_iterations: int = 100) -> BoolArray:
+    """Zhang-Suen thinning of a bool [h, w] mask to 8-connected one-pixel lines (vectorised)."""
+    img = np.ascontiguousarray(mask, dtype=np.uint8)
+    if img.size == 0 or not img.any():
+        return img.astype(bool)
+    rows, cols = np.nonzero(img)
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    sub = img[r0:r1, c0:c1].copy()  # work on the occupied rectangle only
+    for _ in range(max_iterations):
+        changed = False
+        for lut in (_ZS_LUT1, _ZS_LUT2):
+            delete = lut[_neighbour_code(sub)] & (sub == 1)
+            if delete.any():
+                sub[delete] = 0
+                changed = True
+        if not changed:
+            break
+    out = np.zeros(img.shape, dtype=bool)
+    out[r0:r1, c0:c1] = sub.astype(bool)
+    return out
+
+
+# --------------------------------------------------------------------------- NMS
+
+
+def smooth_map(prob: FloatArray, params: DecoderParams) -> FloatArray:
+    """Step 1: dilation then erosion (closing) and Gaussian blur of P_o, float32 [h, w]."""
+    p = np.nan_to_num(np.asarray(prob, dtype=np.float32), nan=0.0, posinf=1.0, neginf=0.0)
+    np.clip(p, 0.0, 1.0, out=p)
+    if params.close_kernel_px > 1:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (params.close_kernel_px, params.close_kernel_px))
+        p = cv2.morphologyEx(p, cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_REPLICATE)
+    if params.blur_sigma_px > 0:
+        p = cv2.GaussianBlur(p, (0, 0), params.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return np.asarray(p, dtype=np.float32)
+
+
+def ridge_orientation(s: FloatArray, window_sigma_px: float) -> FloatArray:
+    """Angle (rad, image x right / y down) across the ridge at every pixel, float32 [h, w].
+
+    The dominant eigenvector of the structure tensor G_ρ * (∇s ∇sᵀ) (gradients by cv2.Sobel),
+    i.e. the mean direction of the gradients around the pixel, which point across a ridge.
+    """
+    gx = cv2.Sobel(s, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Sobel(s, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    jxx = cv2.GaussianBlur(gx * gx, (0, 0), window_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    jyy = cv2.GaussianBlur(gy * gy, (0, 0), window_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    jxy = cv2.GaussianBlur(gx * gy, (0, 0), window_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return np.asarray(0.5 * np.arctan2(2.0 * jxy, jxx - jyy), dtype=np.float32)
+
+
+# Across-ridge direction bins of 45°: (d_row, d_col) of the "+" neighbour, and the squared step.
+_ACROSS = (((0, 1), 1.0), ((1, 1), 2.0), ((1, 0), 1.0), ((1, -1), 2.0))
+
+
+def ridge_nms(s: FloatArray, across_rad: FloatArray, params: DecoderParams) -> BoolArray:
+    """Step 2: pixels of ``s`` that are maxima across the local ridge direction (Hi-Fi NMS).
+
+    across_rad: direction across the ridge (ridge_orientation), quantised to 4 bins of 45°.
+    A pixel is kept when it is >= both neighbours across the ridge and > at least one of them by
+    1e-4 (a flat plateau, equal to its neighbours, is not a ridge), lies above
+    ``params.threshold``, and the map curves down across it by at least ``params.min_curvature``
+    (second difference of the two neighbours, divided by the squared step).
+    """
+    h, w = s.shape
+    bins = np.round(across_rad / np.float32(math.pi / 4)).astype(np.int64) % 4
+    padded = np.pad(s, 1, mode="edge")
+    n_plus = np.empty_like(s)
+    n_minus = np.empty_like(s)
+    step2 = np.empty_like(s)
+    for k, ((dr, dc), sq) in enumerate(_ACROSS):
+        sel = bins == k
+        n_plus[sel] = padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w][sel]
+        n_minus[sel] = padded[1 - dr : 1 - dr + h, 1 - dc : 1 - dc + w][sel]
+        step2[sel] = sq
+    eps = np.float32(1e-4)
+    is_max = (s >= n_plus) & (s >= n_minus) & ((s > n_plus + eps) | (s > n_minus + eps))
+    curvature = (n_plus + n_minus - 2.0 * s) / step2
+    return is_max & (s > params.threshold) & (curvature <= -params.min_curvature)
+
+
+def _drop_small_components(mask: BoolArray, min_px: int) -> BoolArray:
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return mask
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_px
+    keep[0] = False
+    return np.asarray(keep[labels], dtype=bool)
+
+
+def skeleton_pixels(prob: FloatArray, params: DecoderParams = DecoderParams()) -> tuple[BoolArray, FloatArray]:
+    """Steps 1-3: bool [h, w] thin ridge pixels of P_o and the smoothed map (float32 [h, w])."""
+    s = smooth_map(prob, params)
+    if s.size == 0 or float(s.max()) <= params.threshold:
+        return np.zeros(s.shape, dtype=bool), s
+    across = ridge_orientation(s, params.orientation_sigma_px)
+    ridge = thin(ridge_nms(s, across, params))
+    return _drop_small_components(ridge, params.min_component_px), s
+
+
+# --------------------------------------------------------------------------- centre and leaves
+
+
+def lines_meeting_point(
+    points_xy: npt.NDArray[np.floating],
+    directions_xy: npt.NDArray[np.floating],
+    weights: npt.NDArray[np.floating],
+) -> tuple[npt.NDArray[np.float64], float]:
+    """Weighted least-squares point closest to lines (point, direction): (xy [2], spread).
+
+    Minimises Σ w_k ‖(I - d_k d_kᵀ)(c - p_k)‖². spread is λ_min/λ_max of the normal matrix
+    (0: parallel lines, no meeting point; 1: evenly spread directions). Empty input -> (nan, 0).
+    """
+    p = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    d = np.asarray(directions_xy, dtype=np.float64).reshape(-1, 2)
+    wt = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if len(p) == 0 or float(wt.sum()) <= 0:
+        return np.full(2, np.nan), 0.0
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    proj = np.eye(2)[None] - d[:, :, None] * d[:, None, :]  # [N, 2, 2]
+    a = (wt[:, None, None] * proj).sum(0)
+    b = (wt[:, None, None] * proj @ p[:, :, None]).sum(0)[:, 0]
+    eig = np.linalg.eigvalsh(a)
+    spread = float(eig[0] / eig[1]) if eig[1] > 0 else 0.0
+    if spread <= 1e-9:
+        return np.full(2, np.nan), spread
+    return np.linalg.solve(a, b), spread
+
+
+def _robust_meeting_point(
+    p: npt.NDArray[np.float64], d: npt.NDArray[np.float64], w: npt.NDArray[np.float64], scale_px: float
+) -> tuple[npt.NDArray[np.float64], float]:
+    """lines_meeting_point refined by 4 rounds of Cauchy re-weighting (scale_px) against outliers."""
+    c, spread = lines_meeting_point(p, d, w)
+    for _ in range(4):
+        if not np.all(np.isfinite(c)):
+            break
+        normal = np.stack([-d[:, 1], d[:, 0]], axis=1)
+        resid = np.abs(((c[None] - p) * normal).sum(1))
+        c_new, spread = lines_meeting_point(p, d, w / (1.0 + (resid / scale_px) ** 2))
+        if not np.all(np.isfinite(c_new)):
+            break
+        c = c_new
+    return c, spread
+
+
+def _weighted_centroid(s: FloatArray, threshold: float) -> tuple[float, float] | None:
+    weights = np.where(s > threshold, s, 0.0).astype(np.float64)
+    total = float(weights.sum())
+    if total <= 0:
+        return None
+    rows, cols = np.indices(s.shape)
+    return (float((weights * (cols + 0.5)).sum() / total), float((weights * (rows + 0.5)).sum() / total))
+
+
+@dataclass(frozen=True)
+class _Leaf:
+    point: npt.NDArray[np.float64]  # a point on the fitted line, map px
+    direction: npt.NDArray[np.float64]  # unit, pointing away from the first centre guess
+    t_in: float
+    t_out: float
+    pix_xy: npt.NDArray[np.float64]  # [N, 2] pixel centres, map px
+    pix_t: npt.NDArray[np.float64]  # their projection on the line
+    p_leaf: float  # median smoothed probability on the leaf
+
+
+def _first_centre(
+    xy: npt.NDArray[np.float64], along_rad: npt.NDArray[np.float64], w: npt.NDArray[np.float64], params: DecoderParams
+) -> npt.NDArray[np.float64]:
+    """First centre guess: robust meeting point of the ridge tangents (straight leaves radiate
+    from the centre, so every midrib pixel's tangent passes through it); their mean if parallel."""
+    tangents = np.stack([np.cos(along_rad), np.sin(along_rad)], axis=1)
+    c0, spread = _robust_meeting_point(xy, tangents, w, 3.0)
+    if not np.all(np.isfinite(c0)) or spread < params.min_line_spread:
+        return np.asarray(xy.mean(0), dtype=np.float64)
+    return c0
+
+
+def _angular_groups(
+    xy: npt.NDArray[np.float64], w: npt.NDArray[np.float64], c: npt.NDArray[np.float64], params: DecoderParams
+) -> list[npt.NDArray[np.int64]]:
+    """Split ridge pixels into leaves by their angle around c (indices into xy, one per leaf).
+
+    Pixels within ``centre_disk_px`` of c are left out. A weighted 1° histogram of the angles,
+    smoothed circularly (σ 3°), has one peak per leaf; peaks closer than
+    ``leaf_separation_deg`` are one leaf; each pixel joins the nearest peak in angle. Fragments of
+    one leaf broken by a noisy map so stay one leaf.
+    """
+    d = xy - c[None]
+    r = np.hypot(d[:, 0], d[:, 1])
+    out = r > params.centre_disk_px
+    idx_out = np.flatnonzero(out)
+    if len(idx_out) < params.min_leaf_px:
+        return []
+    ang_deg = np.degrees(np.arctan2(d[out, 1], d[out, 0])) % 360.0
+    hist = np.bincount(np.minimum(ang_deg.astype(np.int64), 359), weights=w[out], minlength=360)
+    kern = np.exp(-0.5 * (np.arange(-9, 10) / 3.0) ** 2)
+    smooth = np.convolve(np.concatenate([hist[-9:], hist, hist[:9]]), kern, mode="valid")
+    half = max(int(params.leaf_separation_deg // 2), 1)
+    ring = np.concatenate([smooth[-half:], smooth, smooth[:half]])
+    window_max = np.max(np.lib.stride_tricks.sliding_window_view(ring, 2 * half + 1), axis=1)
+    peaks = np.flatnonzero((smooth >= window_max) & (smooth > 0))
+    if len(peaks) > 1:  # a flat top gives neighbouring equal maxima: keep the first of a run
+        keep = np.concatenate([[True], np.diff(peaks) > 1])
+        if (peaks[0] == 0 and peaks[-1] == 359) and len(peaks) > 1:
+            keep[0] = False
+        peaks = peaks[keep] if keep.any() else peaks[:1]
+    if len(peaks) == 0:
+        return []
+    diff = np.abs(((ang_deg[:, None] - (peaks[None, :] + 0.5)) + 180.0) % 360.0 - 180.0)
+    nearest = np.argmin(diff, axis=1)
+    near_enough = diff[np.arange(len(diff)), nearest] <= params.leaf_separation_deg
+    groups = []
+    for k in range(len(peaks)):
+        members = idx_out[(nearest == k) & near_enough]
+        if len(members) >= params.min_leaf_px:
+            groups.append(members)
+    return groups
+
+
+def _fit_leaves(
+    xy: npt.NDArray[np.float64],
+    w: npt.NDArray[np.float64],
+    groups: list[npt.NDArray[np.int64]],
+    c: npt.NDArray[np.float64],
+) -> list[_Leaf]:
+    leaves = []
+    for idx in groups:
+        pts = xy[idx]
+        vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+        direction = np.array([vx, vy], dtype=np.float64)
+        point = np.array([x0, y0], dtype=np.float64)
+        if float(((pts.mean(0) - c) * direction).sum()) < 0:
+            direction = -direction
+        t = ((pts - point) * direction).sum(1)
+        leaves.append(_Leaf(point, direction, float(t.min()), float(t.max()), pts, t, float(np.median(w[idx]))))
+    return leaves
+
+
+def _leaf_centre(
+    leaves: list[_Leaf], shape_hw: tuple[int, int], params: DecoderParams
+) -> npt.NDArray[np.float64] | None:
+    """Weighted LS meeting point of the leaf lines (weight: leaf length in px), or None."""
+    if len(leaves) < 2:
+        return None
+    pts = np.stack([lf.point for lf in leaves])
+    dirs = np.stack([lf.direction for lf in leaves])
+    wts = np.array([max(lf.t_out - lf.t_in, 1.0) for lf in leaves], dtype=np.float64)
+    c, spread = _robust_meeting_point(pts, dirs, wts, 5.0)
+    h, w = shape_hw
+    m = params.centre_margin_px
+    inside = bool(np.all(np.isfinite(c))) and -m <= c[0] <= w + m and -m <= c[1] <= h + m
+    return c if inside and spread >= params.min_line_spread else None
+
+
+_BORDER_PX = 2.0
+"""A leaf end closer than this to the map's edge (px) is taken as cut by the box or frame."""
+
+
+def _tip_overshoot_px(p_leaf: float, params: DecoderParams) -> float:
+    """Length of ridge an NSPM-shaped map keeps beyond a tip: σ_eff·sqrt(2 ln(p_leaf / t))."""
+    if params.nspm_sigma_px is None or p_leaf <= params.threshold:
+        return 0.0
+    sigma_eff = math.hypot(params.nspm_sigma_px, params.blur_sigma_px)
+    return sigma_eff * math.sqrt(2.0 * math.log(p_leaf / params.threshold))
+
+
+def _empty(shape: tuple[int, ...], offset: tuple[int, int], score: float | None) -> DecodedPlant:
+    return DecodedPlant(
+        skeleton_mask=np.zeros(shape[:2], dtype=bool),
+        segments_px=np.zeros((0, 4), dtype=np.float32),
+        centre_px=None,
+        centre_method="none",
+        offset_uv_px=offset,
+        score=score,
+    )
+
+
+def decode_instance(
+    prob: FloatArray,
+    *,
+    params: DecoderParams = DecoderParams(),
+    offset_uv_px: tuple[int, int] = (0, 0),
+    score: float | None = None,
+) -> DecodedPlant:
+    """Decode one plant's probability map P_o (float [h, w] in [0, 1], box resolution), III-B.4.
+
+    offset_uv_px: the frame pixel of the map's top-left pixel (the pasted box's integer origin).
+    An empty or all-below-threshold map gives an empty skeleton, no segments and centre None.
+    NaN probabilities count as 0.
+    """
+    arr = np.asarray(prob)
+    if arr.ndim != 2:
+        raise ValueError(f"decode_instance: prob must be a 2-D [h, w] map, got shape {arr.shape}")
+    offset = (int(offset_uv_px[0]), int(offset_uv_px[1]))
+    if arr.size == 0:
+        return _empty(arr.shape, offset, score)
+    ridge, s = skeleton_pixels(arr.astype(np.float32, copy=False), params)
+    centroid = _weighted_centroid(s, params.threshold)
+    if centroid is None:
+        return _empty(arr.shape, offset, score)
+    h, w = s.shape
+    leaves: list[_Leaf] = []
+    centre: tuple[float, float] = centroid
+    method: CentreMethod = "centroid"
+    if ridge.any():
+        rows, cols = np.nonzero(ridge)
+        xy = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
+        wts = s[rows, cols].astype(np.float64)
+        along = ridge_orientation(s, params.orientation_sigma_px)[rows, cols].astype(np.float64) + math.pi / 2
+        c = _first_centre(xy, along, wts, params)
+        # Split around the guess, fit, and split once more around the leaves' meeting point.
+        for _ in range(2):
+            leaves = _fit_leaves(xy, wts, _angular_groups(xy, wts, c, params), c)
+            c_new = _leaf_centre(leaves, (h, w), params)
+            if c_new is None:
+                break
+            c = c_new
+            centre, method = (float(c[0]), float(c[1])), "segments"
+        if method == "segments":
+            leaves = _fit_leaves(xy, wts, _angular_groups(xy, wts, c, params), c)
+
+    mask = np.zeros((h, w), dtype=np.uint8)
+    segments = []
+    cxy = np.array(centre, dtype=np.float64)
+    for lf in leaves:
+        tip = lf.point + lf.t_out * lf.direction
+        at_border = min(tip[0], tip[1], w - tip[0], h - tip[1]) < _BORDER_PX
+        # A ridge that runs into the map's border was cut by the box (eq. (3) is 0 outside B_h)
+        # or by the frame, not by the Gaussian tail: nothing to trim there.
+        overshoot = 0.0 if at_border else _tip_overshoot_px(lf.p_leaf, params)
+        overshoot = min(overshoot, 0.5 * (lf.t_out - lf.t_in))
+        t_out = lf.t_out - overshoot
+        keep = lf.pix_t <= t_out + 1e-6
+        kept = lf.pix_xy[keep]
+        mask[(kept[:, 1] - 0.5).astype(np.int64), (kept[:, 0] - 0.5).astype(np.int64)] = 1
+        t_in = lf.t_in
+        if method == "segments":
+            t_c = float(((cxy - lf.point) * lf.direction).sum())
+            if t_c < t_in:
+                a = lf.point + t_c * lf.direction
+                b = lf.point + t_in * lf.direction
+                _draw_line(mask, a, b)
+                t_in = t_c
+        p_in = lf.point + t_in * lf.direction
+        p_out = lf.point + t_out * lf.direction
+        segments.append([p_in[0] + offset[0], p_in[1] + offset[1], p_out[0] + offset[0], p_out[1] + offset[1]])
+
+    skel = mask.astype(bool)
+    mean_prob = float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
+    return DecodedPlant(
+        skeleton_mask=skel,
+        segments_px=np.asarray(segments, dtype=np.float32).reshape(-1, 4),
+        centre_px=(centre[0] + offset[0], centre[1] + offset[1]),
+        centre_method=method,
+        offset_uv_px=offset,
+        mean_prob=mean_prob,
+        score=score,
+    )
+
+
+def _draw_line(mask: npt.NDArray[np.uint8], a_xy: npt.NDArray[np.float64], b_xy: npt.NDArray[np.float64]) -> None:
+    """1 px 8-connected line between two map points (pixel centres at +0.5), sub-pixel exact."""
+    shift = 4
+    scale = float(1 << shift)
+    pa = (round((a_xy[0] - 0.5) * scale), round((a_xy[1] - 0.5) * scale))
+    pb = (round((b_xy[0] - 0.5) * scale), round((b_xy[1] - 0.5) * scale))
+    cv2.line(mask, pa, pb, 1, thickness=1, lineType=cv2.LINE_8, shift=shift)
+
+
+def decode_frame(
+    probs: Sequence[FloatArray],
+    offsets_uv_px: Sequence[tuple[int, int]],
+    *,
+    params: DecoderParams = DecoderParams(),
+    scores: Sequence[float] | None = None,
+) -> list[DecodedPlant]:
+    """decode_instance for every instance of a frame (maps at box resolution, their box origins)."""
+    if len(probs) != len(offsets_uv_px):
+        raise ValueError(f"decode_frame: {len(probs)} maps but {len(offsets_uv_px)} offsets")
+    if scores is not None and len(scores) != len(probs):
+        raise ValueError(f"decode_frame: {len(probs)} maps but {len(scores)} scores")
+    return [
+        decode_instance(p, params=params, offset_uv_px=o, score=None if scores is None else float(scores[i]))
+        for i, (p, o) in enumerate(zip(probs, offsets_uv_px, strict=True))
+    ]
+
+
+def box_map_from_roi(
+    roi_prob: FloatArray, box_xyxy_px: Sequence[float], frame_hw: tuple[int, int]
+) -> tuple[FloatArray, tuple[int, int]]:
+    """Resize a RoI map (e.g. float [28, 28]) to its box in the frame: (map [h, w], offset (u, v)).
+
+    The box is widened to whole pixels and clipped to the frame; the part of the RoI outside the
+    frame is cut off, so a plant at the border gets the visible part of its map. Bilinear, like
+    torchvision's paste_masks_in_image. An empty box gives a [0, 0] map.
+    """
+    x0f, y0f, x1f, y1f = (float(c) for c in box_xyxy_px)
+    fh, fw = frame_hw
+    bx0, by0 = math.floor(x0f), math.floor(y0f)
+    bx1, by1 = math.ceil(x1f), math.ceil(y1f)
+    bw, bh = bx1 - bx0, by1 - by0
+    roi = np.asarray(roi_prob, dtype=np.float32)
+    if bw <= 0 or bh <= 0 or roi.size == 0:
+        return np.zeros((0, 0), dtype=np.float32), (max(bx0, 0), max(by0, 0))
+    full = cv2.resize(roi, (bw, bh), interpolation=cv2.INTER_LINEAR)
+    cx0, cy0 = max(bx0, 0), max(by0, 0)
+    cx1, cy1 = min(bx1, fw), min(by1, fh)
+    if cx1 <= cx0 or cy1 <= cy0:
+        return np.zeros((0, 0), dtype=np.float32), (cx0, cy0)
+    crop = full[cy0 - by0 : cy1 - by0, cx0 - bx0 : cx1 - bx0]
+    return np.ascontiguousarray(crop, dtype=np.float32), (cx0, cy0)

@@ -1,0 +1,124 @@
+"""Backbones with FPN, built from scratch (weights=None, never downloaded).
+
+Trainable batch norm or GroupNorm everywhere: torchvision's default FrozenBatchNorm2d with random
+weights is a fixed affine map (mean 0, var 1), i.e. no normalisation at all (DESIGN.md).
+The feature levels are counted from a real forward pass, so the anchor generator and the RoI
+poolers always match what the backbone gives (ResNet-FPN: 4 maps + pool = 5 levels;
+MobileNetV3-FPN here: strides 16, 32, 32 + pool = 4 levels).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torchvision.models import mobilenet_v3_large, resnet18, resnet50, resnet101
+from torchvision.models.detection.backbone_utils import BackboneWithFPN
+from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
+
+from train.model.config import BACKBONES, ConfigError
+
+
+@dataclass(frozen=True, kw_only=True)
+class BuiltBackbone:
+    """A backbone and what the heads need to know about it."""
+
+    module: BackboneWithFPN
+    level_names: tuple[str, ...]
+    """Every output level (anchors need one size tuple per level)."""
+    roi_level_names: tuple[str, ...]
+    """The levels the RoI poolers read (all but the extra max-pool level)."""
+    strides_px: tuple[int, ...]
+
+
+def norm_factory(norm: str) -> Callable[[int], nn.Module]:
+    """``"batch"`` → trainable BatchNorm2d; ``"group"`` → GroupNorm with up to 32 groups dividing C."""
+    if norm == "batch":
+        return nn.BatchNorm2d
+    if norm == "group":
+
+        def group_norm(channels: int) -> nn.Module:
+            return nn.GroupNorm(math.gcd(32, channels), channels)
+
+        return group_norm
+    raise ConfigError(f"model.norm: must be 'batch' or 'group', got {norm!r}")
+
+
+def build_backbone(*, name: str, norm: str, fpn_channels: int) -> BuiltBackbone:
+    """Build ``name`` (one of :data:`BACKBONES`) with random weights and an FPN of ``fpn_channels``."""
+    norm_layer = norm_factory(norm)
+    fpn_norm = norm_layer if norm == "group" else None
+    if name.startswith("resnet"):
+        ctor = {"resnet18_fpn": resnet18, "resnet50_fpn": resnet50, "resnet101_fpn": resnet101}[name]
+        body = ctor(weights=None, norm_layer=norm_layer)
+        stage2 = body.inplanes // 8
+        return_layers = {f"layer{k}": str(v) for v, k in enumerate((1, 2, 3, 4))}
+        in_channels = [stage2 * 2 ** (k - 1) for k in (1, 2, 3, 4)]
+        module = BackboneWithFPN(
+            body,
+            return_layers,
+            in_channels,
+            fpn_channels,
+            extra_blocks=LastLevelMaxPool(),
+            norm_layer=fpn_norm,
+        )
+    elif name == "mobilenet_v3_large_fpn":
+        features = mobilenet_v3_large(weights=None, norm_layer=norm_layer).features
+        stage_indices = (
+            [0] + [i for i, b in enumerate(features) if getattr(b, "_is_cn", False)] + [len(features) - 1]
+        )
+        num_stages = len(stage_indices)
+        # torchvision returns the last two stages, which are both stride 32 (20×14 cells at
+        # 640×427, coarse for 50 px plants); we add the stride-16 stage in front.
+        returned = (num_stages - 3, num_stages - 2, num_stages - 1)
+        return_layers = {f"{stage_indices[k]}": str(v) for v, k in enumerate(returned)}
+        in_channels = [features[stage_indices[i]].out_channels for i in returned]
+        module = BackboneWithFPN(
+            features,
+            return_layers,
+            in_channels,
+            fpn_channels,
+            extra_blocks=LastLevelMaxPool(),
+            norm_layer=fpn_norm,
+        )
+    else:
+        raise ConfigError(f"model.backbone: must be one of {BACKBONES}, got {name!r}")
+    names, strides = _probe_levels(module)
+    return BuiltBackbone(
+        module=module,
+        level_names=names,
+        roi_level_names=tuple(n for n in names if n != "pool"),
+        strides_px=strides,
+    )
+
+
+def _probe_levels(module: nn.Module, size_px: int = 256) -> tuple[tuple[str, ...], tuple[int, ...]]:
+    was_training = module.training
+    module.eval()
+    with torch.no_grad():
+        out = module(torch.zeros(1, 3, size_px, size_px))
+    module.train(was_training)
+    names = tuple(out.keys())
+    strides = tuple(size_px // int(v.shape[-1]) for v in out.values())
+    return names, strides
+
+
+def default_anchor_sizes_px(strides_px: tuple[int, ...]) -> tuple[tuple[int, ...], ...]:
+    """One size tuple per level, finest level first. 5 levels: torchvision's 32..512, one per level.
+    Fewer levels: the same 32..512 range split over them, the finest levels taking the extra sizes
+    (4 levels: (32, 64), (128,), (256,), (512,)), so plants of every size still get an anchor."""
+    all_sizes = (32, 64, 128, 256, 512)
+    n = len(strides_px)
+    if n >= len(all_sizes):
+        return tuple((32 * 2**i,) for i in range(n))
+    base, extra = divmod(len(all_sizes), n)
+    out: list[tuple[int, ...]] = []
+    start = 0
+    for i in range(n):
+        k = base + (1 if i < extra else 0)
+        out.append(all_sizes[start : start + k])
+        start += k
+    return tuple(out)

@@ -1,0 +1,175 @@
+"""Builders for the paper's detectors (section IV, Algs. a-d) on any configured backbone.
+
+- :func:`build_mask_rcnn_kl`: Mask R-CNN, mask loss = Bernoulli KL against P_S, eq. (6) (Algs. c, d).
+- :func:`build_mask_rcnn_ce`: Mask R-CNN, torchvision's per-pixel CE, eq. (5) (Alg. b).
+- :func:`build_faster_rcnn`: Faster R-CNN, no mask branch (Alg. a).
+- :func:`build_model`: whichever ``ModelConfig.architecture`` / ``mask_loss`` names.
+
+Alg. d differs from c only in its data (D_sp ∪ D_r) and two-stage schedule, which the training
+config expresses. All weights are random (weights=None, weights_backbone=None); initial weights
+come from a local file through train/model/weights.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import torch
+from torch import nn
+from torchvision.models.detection import FasterRCNN, MaskRCNN
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+from torchvision.models.detection.rpn import RPNHead
+from torchvision.models.detection.transform import GeneralizedRCNNTransform
+from torchvision.ops import MultiScaleRoIAlign
+
+from train.model.backbones import build_backbone, default_anchor_sizes_px
+from train.model.config import ConfigError, ModelConfig
+from train.model.roi_heads import NutsedgeRoIHeads
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+class InputSizeError(ValueError):
+    """An image reached the model at a size other than the configured input size."""
+
+
+class FixedSizeTransform(GeneralizedRCNNTransform):  # type: ignore[misc]  # torchvision is untyped
+    """Normalise and batch, never resize: images arrive at the configured size (the data loader
+    and the edge resize outside the model, which is also what exports cleanly, DESIGN.md)."""
+
+    def __init__(self, *, width_px: int, height_px: int) -> None:
+        super().__init__(
+            min_size=min(width_px, height_px),
+            max_size=max(width_px, height_px),
+            image_mean=list(IMAGENET_MEAN),
+            image_std=list(IMAGENET_STD),
+        )
+        self.width_px = width_px
+        self.height_px = height_px
+
+    def resize(
+        self, image: torch.Tensor, target: dict[str, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor] | None]:
+        h, w = image.shape[-2:]
+        if (int(w), int(h)) != (self.width_px, self.height_px):
+            raise InputSizeError(
+                f"image is {int(w)}x{int(h)} px but the model was configured for "
+                f"{self.width_px}x{self.height_px}; resize it first (train.training.data.letterbox)"
+            )
+        return image, target
+
+
+def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
+    """The detector ``cfg`` describes, random weights, in train mode."""
+    bb = build_backbone(name=cfg.backbone, norm=cfg.norm, fpn_channels=cfg.fpn_channels)
+    sizes = cfg.anchor_sizes_px or default_anchor_sizes_px(bb.strides_px)
+    if len(sizes) != len(bb.level_names):
+        raise ConfigError(
+            f"model.anchor_sizes_px: {cfg.backbone} gives {len(bb.level_names)} feature levels "
+            f"(strides {list(bb.strides_px)} px) but {len(sizes)} anchor size lists were given"
+        )
+    anchors = AnchorGenerator(sizes=sizes, aspect_ratios=(cfg.anchor_aspect_ratios,) * len(sizes))
+    c = cfg.fpn_channels
+    rpn_head = RPNHead(c, anchors.num_anchors_per_location()[0])
+    box_pool = MultiScaleRoIAlign(featmap_names=list(bb.roi_level_names), output_size=7, sampling_ratio=2)
+    box_head = TwoMLPHead(c * 7 * 7, cfg.box_head_dim)
+    box_predictor = FastRCNNPredictor(cfg.box_head_dim, cfg.num_classes)
+    common: dict[str, Any] = dict(
+        rpn_anchor_generator=anchors,
+        rpn_head=rpn_head,
+        rpn_pre_nms_top_n_train=cfg.rpn_pre_nms_top_n_train,
+        rpn_post_nms_top_n_train=cfg.rpn_post_nms_top_n_train,
+        rpn_pre_nms_top_n_test=cfg.rpn_pre_nms_top_n_test,
+        rpn_post_nms_top_n_test=cfg.rpn_post_nms_top_n_test,
+        rpn_batch_size_per_image=cfg.rpn_batch_size_per_image,
+        box_roi_pool=box_pool,
+        box_head=box_head,
+        box_predictor=box_predictor,
+        box_score_thresh=cfg.box_score_thresh,
+        box_nms_thresh=cfg.box_nms_thresh,
+        box_detections_per_img=cfg.detections_per_img,
+        box_batch_size_per_image=cfg.box_batch_size_per_image,
+    )
+    model: MaskRCNN | FasterRCNN
+    if cfg.has_mask:
+        half = cfg.mask_resolution // 2
+        mask_pool = MultiScaleRoIAlign(
+            featmap_names=list(bb.roi_level_names), output_size=half, sampling_ratio=2
+        )
+        mask_head = MaskRCNNHeads(c, list(cfg.mask_head_channels), 1)
+        mask_predictor = MaskRCNNPredictor(
+            cfg.mask_head_channels[-1], cfg.mask_predictor_channels, cfg.num_classes
+        )
+        model = MaskRCNN(
+            bb.module,
+            num_classes=None,
+            mask_roi_pool=mask_pool,
+            mask_head=mask_head,
+            mask_predictor=mask_predictor,
+            **common,
+        )
+    else:
+        model = FasterRCNN(bb.module, num_classes=None, **common)
+    model.transform = FixedSizeTransform(width_px=cfg.input_width_px, height_px=cfg.input_height_px)
+    model.roi_heads = _swap_roi_heads(model.roi_heads, cfg)
+    return model
+
+
+def _swap_roi_heads(old: nn.Module, cfg: ModelConfig) -> NutsedgeRoIHeads:
+    heads = NutsedgeRoIHeads(
+        old.box_roi_pool,
+        old.box_head,
+        old.box_predictor,
+        old.proposal_matcher.high_threshold,
+        old.proposal_matcher.low_threshold,
+        old.fg_bg_sampler.batch_size_per_image,
+        old.fg_bg_sampler.positive_fraction,
+        old.box_coder.weights,
+        old.score_thresh,
+        old.nms_thresh,
+        old.detections_per_img,
+        mask_roi_pool=getattr(old, "mask_roi_pool", None),
+        mask_head=getattr(old, "mask_head", None),
+        mask_predictor=getattr(old, "mask_predictor", None),
+        mask_loss=cfg.mask_loss,
+        mask_nms_thresh=cfg.mask_nms_thresh,
+    )
+    return heads
+
+
+def build_mask_rcnn_kl(cfg: ModelConfig) -> MaskRCNN:
+    """Mask R-CNN with the KL mask loss of eq. (6) (Algs. c, d)."""
+    m = build_model(dataclasses.replace(cfg, architecture="mask_rcnn", mask_loss="kl"))
+    assert isinstance(m, MaskRCNN)
+    return m
+
+
+def build_mask_rcnn_ce(cfg: ModelConfig) -> MaskRCNN:
+    """Mask R-CNN with the per-pixel cross entropy of eq. (5) (Alg. b)."""
+    m = build_model(dataclasses.replace(cfg, architecture="mask_rcnn", mask_loss="ce"))
+    assert isinstance(m, MaskRCNN)
+    return m
+
+
+def build_faster_rcnn(cfg: ModelConfig) -> FasterRCNN:
+    """Faster R-CNN, no mask branch (Alg. a)."""
+    return build_model(dataclasses.replace(cfg, architecture="faster_rcnn"))
+
+
+def parameter_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
+    """Trainable parameters by part: backbone (incl. FPN), rpn, box_head, mask_head."""
+    groups: dict[str, list[nn.Parameter]] = {"backbone": [], "rpn": [], "box_head": [], "mask_head": []}
+    for name, p in model.named_parameters():
+        if name.startswith("backbone."):
+            groups["backbone"].append(p)
+        elif name.startswith("rpn."):
+            groups["rpn"].append(p)
+        elif name.startswith("roi_heads.mask_"):
+            groups["mask_head"].append(p)
+        else:
+            groups["box_head"].append(p)
+    return groups

@@ -1,0 +1,148 @@
+"""RoI heads with a switchable mask loss (eq. (5) CE / eq. (6) KL) and mixed annotation levels.
+
+Why a subclass overriding ``forward`` rather than patching ``roi_heads.maskrcnn_loss``: the
+module-level function is global state shared by every model in the process (a KL model and a CE
+model could not coexist, e.g. in a test), and its signature cannot see which images are box-only.
+The override copies torchvision 0.29's ``RoIHeads.forward`` minus keypoints and changes three
+things: (1) only images whose target says ``has_mask`` send their positive RoIs to the mask loss,
+so box-only images (D_r) give box and RPN losses only; (2) the mask target is ``nspm`` (P_S) when
+the image has one, else the binary ``masks``; (3) at inference an optional mask-IoU suppression
+runs after box NMS (train/model/suppression.py).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss, maskrcnn_inference
+
+from train.model.losses import ce_mask_loss, kl_mask_loss
+from train.model.suppression import mask_nms
+
+
+class MaskTargetError(ValueError):
+    """A mask-level image's target lacks what the configured mask loss needs."""
+
+
+def image_has_mask(target: dict[str, torch.Tensor]) -> bool:
+    """The ``has_mask`` flag of a target, or, without it, whether it carries masks or nspm."""
+    flag = target.get("has_mask")
+    if flag is not None:
+        return bool(flag)
+    return "masks" in target or "nspm" in target
+
+
+class NutsedgeRoIHeads(RoIHeads):  # type: ignore[misc]  # torchvision ships no type information
+    """torchvision RoIHeads plus ``mask_loss`` ("kl" | "ce") and ``mask_nms_thresh`` (or None)."""
+
+    def __init__(
+        self, *args: Any, mask_loss: str = "kl", mask_nms_thresh: float | None = None, **kwargs: Any
+    ):
+        super().__init__(*args, **kwargs)
+        if mask_loss not in ("kl", "ce"):
+            raise ValueError(f"mask_loss must be 'kl' or 'ce', got {mask_loss!r}")
+        self.mask_loss = mask_loss
+        self.mask_nms_thresh = mask_nms_thresh
+
+    def check_targets(self, targets: list[dict[str, torch.Tensor]] | None) -> None:
+        if targets is None:
+            raise ValueError("targets should not be None")
+        for i, t in enumerate(targets):
+            if "boxes" not in t or "labels" not in t:
+                raise ValueError(f"targets[{i}] needs 'boxes' and 'labels'")
+
+    def _mask_target(self, t: dict[str, torch.Tensor], i: int) -> torch.Tensor:
+        if self.mask_loss == "kl":
+            if "nspm" in t:
+                return t["nspm"].float()
+            if "masks" in t:
+                return t["masks"].float()
+            raise MaskTargetError(f"targets[{i}] has has_mask but neither 'nspm' nor 'masks'")
+        if "masks" not in t:
+            raise MaskTargetError(
+                f"targets[{i}]: mask_loss 'ce' (eq. (5)) needs binary 'masks' (annotation_level 'mask'); "
+                "skeleton-level images give P_S, use mask_loss 'kl'"
+            )
+        return t["masks"].float()
+
+    def forward(  # mirrors torchvision 0.29's RoIHeads.forward so the two can be diffed
+        self,
+        features: dict[str, torch.Tensor],
+        proposals: list[torch.Tensor],
+        image_shapes: list[tuple[int, int]],
+        targets: list[dict[str, torch.Tensor]] | None = None,
+    ) -> tuple[list[dict[str, torch.Tensor]], dict[str, torch.Tensor]]:
+        if targets is not None:
+            for t in targets:
+                if t["boxes"].dtype not in (torch.float, torch.double, torch.half):
+                    raise TypeError(f"target boxes must be float, got {t['boxes'].dtype}")
+                if t["labels"].dtype != torch.int64:
+                    raise TypeError(f"target labels must be int64, got {t['labels'].dtype}")
+
+        if self.training:
+            proposals, matched_idxs, labels, regression_targets = self.select_training_samples(
+                proposals, targets
+            )
+        else:
+            labels = None
+            regression_targets = None
+            matched_idxs = None
+
+        box_features = self.box_roi_pool(features, proposals, image_shapes)
+        box_features = self.box_head(box_features)
+        class_logits, box_regression = self.box_predictor(box_features)
+
+        result: list[dict[str, torch.Tensor]] = []
+        losses: dict[str, torch.Tensor] = {}
+        if self.training:
+            assert labels is not None and regression_targets is not None
+            loss_classifier, loss_box_reg = fastrcnn_loss(
+                class_logits, box_regression, labels, regression_targets
+            )
+            losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
+        else:
+            boxes, scores, det_labels = self.postprocess_detections(
+                class_logits, box_regression, proposals, image_shapes
+            )
+            for b, s, lab in zip(boxes, scores, det_labels, strict=True):
+                result.append({"boxes": b, "labels": lab, "scores": s})
+
+        if not self.has_mask():
+            return result, losses
+
+        if self.training:
+            assert targets is not None and matched_idxs is not None and labels is not None
+            mask_proposals: list[torch.Tensor] = []
+            pos_matched_idxs: list[torch.Tensor] = []
+            gt_maps: list[torch.Tensor] = []
+            for img_id, t in enumerate(targets):
+                if image_has_mask(t):
+                    pos = torch.where(labels[img_id] > 0)[0]
+                    gt_maps.append(self._mask_target(t, img_id))
+                else:  # box-only image (D_r): no RoI of it reaches the mask loss
+                    pos = labels[img_id].new_zeros((0,))
+                    gt_maps.append(proposals[img_id].new_zeros((0, 1, 1)))
+                mask_proposals.append(proposals[img_id][pos])
+                pos_matched_idxs.append(matched_idxs[img_id][pos])
+            # The mask head runs even on zero RoIs, so its parameters stay in the graph (DDP).
+            mask_logits = self.mask_predictor(
+                self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
+            )
+            gt_labels = [t["labels"] for t in targets]
+            loss_fn = kl_mask_loss if self.mask_loss == "kl" else ce_mask_loss
+            losses["loss_mask"] = loss_fn(mask_logits, mask_proposals, gt_maps, gt_labels, pos_matched_idxs)
+            return result, losses
+
+        mask_proposals = [r["boxes"] for r in result]
+        mask_logits = self.mask_predictor(
+            self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
+        )
+        masks_probs = maskrcnn_inference(mask_logits, [r["labels"] for r in result])
+        for mask_prob, r, hw in zip(masks_probs, result, image_shapes, strict=True):
+            r["masks"] = mask_prob
+            if self.mask_nms_thresh is not None and r["boxes"].shape[0] > 1:
+                keep = mask_nms(r["boxes"], r["scores"], mask_prob, hw, self.mask_nms_thresh)
+                for k in ("boxes", "labels", "scores", "masks"):
+                    r[k] = r[k][keep]
+        return result, losses

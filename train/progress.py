@@ -1,0 +1,54 @@
+"""A one-line progress bar on stderr (no dependency): count, rate, and what the caller adds."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+
+class Progress:
+    """``with Progress(total, "synth") as p: p.update(1, loss=0.3)`` prints a line every 0.5 s."""
+
+    def __init__(self, total: int, label: str, *, stream: TextIO | None = None, min_interval_s: float = 0.5):
+        self.total = total
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.count = 0
+        self.min_interval_s = min_interval_s
+        self._t0 = time.monotonic()
+        self._last = 0.0
+
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._print(force=True)
+        self.stream.write("\n")
+        self.stream.flush()
+
+    @property
+    def rate_per_s(self) -> float:
+        return self.count / max(time.monotonic() - self._t0, 1e-9)
+
+    def update(self, n: int = 1, **fields: float | str) -> None:
+        self.count += n
+        self._fields = fields
+        self._print()
+
+    def _print(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self.min_interval_s:
+            return
+        self._last = now
+        width = 24
+        frac = self.count / self.total if self.total else 1.0
+        bar = "#" * int(width * frac) + "." * (width - int(width * frac))
+        extra = " ".join(
+            f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+            for k, v in getattr(self, "_fields", {}).items()
+        )
+        self.stream.write(
+            f"\r{self.label} [{bar}] {self.count}/{self.total} {self.rate_per_s:.2f}/s {extra}".rstrip() + " "
+        )
+        self.stream.flush()

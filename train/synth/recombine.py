@@ -1,0 +1,226 @@
+"""Recombination of nutsedge templates and background (paper III-A.4).
+
+A random subset of templates (its size uniform in a range) is pasted onto a synthesised
+background. Each template's pixels go through the paper's homogeneous transform
+
+    [[cos θ,  sin θ, t_x],
+     [-sin θ, cos θ, t_y],
+     [0,      0,     1 ]]
+
+about the template's centre, θ uniform in [0, 2π), (t_x, t_y) uniform within the image (the
+plant's centre lands inside the image). Polygon, mask and skeleton go through the same matrix.
+Plants cut by the border are clipped consistently: the mask is cropped, the box is the clipped
+extent of the transformed polygon, skeleton segments are clipped to the image. A plant pasted
+later hides the one below it: the lower plant's (visible) mask loses those pixels and records
+``occluded_fraction``. Finally the whole image's HSV value is scaled uniformly in [0.8, 1.2].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from train.materials.library import Template
+
+U8Image = npt.NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class RecombineParams:
+    """Settings of III-A.4; the defaults are the paper's (density 5-10 plants per megapixel)."""
+
+    density_per_mpx: tuple[float, float] = (5.0, 10.0)
+    value_scale: tuple[float, float] = (0.8, 1.2)
+    shadow_strength: float = 0.25
+    """Darkening of the turf right under a plant's leaves (a soft contact shadow), 0 = none."""
+
+    def __post_init__(self) -> None:
+        lo, hi = self.density_per_mpx
+        if not 0 <= lo <= hi:
+            raise ValueError(f"density_per_mpx must satisfy 0 <= low <= high, got {self.density_per_mpx}")
+        vlo, vhi = self.value_scale
+        if not 0 < vlo <= vhi:
+            raise ValueError(f"value_scale must satisfy 0 < low <= high, got {self.value_scale}")
+
+
+@dataclass(frozen=True)
+class PastedPlant:
+    """One plant in a synthetic image, in image pixels."""
+
+    template_id: str
+    mask: npt.NDArray[np.bool_]
+    """Visible pixels (after later plants hid some), bool [H, W]."""
+    full_area_px: int
+    box_xyxy_px: tuple[float, float, float, float]
+    """Extent of the transformed polygon T, clipped to the image (eq. (2))."""
+    polygon_px: npt.NDArray[np.float32]
+    skeleton_px: npt.NDArray[np.float32]
+    """Segments clipped to the image, [K, 4]."""
+    center_px: tuple[float, float]
+    theta_rad: float
+
+    @property
+    def occluded_fraction(self) -> float:
+        return 1.0 - float(self.mask.sum()) / max(self.full_area_px, 1)
+
+
+@dataclass(frozen=True)
+class SyntheticImage:
+    rgb: U8Image
+    plants: tuple[PastedPlant, ...]
+    value_scale: float
+
+
+def paper_matrix(
+    theta_rad: float, t_xy: tuple[float, float], centre_uv: tuple[float, float]
+) -> npt.NDArray[np.float64]:
+    """2×3 affine: rotate by the paper's matrix about the template centre, then put it at t."""
+    c, s = math.cos(theta_rad), math.sin(theta_rad)
+    rot = np.array([[c, s], [-s, c]])
+    t = np.asarray(t_xy, np.float64) - rot @ np.asarray(centre_uv, np.float64)
+    return np.hstack([rot, t[:, None]])
+
+
+def transform_points(
+    points_uv: npt.NDArray[np.floating], matrix: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float32]:
+    """Apply a 2×3 affine to [N, 2] points (continuous pixel coordinates)."""
+    pts = np.asarray(points_uv, np.float64).reshape(-1, 2)
+    return (pts @ matrix[:, :2].T + matrix[:, 2]).astype(np.float32)
+
+
+def clip_segments(segments_px: npt.NDArray[np.floating], width: int, height: int) -> npt.NDArray[np.float32]:
+    """Liang-Barsky clip of [K, 4] segments to [0, width] × [0, height]; outside ones dropped."""
+    out = []
+    for u1, v1, u2, v2 in np.asarray(segments_px, np.float64).reshape(-1, 4):
+        du, dv = u2 - u1, v2 - v1
+        t0, t1 = 0.0, 1.0
+        ok = True
+        for p, q in ((-du, u1), (du, width - u1), (-dv, v1), (dv, height - v1)):
+            if abs(p) < 1e-12:
+                if q < 0:
+                    ok = False
+                    break
+                continue
+            r = q / p
+            if p < 0:
+                t0 = max(t0, r)
+            else:
+                t1 = min(t1, r)
+            if t0 > t1:
+                ok = False
+                break
+        if ok and (t1 - t0) * math.hypot(du, dv) > 1e-6:
+            out.append([u1 + t0 * du, v1 + t0 * dv, u1 + t1 * du, v1 + t1 * dv])
+    return np.asarray(out, np.float32).reshape(-1, 4)
+
+
+def scale_value(rgb: U8Image, factor: float) -> U8Image:
+    """Scale the HSV value channel by ``factor`` (III-A.4's brightness augmentation)."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    v = hsv[:, :, 2].astype(np.float32) * factor
+    hsv[:, :, 2] = np.clip(v, 0, 255).astype(np.uint8)
+    return np.asarray(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), dtype=np.uint8)
+
+
+def plant_count(
+    rng: np.random.Generator, shape_hw: tuple[int, int], density_per_mpx: tuple[float, float]
+) -> int:
+    """Subset size: uniform integer in the density range scaled to the image's megapixels."""
+    mpx = shape_hw[0] * shape_hw[1] / 1e6
+    lo = int(math.floor(density_per_mpx[0] * mpx + 0.5))
+    hi = int(math.floor(density_per_mpx[1] * mpx + 0.5))
+    return int(rng.integers(lo, max(hi, lo) + 1))
+
+
+def recombine(
+    background: U8Image,
+    templates: Sequence[Template],
+    rng: np.random.Generator,
+    *,
+    params: RecombineParams = RecombineParams(),
+    n_plants: int | None = None,
+) -> SyntheticImage:
+    """Paste a random subset of ``templates`` onto ``background`` (RGB uint8 [H, W, 3])."""
+    h, w = background.shape[:2]
+    n = plant_count(rng, (h, w), params.density_per_mpx) if n_plants is None else n_plants
+    if n > 0 and not templates:
+        raise ValueError("the material library has no nutsedge templates to paste")
+    chosen = rng.choice(len(templates), size=n, replace=n > len(templates)) if n > 0 else np.zeros(0, int)
+    canvas = background.astype(np.float32)
+    pasted: list[PastedPlant] = []
+    for idx in chosen:
+        t = templates[int(idx)]
+        theta = float(rng.uniform(0.0, 2 * math.pi))
+        t_xy = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
+        m = paper_matrix(theta, t_xy, t.center_px)
+        th, tw = t.rgba.shape[:2]
+        corners = transform_points(np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float64), m)
+        x0 = max(int(math.floor(corners[:, 0].min())), 0)
+        y0 = max(int(math.floor(corners[:, 1].min())), 0)
+        x1 = min(int(math.ceil(corners[:, 0].max())), w)
+        y1 = min(int(math.ceil(corners[:, 1].max())), h)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        # Warp into the plant's region only. The affine maps continuous coordinates; OpenCV's
+        # warp maps pixel centres, which is the same map for a rigid transform up to the
+        # half-pixel terms, handled by conjugating with the +0.5 shift.
+        shift = np.array([[1, 0, -x0 - 0.5], [0, 1, -y0 - 0.5], [0, 0, 1]], np.float64)
+        m3 = np.vstack([m, [0, 0, 1]])
+        pre = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]], np.float64)
+        local = (shift @ m3 @ pre)[:2]
+        warped = cv2.warpAffine(
+            t.rgba,
+            local,
+            (x1 - x0, y1 - y0),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        ).astype(np.float32)
+        alpha = warped[:, :, 3:4] / 255.0
+        region = canvas[y0:y1, x0:x1]
+        if params.shadow_strength > 0:
+            shadow = cv2.GaussianBlur(alpha[:, :, 0], (0, 0), 3.0)[..., None]
+            region *= 1.0 - params.shadow_strength * np.clip(shadow - alpha, 0, 1)
+        region[:] = region * (1 - alpha) + warped[:, :, :3] * alpha
+        full = np.zeros((h, w), bool)
+        full[y0:y1, x0:x1] = alpha[:, :, 0] > 0.5
+        poly = transform_points(t.polygon_px, m)
+        pu = np.clip(poly[:, 0], 0, w)
+        pv = np.clip(poly[:, 1], 0, h)
+        box = (float(pu.min()), float(pv.min()), float(pu.max()), float(pv.max()))
+        seg = t.skeleton_px.reshape(-1, 4)
+        seg_img = (
+            np.concatenate([transform_points(seg[:, :2], m), transform_points(seg[:, 2:], m)], axis=1)
+            if len(seg)
+            else np.zeros((0, 4), np.float32)
+        )
+        centre = transform_points(np.array([t.center_px]), m)[0]
+        pasted.append(
+            PastedPlant(
+                template_id=t.template_id,
+                mask=full,
+                full_area_px=int(full.sum()),
+                box_xyxy_px=box,
+                polygon_px=poly,
+                skeleton_px=clip_segments(seg_img, w, h),
+                center_px=(float(centre[0]), float(centre[1])),
+                theta_rad=theta,
+            )
+        )
+    # Occlusion: a plant loses the pixels of every plant pasted after it.
+    above = np.zeros((h, w), bool)
+    plants: list[PastedPlant] = []
+    for p in reversed(pasted):
+        plants.append(dataclasses.replace(p, mask=p.mask & ~above))
+        above |= p.mask
+    plants.reverse()
+    factor = float(rng.uniform(*params.value_scale))
+    rgb = scale_value(np.clip(canvas, 0, 255).astype(np.uint8), factor)
+    return SyntheticImage(rgb=rgb, plants=tuple(plants), value_scale=factor)

@@ -1,0 +1,1 @@
+"""Training: TOML config, data loading, the (two-stage) loop, checkpoints, distributed runs."""
