@@ -42,7 +42,9 @@ class ChessboardSpec:
     def __post_init__(self) -> None:
         cols, rows = self.inner_corners_wh
         if cols < 2 or rows < 2:
-            raise CalibrationError(f"chessboard: need at least 2x2 inner corners, got {cols}x{rows}", key="chessboard")
+            raise CalibrationError(
+                f"chessboard: need at least 2x2 inner corners, got {cols}x{rows}", key="chessboard"
+            )
         if not self.square_m > 0:
             raise CalibrationError(f"square size: must be > 0 m, got {self.square_m}", key="square_m")
 
@@ -62,11 +64,14 @@ class ChessboardSpec:
         found, corners = cv2.findChessboardCorners(gray, self.inner_corners_wh, flags=flags)
         if not found or corners is None:
             # The sector-based detector copes with blur and low contrast and is already sub-pixel.
-            found, corners = cv2.findChessboardCornersSB(gray, self.inner_corners_wh, flags=cv2.CALIB_CB_EXHAUSTIVE)
+            found, corners = cv2.findChessboardCornersSB(
+                gray, self.inner_corners_wh, flags=cv2.CALIB_CB_EXHAUSTIVE
+            )
             if not found or corners is None:
                 return None
             return BoardDetection(
-                object_points_m=self.object_points_m(), image_points_px=corners.reshape(-1, 2).astype(np.float64)
+                object_points_m=self.object_points_m(),
+                image_points_px=corners.reshape(-1, 2).astype(np.float64),
             )
         pts = corners.reshape(-1, 2)
         # A search window no larger than ~0.4 of the corner spacing, so it never reaches the next corner.
@@ -96,7 +101,9 @@ class CharucoSpec:
 
     def __post_init__(self) -> None:
         if self.squares_wh[0] < 3 or self.squares_wh[1] < 3:
-            raise CalibrationError(f"charuco: need at least 3x3 squares, got {self.squares_wh}", key="charuco")
+            raise CalibrationError(
+                f"charuco: need at least 3x3 squares, got {self.squares_wh}", key="charuco"
+            )
         if not 0 < self.marker_m < self.square_m:
             raise CalibrationError(
                 f"charuco: need 0 < marker size < square size, got {self.marker_m} and {self.square_m}",
@@ -125,11 +132,13 @@ class CharucoSpec:
         corners, ids, _, _ = detector.detectBoard(gray)
         if corners is None or ids is None or len(ids) < self.min_corners:
             return None
-        obj, img = board.matchImagePoints(corners, ids)
+        # The stub types the generic Board's signature; a CharucoBoard takes the corner array itself.
+        obj, img = board.matchImagePoints(corners, ids)  # type: ignore[call-overload]
         if obj is None or len(obj) < self.min_corners:
             return None
         return BoardDetection(
-            object_points_m=obj.reshape(-1, 3).astype(np.float64), image_points_px=img.reshape(-1, 2).astype(np.float64)
+            object_points_m=obj.reshape(-1, 3).astype(np.float64),
+            image_points_px=img.reshape(-1, 2).astype(np.float64),
         )
 
 

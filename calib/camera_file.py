@@ -73,7 +73,7 @@ def read_matrix(fs: cv2.FileStorage, key: str, shape: tuple[int, int], path: Pat
         raise CalibrationError(f"{path}: key {key!r} must be {shape[0]}x{shape[1]}, got {mat.shape}", key=key)
     if not np.all(np.isfinite(mat)):
         raise CalibrationError(f"{path}: key {key!r} holds non-finite values", key=key)
-    return mat
+    return np.asarray(mat, dtype=np.float64)
 
 
 def read_real(fs: cv2.FileStorage, key: str, path: Path, *, required: bool = True) -> float | None:
@@ -184,7 +184,9 @@ def save_camera(model: CameraModel, path: str | Path) -> Path:
         fs.write("camera_matrix", np.asarray(model.camera_matrix, dtype=np.float64))
         fs.write("distortion_coefficients", np.asarray(model.distortion, dtype=np.float64).reshape(1, -1))
         fs.write("rotation_cart_from_cam", np.asarray(model.rotation_cart_from_cam, dtype=np.float64))
-        fs.write("camera_position_cart_m", np.asarray(model.camera_position_cart_m, dtype=np.float64).reshape(3, 1))
+        fs.write(
+            "camera_position_cart_m", np.asarray(model.camera_position_cart_m, dtype=np.float64).reshape(3, 1)
+        )
         fs.write("ground_z_cart_m", float(model.ground_z_cart_m))
         fs.write("intrinsics_calibrated", int(model.intrinsics_calibrated))
         fs.write("pose_calibrated", int(model.pose_calibrated))

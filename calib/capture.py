@@ -34,7 +34,7 @@ def iter_folder(folder: Path) -> Iterator[tuple[str, GrayImage]]:
         gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if gray is None:
             raise CalibrationError(f"{path}: cannot be read as an image", key="images")
-        yield path.name, gray
+        yield path.name, np.asarray(gray, dtype=np.uint8)
 
 
 def iter_capture(source: str | int, *, max_frames: int | None = None) -> Iterator[tuple[str, GrayImage]]:
@@ -49,7 +49,7 @@ def iter_capture(source: str | int, *, max_frames: int | None = None) -> Iterato
             if not ok or frame is None:
                 break
             gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-            yield f"frame{index:06d}", gray
+            yield f"frame{index:06d}", np.asarray(gray, dtype=np.uint8)
             index += 1
     finally:
         capture.release()

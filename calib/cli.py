@@ -32,15 +32,21 @@ def _add_board_args(parser: argparse.ArgumentParser) -> None:
     kind.add_argument("--charuco", metavar="COLSxROWS", help="ChArUco square count, e.g. 7x5")
     group.add_argument("--square-m", type=float, required=True, help="square side in metres")
     group.add_argument("--marker-m", type=float, help="ChArUco marker side in metres")
-    group.add_argument("--dictionary", default="DICT_5X5_100", help="ChArUco ArUco dictionary (default %(default)s)")
     group.add_argument(
-        "--legacy-pattern", action="store_true", help="ChArUco board printed by OpenCV < 4.6 or calib.io (even rows)"
+        "--dictionary", default="DICT_5X5_100", help="ChArUco ArUco dictionary (default %(default)s)"
+    )
+    group.add_argument(
+        "--legacy-pattern",
+        action="store_true",
+        help="ChArUco board printed by OpenCV < 4.6 or calib.io (even rows)",
     )
 
 
 def _board(args: argparse.Namespace) -> BoardSpec:
     if args.chessboard:
-        return ChessboardSpec(inner_corners_wh=parse_wh(args.chessboard, "chessboard"), square_m=args.square_m)
+        return ChessboardSpec(
+            inner_corners_wh=parse_wh(args.chessboard, "chessboard"), square_m=args.square_m
+        )
     if args.marker_m is None:
         raise CalibrationError("--charuco needs --marker-m (the marker side in metres)", key="marker_m")
     return CharucoSpec(
@@ -93,6 +99,7 @@ def _cmd_intrinsics(args: argparse.Namespace) -> int:
 
 def _cmd_ground(args: argparse.Namespace) -> int:
     import cv2
+    import numpy as np
 
     from calib.camera_file import load_camera, save_camera
     from calib.capture import SteadyViewSelector, collect_steady_views, iter_capture
@@ -103,12 +110,15 @@ def _cmd_ground(args: argparse.Namespace) -> int:
     if not model.intrinsics_calibrated:
         print("warning: the camera file's intrinsics are nominal; calibrate them first", file=sys.stderr)
     if args.image:
-        gray = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
-        if gray is None:
+        image = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
+        if image is None:
             raise CalibrationError(f"{args.image}: cannot be read as an image", key="image")
+        gray = np.asarray(image, dtype=np.uint8)
         detection = board.detect(gray)
         if detection is None:
-            raise CalibrationError(f"{args.image}: the board was not found; check the board arguments", key="image")
+            raise CalibrationError(
+                f"{args.image}: the board was not found; check the board arguments", key="image"
+            )
         size = (int(gray.shape[1]), int(gray.shape[0]))
     else:
         kept, size_or_none, frames = collect_steady_views(
@@ -188,7 +198,9 @@ def _cmd_sensitivity(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description="Camera calibration and the pixel-to-ground model.")
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Camera calibration and the pixel-to-ground model."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("intrinsics", help="calibrate K and distortion from views of a board")
@@ -198,7 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--camera", help="live camera index or URL (steady views are kept; Ctrl-C to stop)")
     _add_board_args(p)
     p.add_argument("-o", "--output", required=True, help="camera file to write (OpenCV YAML)")
-    p.add_argument("--min-views", type=int, default=5, help="fewest views with the board (default %(default)s)")
+    p.add_argument(
+        "--min-views", type=int, default=5, help="fewest views with the board (default %(default)s)"
+    )
     p.add_argument("--max-views", type=int, default=20, help="views to keep from a video or camera")
     p.add_argument("--still-frames", type=int, default=8, help="frames the board must hold still")
     p.add_argument("--still-px", type=float, default=1.0, help="mean corner motion counted as still, px")
@@ -213,11 +227,19 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--camera", help="live camera index or URL: waits for a steady view")
     _add_board_args(p)
     p.add_argument("-o", "--output", required=True, help="camera file to write")
-    p.add_argument("--camera-x-m", type=float, default=0.0, help="camera centre x in the cart frame (forward), m")
-    p.add_argument("--camera-y-m", type=float, default=0.0, help="camera centre y in the cart frame (right), m")
+    p.add_argument(
+        "--camera-x-m", type=float, default=0.0, help="camera centre x in the cart frame (forward), m"
+    )
+    p.add_argument(
+        "--camera-y-m", type=float, default=0.0, help="camera centre y in the cart frame (right), m"
+    )
     p.add_argument("--ground-z-m", type=float, default=0.0, help="the ground's z in the cart frame (down), m")
-    p.add_argument("--yaw-deg", type=float, default=0.0, help="image up from cart forward towards right, degrees")
-    p.add_argument("--yaw-from-board", action="store_true", help="the board's +x axis lies along cart forward")
+    p.add_argument(
+        "--yaw-deg", type=float, default=0.0, help="image up from cart forward towards right, degrees"
+    )
+    p.add_argument(
+        "--yaw-from-board", action="store_true", help="the board's +x axis lies along cart forward"
+    )
     p.add_argument("--board-thickness-m", type=float, default=0.0, help="board thickness, m")
     p.add_argument("--max-frames", type=int, default=600, help="frames to wait for a steady board (live)")
     p.add_argument("--still-frames", type=int, default=8, help="frames the board must hold still")

@@ -57,13 +57,17 @@ def observe_ground(
     if detection.count < 4:
         raise CalibrationError(f"ground: need at least 4 board points, got {detection.count}", key="board")
     if board_thickness_m < 0:
-        raise CalibrationError(f"board thickness: must be >= 0, got {board_thickness_m}", key="board_thickness_m")
+        raise CalibrationError(
+            f"board thickness: must be >= 0, got {board_thickness_m}", key="board_thickness_m"
+        )
     obj = detection.object_points_m.astype(np.float64).reshape(-1, 1, 3)
     img = detection.image_points_px.astype(np.float64).reshape(-1, 1, 2)
     k, dist = model.camera_matrix, model.distortion
     n_solutions, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, img, k, dist, flags=cv2.SOLVEPNP_IPPE)
     if n_solutions < 1:
-        raise CalibrationError("ground: solvePnP (IPPE) found no board pose; is the board flat and fully seen?")
+        raise CalibrationError(
+            "ground: solvePnP (IPPE) found no board pose; is the board flat and fully seen?"
+        )
     best = int(np.argmin(np.asarray(errors).ravel()))
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, dist, rvecs[best].copy(), tvecs[best].copy())
     rotation, _ = cv2.Rodrigues(rvec)
@@ -77,9 +81,9 @@ def observe_ground(
     if distance <= 0:
         raise CalibrationError("ground: the board plane passes through the camera; the pose is degenerate")
     return GroundObservation(
-        rotation_cam_from_board=rotation,
-        board_origin_cam_m=origin,
-        ground_normal_cam=normal,
+        rotation_cam_from_board=np.asarray(rotation, dtype=np.float64),
+        board_origin_cam_m=np.asarray(origin, dtype=np.float64),
+        ground_normal_cam=np.asarray(normal, dtype=np.float64),
         height_m=distance + board_thickness_m,
         reprojection_rms_px=rms,
     )
@@ -106,7 +110,9 @@ def camera_pose_in_cart(
     x_cam = forward_cam - (forward_cam @ z_cam) * z_cam
     norm = float(np.linalg.norm(x_cam))
     if norm < 1e-6:
-        raise CalibrationError("ground: the forward direction is perpendicular to the ground; check yaw settings")
+        raise CalibrationError(
+            "ground: the forward direction is perpendicular to the ground; check yaw settings"
+        )
     x_cam /= norm
     y_cam = np.cross(z_cam, x_cam)
     rotation_cam_from_cart = np.column_stack([x_cam, y_cam, z_cam])

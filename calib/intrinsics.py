@@ -13,6 +13,7 @@ from datetime import UTC, datetime
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from calib.boards import BoardDetection, BoardSpec, GrayImage
 from calib.errors import CalibrationError
@@ -33,7 +34,9 @@ class IntrinsicsResult:
     not_found: tuple[str, ...]
     std_intrinsics: FloatArray = field(default_factory=lambda: np.zeros(0))
 
-    def to_camera(self, *, pose_from: CameraModel | None = None, height_m: float = NOMINAL_HEIGHT_M) -> CameraModel:
+    def to_camera(
+        self, *, pose_from: CameraModel | None = None, height_m: float = NOMINAL_HEIGHT_M
+    ) -> CameraModel:
         """A camera model with these intrinsics and the pose of ``pose_from`` (else nominal)."""
         if pose_from is None:
             with warnings.catch_warnings():
@@ -111,13 +114,17 @@ def calibrate_intrinsics(
             key="views",
         )
     names = list(detections)
-    obj = [detections[n].object_points_m.astype(np.float32) for n in names]
-    img = [detections[n].image_points_px.astype(np.float32).reshape(-1, 1, 2) for n in names]
+    obj: list[NDArray[np.float32]] = [detections[n].object_points_m.astype(np.float32) for n in names]
+    img: list[NDArray[np.float32]] = [
+        detections[n].image_points_px.astype(np.float32).reshape(-1, 1, 2) for n in names
+    ]
     flags = cv2.CALIB_RATIONAL_MODEL if rational_model else 0
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    # Without CALIB_USE_INTRINSIC_GUESS the initial K and distortion are not read.
+    k0, dist0 = np.eye(3), np.zeros(8 if rational_model else 5)
     try:
         rms, k, dist, _, _, std_intr, _, per_view = cv2.calibrateCameraExtended(
-            obj, img, image_size_wh, None, None, flags=flags, criteria=criteria
+            obj, img, image_size_wh, k0, dist0, flags=flags, criteria=criteria
         )
     except cv2.error as exc:
         raise CalibrationError(f"calibration failed in OpenCV: {str(exc).strip().splitlines()[-1]}") from exc

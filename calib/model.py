@@ -103,7 +103,9 @@ class CameraModel:
     def __post_init__(self) -> None:
         k = np.asarray(self.camera_matrix, dtype=np.float64)
         if k.shape != (3, 3) or not np.all(np.isfinite(k)):
-            raise CalibrationError(f"camera_matrix: expected a finite 3x3 matrix, got {k.shape}", key="camera_matrix")
+            raise CalibrationError(
+                f"camera_matrix: expected a finite 3x3 matrix, got {k.shape}", key="camera_matrix"
+            )
         if k[0, 0] <= 0 or k[1, 1] <= 0 or not np.allclose(k[2], [0.0, 0.0, 1.0]) or k[1, 0] != 0:
             raise CalibrationError(
                 f"camera_matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {k.tolist()}",
@@ -119,7 +121,9 @@ class CameraModel:
             )
         w, h = (int(v) for v in self.image_size_wh)
         if w <= 0 or h <= 0 or (w, h) != tuple(self.image_size_wh):
-            raise CalibrationError(f"image_size_wh: expected two positive integers, got {self.image_size_wh}", key="image_size")
+            raise CalibrationError(
+                f"image_size_wh: expected two positive integers, got {self.image_size_wh}", key="image_size"
+            )
         rot = np.asarray(self.rotation_cart_from_cam, dtype=np.float64)
         if not is_rotation(rot, tol=1e-5):
             raise CalibrationError(
@@ -129,7 +133,8 @@ class CameraModel:
         pos = np.asarray(self.camera_position_cart_m, dtype=np.float64).ravel()
         if pos.shape != (3,) or not np.all(np.isfinite(pos)):
             raise CalibrationError(
-                f"camera_position_cart_m: expected 3 finite values, got {pos.shape}", key="camera_position_cart_m"
+                f"camera_position_cart_m: expected 3 finite values, got {pos.shape}",
+                key="camera_position_cart_m",
             )
         if not math.isfinite(self.ground_z_cart_m):
             raise CalibrationError("ground_z_cart_m: must be finite", key="ground_z_cart_m")
@@ -222,9 +227,9 @@ class CameraModel:
         uv, _ = cv2.projectPoints(
             points_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.camera_matrix, self.distortion
         )
-        uv = uv.reshape(-1, 2)
-        uv[points_cam[:, 2] <= 0] = np.nan
-        return uv
+        uv_px = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        uv_px[points_cam[:, 2] <= 0] = np.nan
+        return uv_px
 
     def image_corners_px(self) -> FloatArray:
         """The image's outer corners [4, 2]: top-left, top-right, bottom-right, bottom-left."""
@@ -249,7 +254,8 @@ class CameraModel:
         """
         c = self.image_centre_px()
         d = 0.5
-        pts = self.pixel_to_ground(np.array([c - [d, 0], c + [d, 0], c - [0, d], c + [0, d]]))
+        steps = np.array([[-d, 0.0], [d, 0.0], [0.0, -d], [0.0, d]])
+        pts = self.pixel_to_ground(c[None, :] + steps)
         du = (pts[1] - pts[0]) / (2 * d)
         dv = (pts[3] - pts[2]) / (2 * d)
         return float(math.sqrt(abs(du[0] * dv[1] - du[1] * dv[0])))
@@ -367,7 +373,9 @@ def default_camera(
         distortion=np.zeros(5),
         image_size_wh=image_size_wh,
         rotation_cart_from_cam=downward_mount_rotation(yaw_deg=yaw_deg),
-        camera_position_cart_m=np.array([camera_xy_cart_m[0], camera_xy_cart_m[1], ground_z_cart_m - height_m]),
+        camera_position_cart_m=np.array(
+            [camera_xy_cart_m[0], camera_xy_cart_m[1], ground_z_cart_m - height_m]
+        ),
         ground_z_cart_m=ground_z_cart_m,
     )
     warn_if_uncalibrated(model, source="default_camera")

@@ -33,7 +33,9 @@ def chessboard_texture(
     board_w, board_h = (cols + 1) * px_per_square, (rows + 1) * px_per_square
     texture = np.full((board_h + 2 * margin_px, board_w + 2 * margin_px), 255, np.uint8)
     iy, ix = np.mgrid[0:board_h, 0:board_w] // px_per_square
-    texture[margin_px : margin_px + board_h, margin_px : margin_px + board_w] = np.where((ix + iy) % 2 == 0, 0, 255)
+    texture[margin_px : margin_px + board_h, margin_px : margin_px + board_w] = np.where(
+        (ix + iy) % 2 == 0, 0, 255
+    )
     m_per_px = spec.square_m / px_per_square
     origin = -(spec.square_m + margin_px * m_per_px)
     return texture, m_per_px, (origin, origin)
@@ -46,7 +48,10 @@ def charuco_texture(
     sw, sh = spec.squares_wh
     image = spec.board().generateImage((sw * px_per_square, sh * px_per_square), marginSize=0, borderBits=1)
     margin_px = int(round(margin_squares * px_per_square))
-    texture = cv2.copyMakeBorder(image, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255)
+    texture = np.asarray(
+        cv2.copyMakeBorder(image, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255),
+        dtype=np.uint8,
+    )
     m_per_px = spec.square_m / px_per_square
     origin = -margin_px * m_per_px
     return texture, m_per_px, (origin, origin)
@@ -90,7 +95,10 @@ def render_plane_view(
     grid_u, grid_v = np.meshgrid(us, vs)
     uv = np.stack([grid_u.ravel(), grid_v.ravel()], axis=1)
     xy = cv2.undistortPoints(
-        uv.reshape(-1, 1, 2), np.asarray(camera_matrix, np.float64), np.asarray(distortion, np.float64), criteria=_CRITERIA
+        uv.reshape(-1, 1, 2),
+        np.asarray(camera_matrix, np.float64),
+        np.asarray(distortion, np.float64),
+        criteria=_CRITERIA,
     ).reshape(-1, 2)
     rays = np.column_stack([xy, np.ones(len(xy))])
     rot = np.asarray(rotation_cam_from_plane, dtype=np.float64)
@@ -114,6 +122,6 @@ def render_plane_view(
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=background,
     )
-    if ss == 1:
-        return hi
-    return cv2.resize(hi, (w, h), interpolation=cv2.INTER_AREA)
+    if ss > 1:
+        hi = cv2.resize(hi, (w, h), interpolation=cv2.INTER_AREA)
+    return np.asarray(hi, dtype=np.uint8)

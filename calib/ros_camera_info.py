@@ -43,7 +43,9 @@ def _ros_matrix(fs: cv2.FileStorage, key: str, shape: tuple[int, int], path: Pat
         )
     matrix = np.array(values, dtype=np.float64).reshape(rows, cols)
     if any(want not in (-1, got) for want, got in zip(shape, matrix.shape, strict=True)):
-        raise CalibrationError(f"{path}: key {key!r} must be {shape[0]}x{shape[1]}, got {matrix.shape}", key=key)
+        raise CalibrationError(
+            f"{path}: key {key!r} must be {shape[0]}x{shape[1]}, got {matrix.shape}", key=key
+        )
     if not np.all(np.isfinite(matrix)):
         raise CalibrationError(f"{path}: key {key!r} holds non-finite values", key=key)
     return matrix
@@ -117,7 +119,9 @@ def _yaml_matrix(name: str, matrix: FloatArray) -> str:
     return f"{name}:\n  rows: {rows}\n  cols: {cols}\n  data: [{data}]\n"
 
 
-def export_ros_camera_info(model: CameraModel, path: str | Path, *, camera_name: str = "nutsedge_camera") -> Path:
+def export_ros_camera_info(
+    model: CameraModel, path: str | Path, *, camera_name: str = "nutsedge_camera"
+) -> Path:
     """Write the intrinsics of ``model`` as a ROS camera_info YAML (monocular: R = I, P = [K | 0])."""
     path = Path(path)
     dist = np.asarray(model.distortion, dtype=np.float64).ravel()
@@ -130,7 +134,9 @@ def export_ros_camera_info(model: CameraModel, path: str | Path, *, camera_name:
             key="distortion_coefficients",
         )
     if not camera_name.replace("_", "").isalnum():
-        raise CalibrationError(f"camera_name: use letters, digits and '_', got {camera_name!r}", key="camera_name")
+        raise CalibrationError(
+            f"camera_name: use letters, digits and '_', got {camera_name!r}", key="camera_name"
+        )
     k = np.asarray(model.camera_matrix, dtype=np.float64)
     text = (
         f"image_width: {model.image_size_wh[0]}\n"

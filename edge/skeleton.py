@@ -75,9 +75,11 @@ class DecoderParams:
     centre_disk_px: 10.0 — radius of the disk around the first centre guess cut out of the
         skeleton to separate the leaves, about one leaf width (7-13 px).
     min_leaf_px: 6 — a leaf component needs this many pixels to get a line fitted.
-    min_line_spread: 0.03 — smallest eigenvalue ratio of the meeting-point normal equations; 0.03
-        is two lines ~20° apart. Below it the lines are near-parallel and the meeting point is
-        ill-conditioned, so the centroid is used.
+    core_prior_weight: 0.002 — weight (share of the total leaf weight) of the first centre guess,
+        the deepest point of the map's star-shaped core, in the leaves' meeting point. Lines
+        meeting at a clear angle outweigh it (on 200 synthetic plants 0.02 doubled the p50
+        centre error of clean maps from 1.0 to 1.9 px, the core guess being ~12 px off);
+        two near-collinear leaves leave the position along them open and the core decides it.
     centre_margin_px: 16.0 — a meeting point further than this outside the map is rejected (the
         centre of a plant cut by the frame border may lie a little outside the frame, but a
         point far outside comes from a fit gone wrong).
@@ -94,7 +96,7 @@ class DecoderParams:
     leaf_separation_deg: float = 15.0
     centre_disk_px: float = 10.0
     min_leaf_px: int = 6
-    min_line_spread: float = 0.03
+    core_prior_weight: float = 0.002
     centre_margin_px: float = 16.0
     nspm_sigma_px: float | None = DEFAULT_NSPM_SIGMA_PX
 
@@ -109,7 +111,7 @@ class DecoderParams:
             "leaf_separation_deg": 2.0 <= self.leaf_separation_deg <= 90.0,
             "centre_disk_px": self.centre_disk_px >= 0,
             "min_leaf_px": self.min_leaf_px >= 2,
-            "min_line_spread": 0.0 <= self.min_line_spread < 1.0,
+            "core_prior_weight": self.core_prior_weight >= 0,
             "centre_margin_px": self.centre_margin_px >= 0,
             "nspm_sigma_px": self.nspm_sigma_px is None or self.nspm_sigma_px > 0,
         }
@@ -178,13 +180,15 @@ _ZS_LUT1, _ZS_LUT2 = _zhang_suen_luts()
 _NEIGHBOURS = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
 
 
-def _neighbour_code(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
-    h, w = img.shape
-    padded = np.pad(img, 1)
-    code = np.zeros((h, w), dtype=np.uint8)
-    for bit, (dr, dc) in enumerate(_NEIGHBOURS):
-        code |= padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w] << np.uint8(bit)
-    return code
+_CODE_KERNEL = np.zeros((3, 3), dtype=np.float32)
+for _bit, (_dr, _dc) in enumerate(_NEIGHBOURS):
+    _CODE_KERNEL[1 + _dr, 1 + _dc] = float(1 << _bit)
+
+
+def _neighbour_code(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.intp]:
+    """8-neighbour code of every pixel (bit i set when neighbour P(i+2) is on), one cv2.filter2D."""
+    code = cv2.filter2D(img, cv2.CV_16S, _CODE_KERNEL, borderType=cv2.BORDER_CONSTANT)
+    return code.astype(np.intp)
 
 
 def thin(mask: BoolArray, *, max_iterations: int = 100) -> BoolArray:
@@ -214,14 +218,16 @@ def thin(mask: BoolArray, *, max_iterations: int = 100) -> BoolArray:
 
 def smooth_map(prob: FloatArray, params: DecoderParams) -> FloatArray:
     """Step 1: dilation then erosion (closing) and Gaussian blur of P_o, float32 [h, w]."""
-    p = np.nan_to_num(np.asarray(prob, dtype=np.float32), nan=0.0, posinf=1.0, neginf=0.0)
+    p: FloatArray = np.nan_to_num(np.asarray(prob, dtype=np.float32), nan=0.0, posinf=1.0, neginf=0.0)
     np.clip(p, 0.0, 1.0, out=p)
     if params.close_kernel_px > 1:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (params.close_kernel_px, params.close_kernel_px))
-        p = cv2.morphologyEx(p, cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_REPLICATE)
+        p = np.asarray(cv2.morphologyEx(p, cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_REPLICATE), np.float32)
     if params.blur_sigma_px > 0:
-        p = cv2.GaussianBlur(p, (0, 0), params.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
-    return np.asarray(p, dtype=np.float32)
+        p = np.asarray(
+            cv2.GaussianBlur(p, (0, 0), params.blur_sigma_px, borderType=cv2.BORDER_REPLICATE), np.float32
+        )
+    return p
 
 
 def ridge_orientation(s: FloatArray, window_sigma_px: float) -> FloatArray:
@@ -252,16 +258,13 @@ def ridge_nms(s: FloatArray, across_rad: FloatArray, params: DecoderParams) -> B
     (second difference of the two neighbours, divided by the squared step).
     """
     h, w = s.shape
-    bins = np.round(across_rad / np.float32(math.pi / 4)).astype(np.int64) % 4
+    bins = np.round(across_rad / np.float32(math.pi / 4)).astype(np.intp) % 4
     padded = np.pad(s, 1, mode="edge")
-    n_plus = np.empty_like(s)
-    n_minus = np.empty_like(s)
-    step2 = np.empty_like(s)
-    for k, ((dr, dc), sq) in enumerate(_ACROSS):
-        sel = bins == k
-        n_plus[sel] = padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w][sel]
-        n_minus[sel] = padded[1 - dr : 1 - dr + h, 1 - dc : 1 - dc + w][sel]
-        step2[sel] = sq
+    plus = np.stack([padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w] for (dr, dc), _ in _ACROSS])
+    minus = np.stack([padded[1 - dr : 1 - dr + h, 1 - dc : 1 - dc + w] for (dr, dc), _ in _ACROSS])
+    n_plus = np.take_along_axis(plus, bins[None], axis=0)[0]
+    n_minus = np.take_along_axis(minus, bins[None], axis=0)[0]
+    step2 = np.array([sq for _, sq in _ACROSS], dtype=np.float32)[bins]
     eps = np.float32(1e-4)
     is_max = (s >= n_plus) & (s >= n_minus) & ((s > n_plus + eps) | (s > n_minus + eps))
     curvature = (n_plus + n_minus - 2.0 * s) / step2
@@ -277,7 +280,9 @@ def _drop_small_components(mask: BoolArray, min_px: int) -> BoolArray:
     return np.asarray(keep[labels], dtype=bool)
 
 
-def skeleton_pixels(prob: FloatArray, params: DecoderParams = DecoderParams()) -> tuple[BoolArray, FloatArray]:
+def skeleton_pixels(
+    prob: FloatArray, params: DecoderParams = DecoderParams()
+) -> tuple[BoolArray, FloatArray]:
     """Steps 1-3: bool [h, w] thin ridge pixels of P_o and the smoothed map (float32 [h, w])."""
     s = smooth_map(prob, params)
     if s.size == 0 or float(s.max()) <= params.threshold:
@@ -294,11 +299,16 @@ def lines_meeting_point(
     points_xy: npt.NDArray[np.floating],
     directions_xy: npt.NDArray[np.floating],
     weights: npt.NDArray[np.floating],
+    *,
+    prior_xy: npt.NDArray[np.floating] | None = None,
+    prior_weight: float = 0.0,
 ) -> tuple[npt.NDArray[np.float64], float]:
     """Weighted least-squares point closest to lines (point, direction): (xy [2], spread).
 
-    Minimises Σ w_k ‖(I - d_k d_kᵀ)(c - p_k)‖². spread is λ_min/λ_max of the normal matrix
-    (0: parallel lines, no meeting point; 1: evenly spread directions). Empty input -> (nan, 0).
+    Minimises Σ w_k ‖(I - d_k d_kᵀ)(c - p_k)‖² + prior_weight·Σw·‖c - prior‖². spread is
+    λ_min/λ_max of the lines' normal matrix (0: parallel lines; 1: evenly spread directions);
+    the prior decides the direction the lines leave open (e.g. two collinear leaves).
+    Empty input -> (nan, 0).
     """
     p = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     d = np.asarray(directions_xy, dtype=np.float64).reshape(-1, 2)
@@ -311,22 +321,32 @@ def lines_meeting_point(
     b = (wt[:, None, None] * proj @ p[:, :, None]).sum(0)[:, 0]
     eig = np.linalg.eigvalsh(a)
     spread = float(eig[0] / eig[1]) if eig[1] > 0 else 0.0
-    if spread <= 1e-9:
+    if prior_xy is not None and prior_weight > 0:
+        lam = prior_weight * float(wt.sum())
+        a = a + lam * np.eye(2)
+        b = b + lam * np.asarray(prior_xy, dtype=np.float64).reshape(2)
+    elif spread <= 1e-9:
         return np.full(2, np.nan), spread
     return np.linalg.solve(a, b), spread
 
 
 def _robust_meeting_point(
-    p: npt.NDArray[np.float64], d: npt.NDArray[np.float64], w: npt.NDArray[np.float64], scale_px: float
+    p: npt.NDArray[np.float64],
+    d: npt.NDArray[np.float64],
+    w: npt.NDArray[np.float64],
+    scale_px: float,
+    prior_xy: npt.NDArray[np.float64] | None = None,
+    prior_weight: float = 0.0,
 ) -> tuple[npt.NDArray[np.float64], float]:
     """lines_meeting_point refined by 4 rounds of Cauchy re-weighting (scale_px) against outliers."""
-    c, spread = lines_meeting_point(p, d, w)
+    c, spread = lines_meeting_point(p, d, w, prior_xy=prior_xy, prior_weight=prior_weight)
     for _ in range(4):
         if not np.all(np.isfinite(c)):
             break
         normal = np.stack([-d[:, 1], d[:, 0]], axis=1)
         resid = np.abs(((c[None] - p) * normal).sum(1))
-        c_new, spread = lines_meeting_point(p, d, w / (1.0 + (resid / scale_px) ** 2))
+        wr = w / (1.0 + (resid / scale_px) ** 2)
+        c_new, spread = lines_meeting_point(p, d, wr, prior_xy=prior_xy, prior_weight=prior_weight)
         if not np.all(np.isfinite(c_new)):
             break
         c = c_new
@@ -353,16 +373,16 @@ class _Leaf:
     p_leaf: float  # median smoothed probability on the leaf
 
 
-def _first_centre(
-    xy: npt.NDArray[np.float64], along_rad: npt.NDArray[np.float64], w: npt.NDArray[np.float64], params: DecoderParams
-) -> npt.NDArray[np.float64]:
-    """First centre guess: robust meeting point of the ridge tangents (straight leaves radiate
-    from the centre, so every midrib pixel's tangent passes through it); their mean if parallel."""
-    tangents = np.stack([np.cos(along_rad), np.sin(along_rad)], axis=1)
-    c0, spread = _robust_meeting_point(xy, tangents, w, 3.0)
-    if not np.all(np.isfinite(c0)) or spread < params.min_line_spread:
-        return np.asarray(xy.mean(0), dtype=np.float64)
-    return c0
+def _core_point(s: FloatArray) -> npt.NDArray[np.float64]:
+    """First centre guess: the deepest point of the region above half the map's peak.
+
+    Leaves overlap at the centre, so the star-shaped region is widest there: the maximum of its
+    distance transform (cv2.distanceTransform), averaged over ties, map px.
+    """
+    region = (s > 0.5 * float(s.max())).astype(np.uint8)
+    dist = cv2.distanceTransform(region, cv2.DIST_L2, 5)
+    rows, cols = np.nonzero(dist >= float(dist.max()) - 0.5)
+    return np.array([cols.mean() + 0.5, rows.mean() + 0.5], dtype=np.float64)
 
 
 def _angular_groups(
@@ -422,24 +442,30 @@ def _fit_leaves(
         if float(((pts.mean(0) - c) * direction).sum()) < 0:
             direction = -direction
         t = ((pts - point) * direction).sum(1)
-        leaves.append(_Leaf(point, direction, float(t.min()), float(t.max()), pts, t, float(np.median(w[idx]))))
+        leaves.append(
+            _Leaf(point, direction, float(t.min()), float(t.max()), pts, t, float(np.median(w[idx])))
+        )
     return leaves
 
 
 def _leaf_centre(
-    leaves: list[_Leaf], shape_hw: tuple[int, int], params: DecoderParams
+    leaves: list[_Leaf], core_xy: npt.NDArray[np.float64], shape_hw: tuple[int, int], params: DecoderParams
 ) -> npt.NDArray[np.float64] | None:
-    """Weighted LS meeting point of the leaf lines (weight: leaf length in px), or None."""
+    """Weighted LS meeting point of the leaf lines (weight: leaf length in px), or None.
+
+    The core point enters as a weak prior (``core_prior_weight``) that only matters along a
+    direction the lines leave open (near-parallel leaves).
+    """
     if len(leaves) < 2:
         return None
     pts = np.stack([lf.point for lf in leaves])
     dirs = np.stack([lf.direction for lf in leaves])
     wts = np.array([max(lf.t_out - lf.t_in, 1.0) for lf in leaves], dtype=np.float64)
-    c, spread = _robust_meeting_point(pts, dirs, wts, 5.0)
+    c, _spread = _robust_meeting_point(pts, dirs, wts, 5.0, core_xy, params.core_prior_weight)
     h, w = shape_hw
     m = params.centre_margin_px
     inside = bool(np.all(np.isfinite(c))) and -m <= c[0] <= w + m and -m <= c[1] <= h + m
-    return c if inside and spread >= params.min_line_spread else None
+    return c if inside else None
 
 
 _BORDER_PX = 2.0
@@ -496,12 +522,12 @@ def decode_instance(
         rows, cols = np.nonzero(ridge)
         xy = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
         wts = s[rows, cols].astype(np.float64)
-        along = ridge_orientation(s, params.orientation_sigma_px)[rows, cols].astype(np.float64) + math.pi / 2
-        c = _first_centre(xy, along, wts, params)
+        core = _core_point(s)
+        c = core
         # Split around the guess, fit, and split once more around the leaves' meeting point.
-        for _ in range(2):
+        for _ in range(1):
             leaves = _fit_leaves(xy, wts, _angular_groups(xy, wts, c, params), c)
-            c_new = _leaf_centre(leaves, (h, w), params)
+            c_new = _leaf_centre(leaves, core, (h, w), params)
             if c_new is None:
                 break
             c = c_new
@@ -533,10 +559,14 @@ def decode_instance(
                 t_in = t_c
         p_in = lf.point + t_in * lf.direction
         p_out = lf.point + t_out * lf.direction
-        segments.append([p_in[0] + offset[0], p_in[1] + offset[1], p_out[0] + offset[0], p_out[1] + offset[1]])
+        segments.append(
+            [p_in[0] + offset[0], p_in[1] + offset[1], p_out[0] + offset[0], p_out[1] + offset[1]]
+        )
 
     skel = mask.astype(bool)
-    mean_prob = float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
+    mean_prob = (
+        float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
+    )
     return DecodedPlant(
         skeleton_mask=skel,
         segments_px=np.asarray(segments, dtype=np.float32).reshape(-1, 4),
@@ -548,7 +578,9 @@ def decode_instance(
     )
 
 
-def _draw_line(mask: npt.NDArray[np.uint8], a_xy: npt.NDArray[np.float64], b_xy: npt.NDArray[np.float64]) -> None:
+def _draw_line(
+    mask: npt.NDArray[np.uint8], a_xy: npt.NDArray[np.float64], b_xy: npt.NDArray[np.float64]
+) -> None:
     """1 px 8-connected line between two map points (pixel centres at +0.5), sub-pixel exact."""
     shift = 4
     scale = float(1 << shift)

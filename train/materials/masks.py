@@ -126,7 +126,7 @@ def background_patches(
     rng: np.random.Generator,
 ) -> list[npt.NDArray[np.uint8]]:
     """Non-overlapping square crops that contain only ``background_class`` pixels."""
-    bad = (class_mask != background_class).astype(np.int32)
+    bad = (class_mask != background_class).astype(np.uint8)
     integral = cv2.integral(bad)
     h, w = class_mask.shape
     if h < patch_px or w < patch_px:

@@ -2,7 +2,9 @@
 
 The material library is cut from a small subset (5 % by default) of the raw images, sampled so
 that each lighting condition is represented in proportion to the raw set: images are put into
-``n_strata`` brightness strata (quantiles of their mean HSV value), and each stratum contributes
+``n_strata`` brightness strata (equal-width bins of their mean HSV value between the darkest and
+the brightest image: lighting conditions, not quantiles, which would make every stratum the same
+size and the stratification moot), and each stratum contributes
 ``fraction`` of its images (largest-remainder rounding, at least one image overall).
 """
 
@@ -14,12 +16,13 @@ import numpy as np
 
 
 def brightness_strata(brightness: Sequence[float], n_strata: int) -> np.ndarray:
-    """Stratum index (0 = darkest) of every image, by brightness quantiles."""
+    """Stratum index (0 = darkest) of every image: equal-width brightness bins."""
     b = np.asarray(brightness, np.float64)
     if len(b) == 0:
         return np.zeros(0, int)
-    n_strata = max(1, min(n_strata, len(b)))
-    edges = np.quantile(b, np.linspace(0, 1, n_strata + 1)[1:-1])
+    if n_strata < 1:
+        raise ValueError(f"n_strata must be >= 1, got {n_strata}")
+    edges = np.linspace(b.min(), b.max(), n_strata + 1)[1:-1]
     return np.searchsorted(edges, b, side="right")
 
 

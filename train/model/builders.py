@@ -37,7 +37,7 @@ class InputSizeError(ValueError):
     """An image reached the model at a size other than the configured input size."""
 
 
-class FixedSizeTransform(GeneralizedRCNNTransform):  # type: ignore[misc]  # torchvision is untyped
+class FixedSizeTransform(GeneralizedRCNNTransform):  # torchvision is untyped (Any base)
     """Normalise and batch, never resize: images arrive at the configured size (the data loader
     and the edge resize outside the model, which is also what exports cleanly, DESIGN.md)."""
 
@@ -119,7 +119,7 @@ def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
     return model
 
 
-def _swap_roi_heads(old: nn.Module, cfg: ModelConfig) -> NutsedgeRoIHeads:
+def _swap_roi_heads(old: Any, cfg: ModelConfig) -> NutsedgeRoIHeads:
     heads = NutsedgeRoIHeads(
         old.box_roi_pool,
         old.box_head,

@@ -33,7 +33,7 @@ def image_has_mask(target: dict[str, torch.Tensor]) -> bool:
     return "masks" in target or "nspm" in target
 
 
-class NutsedgeRoIHeads(RoIHeads):  # type: ignore[misc]  # torchvision ships no type information
+class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any to mypy
     """torchvision RoIHeads plus ``mask_loss`` ("kl" | "ce") and ``mask_nms_thresh`` (or None)."""
 
     def __init__(

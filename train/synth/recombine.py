@@ -50,6 +50,15 @@ class RecombineParams:
 
 
 @dataclass(frozen=True)
+class Placement:
+    """Where one template goes: θ of the paper's matrix and its centre's image position."""
+
+    template_index: int
+    theta_rad: float
+    center_px: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class PastedPlant:
     """One plant in a synthetic image, in image pixels."""
 
@@ -121,6 +130,36 @@ def clip_segments(segments_px: npt.NDArray[np.floating], width: int, height: int
     return np.asarray(out, np.float32).reshape(-1, 4)
 
 
+def clip_polygon(polygon_px: npt.NDArray[np.floating], width: int, height: int) -> npt.NDArray[np.float32]:
+    """Sutherland-Hodgman clip of a (possibly concave) polygon [P, 2] to [0, width] × [0, height].
+
+    The extent of the result is the extent of polygon ∩ image, which is what the box of a plant
+    cut by the border must be (clipping the vertices one by one would overstate it).
+    """
+    pts = np.asarray(polygon_px, np.float64).reshape(-1, 2)
+    for axis, limit, keep_below in (
+        (0, 0.0, False),
+        (0, float(width), True),
+        (1, 0.0, False),
+        (1, float(height), True),
+    ):
+        if len(pts) == 0:
+            break
+        out = []
+        prev = pts[-1]
+        for cur in pts:
+            cur_in = cur[axis] <= limit if keep_below else cur[axis] >= limit
+            prev_in = prev[axis] <= limit if keep_below else prev[axis] >= limit
+            if cur_in != prev_in:
+                t = (limit - prev[axis]) / (cur[axis] - prev[axis])
+                out.append(prev + t * (cur - prev))
+            if cur_in:
+                out.append(cur)
+            prev = cur
+        pts = np.asarray(out, np.float64).reshape(-1, 2)
+    return pts.astype(np.float32)
+
+
 def scale_value(rgb: U8Image, factor: float) -> U8Image:
     """Scale the HSV value channel by ``factor`` (III-A.4's brightness augmentation)."""
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
@@ -146,19 +185,36 @@ def recombine(
     *,
     params: RecombineParams = RecombineParams(),
     n_plants: int | None = None,
+    placements: Sequence[Placement] | None = None,
 ) -> SyntheticImage:
-    """Paste a random subset of ``templates`` onto ``background`` (RGB uint8 [H, W, 3])."""
+    """Paste a random subset of ``templates`` onto ``background`` (RGB uint8 [H, W, 3]).
+
+    ``placements`` fixes which template goes where (tests, and fields with plants at known
+    positions); otherwise the subset, θ and t are drawn as III-A.4 says.
+    """
     h, w = background.shape[:2]
-    n = plant_count(rng, (h, w), params.density_per_mpx) if n_plants is None else n_plants
-    if n > 0 and not templates:
-        raise ValueError("the material library has no nutsedge templates to paste")
-    chosen = rng.choice(len(templates), size=n, replace=n > len(templates)) if n > 0 else np.zeros(0, int)
+    if placements is None:
+        n = plant_count(rng, (h, w), params.density_per_mpx) if n_plants is None else n_plants
+        if n > 0 and not templates:
+            raise ValueError("the material library has no nutsedge templates to paste")
+        chosen = rng.choice(len(templates), size=n, replace=n > len(templates)) if n > 0 else np.zeros(0, int)
+        placements = [
+            Placement(
+                int(i),
+                float(rng.uniform(0.0, 2 * math.pi)),
+                (float(rng.uniform(0, w)), float(rng.uniform(0, h))),
+            )
+            for i in chosen
+        ]
     canvas = background.astype(np.float32)
     pasted: list[PastedPlant] = []
-    for idx in chosen:
-        t = templates[int(idx)]
-        theta = float(rng.uniform(0.0, 2 * math.pi))
-        t_xy = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
+    for place in placements:
+        if not 0 <= place.template_index < len(templates):
+            raise ValueError(
+                f"placement names template {place.template_index}, the library has {len(templates)}"
+            )
+        t = templates[place.template_index]
+        theta, t_xy = place.theta_rad, place.center_px
         m = paper_matrix(theta, t_xy, t.center_px)
         th, tw = t.rgba.shape[:2]
         corners = transform_points(np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float64), m)
@@ -192,9 +248,15 @@ def recombine(
         full = np.zeros((h, w), bool)
         full[y0:y1, x0:x1] = alpha[:, :, 0] > 0.5
         poly = transform_points(t.polygon_px, m)
-        pu = np.clip(poly[:, 0], 0, w)
-        pv = np.clip(poly[:, 1], 0, h)
-        box = (float(pu.min()), float(pv.min()), float(pu.max()), float(pv.max()))
+        inside = clip_polygon(poly, w, h)
+        if len(inside) == 0:
+            continue
+        box = (
+            float(inside[:, 0].min()),
+            float(inside[:, 1].min()),
+            float(inside[:, 0].max()),
+            float(inside[:, 1].max()),
+        )
         seg = t.skeleton_px.reshape(-1, 4)
         seg_img = (
             np.concatenate([transform_points(seg[:, :2], m), transform_points(seg[:, 2:], m)], axis=1)

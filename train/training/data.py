@@ -102,9 +102,10 @@ def make_sample(
     record: ImageRecord, spec: SampleSpec, *, flip_h: bool = False, flip_v: bool = False
 ) -> tuple[torch.Tensor, Target]:
     """Read one image and build its input tensor and target at the model's input size."""
-    bgr = cv2.imread(str(record.path), cv2.IMREAD_COLOR)
-    if bgr is None:
+    read = cv2.imread(str(record.path), cv2.IMREAD_COLOR)
+    if read is None:
         raise DatasetError(f"{record.path}: image missing or unreadable (image id {record.image_id})")
+    bgr: npt.NDArray[np.uint8] = np.asarray(read, dtype=np.uint8)
     if bgr.shape[:2] != (record.height, record.width):
         raise DatasetError(
             f"{record.path}: image is {bgr.shape[1]}x{bgr.shape[0]} but the JSON says {record.width}x{record.height}"
@@ -169,7 +170,7 @@ class DetectionDataset(torch.utils.data.Dataset[tuple[torch.Tensor, Target]]):
     def __len__(self) -> int:
         return len(self.records)
 
-    def __getitem__(self, key: tuple[int, int]) -> tuple[torch.Tensor, Target]:  # type: ignore[override]
+    def __getitem__(self, key: tuple[int, int]) -> tuple[torch.Tensor, Target]:
         epoch, index = key
         flip_h = flip_v = False
         if self.spec.flip:

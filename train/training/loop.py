@@ -353,8 +353,8 @@ def train_run(
                     for b in batches[pos.batch_in_epoch :]
                 ]
                 loader = torch.utils.data.DataLoader(
-                    train_ds,  # type: ignore[arg-type]  # indexed by (epoch, index) pairs
-                    batch_sampler=mine,  # type: ignore[arg-type]
+                    train_ds,  # indexed by (epoch, index) pairs
+                    batch_sampler=mine,
                     collate_fn=collate,
                     num_workers=cfg.train.num_workers,
                     generator=torch.Generator().manual_seed(cfg.seed + epoch),
