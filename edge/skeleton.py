@@ -9,16 +9,15 @@ Steps (all array operations with OpenCV / numpy; no per-pixel Python loops):
    ridge (direction quantised to 4, compared with its two neighbours by array shifts), lies
    above ``threshold``, and the map really curves down across it (a plateau is no ridge).
 3. Thinning to one-pixel 8-connected lines (vectorised Zhang-Suen with a 256-entry look-up
-   table; ``cv2.ximgproc`` is not in opencv-python-headless) and removal of tiny components.
+   table; ``cv2.ximgproc`` is not in opencv-python-headless), removal of tiny components, and
+   of staircase corners (so a line has one pixel per step, like the labels drawn by cv2.line).
 4. Leaves: a first centre guess is the least-squares meeting point of the ridge tangents; the
    skeleton is cut by a disk around it and every remaining component is one leaf, fitted with
    ``cv2.fitLine`` and clipped to its pixels' extent. The plant centre (the spray target) is the
    weighted least-squares meeting point of the leaf lines, refined with Cauchy weights; with
    fewer than two leaves, near-parallel leaves, or a point far outside the map, it falls back to
    the probability-weighted centroid of the map (``centre_method`` says which).
-5. Tips: an NSPM-shaped map (eq. (3)) keeps a ridge beyond a leaf's tip until the Gaussian tail
-   drops below ``threshold``, i.e. σ·sqrt(2·ln(p_leaf / threshold)) px too far; that overshoot is
-   trimmed. Inner ends: near the centre the leaves' Gaussians add up to a plateau (clipped at 1)
+5. Tips: the ridge stops at a leaf's tip (optionally trimmed, see ``nspm_sigma_px``). Inner ends: near the centre the leaves' Gaussians add up to a plateau (clipped at 1)
    that has no ridge, so each leaf is extended along its line to the centre, and those bridges
    are drawn into the skeleton mask, which is then connected through the centre.
 
@@ -80,11 +79,17 @@ class DecoderParams:
         meeting at a clear angle outweigh it (on 200 synthetic plants 0.02 doubled the p50
         centre error of clean maps from 1.0 to 1.9 px, the core guess being ~12 px off);
         two near-collinear leaves leave the position along them open and the core decides it.
+    min_line_spread: 0.03 — smallest eigenvalue ratio of the lines' normal equations; 0.03 is
+        two lines ~20° apart. Below it the leaves are (near-)parallel, e.g. one straight leaf
+        split in two, the meeting point is ill-conditioned and the centroid is used instead.
     centre_margin_px: 16.0 — a meeting point further than this outside the map is rejected (the
         centre of a plant cut by the frame border may lie a little outside the frame, but a
         point far outside comes from a fit gone wrong).
-    nspm_sigma_px: 12.0 — σ of the training NSPM, used to trim the ridge overshoot beyond the
-        tips (see step 5); None turns trimming off (for maps that are not NSPM-shaped).
+    nspm_sigma_px: None — off. With σ (the training NSPM's, 12 px) the decoder trims
+        σ·sqrt(2·ln(p_leaf / threshold)) px off each free tip, the ridge a Hessian-directed NMS
+        keeps in the Gaussian tail beyond a tip. The structure-tensor direction already stops
+        the ridge at the tip: on 100 synthetic plants with tips 30 px inside the box the tip
+        error was 0.7 px (p50) without trimming and 18.4 px with it, so it stays off.
     """
 
     close_kernel_px: int = 5
@@ -97,8 +102,9 @@ class DecoderParams:
     centre_disk_px: float = 10.0
     min_leaf_px: int = 6
     core_prior_weight: float = 0.002
+    min_line_spread: float = 0.03
     centre_margin_px: float = 16.0
-    nspm_sigma_px: float | None = DEFAULT_NSPM_SIGMA_PX
+    nspm_sigma_px: float | None = None
 
     def __post_init__(self) -> None:
         checks = {
@@ -112,6 +118,7 @@ class DecoderParams:
             "centre_disk_px": self.centre_disk_px >= 0,
             "min_leaf_px": self.min_leaf_px >= 2,
             "core_prior_weight": self.core_prior_weight >= 0,
+            "min_line_spread": 0.0 <= self.min_line_spread < 1.0,
             "centre_margin_px": self.centre_margin_px >= 0,
             "nspm_sigma_px": self.nspm_sigma_px is None or self.nspm_sigma_px > 0,
         }
@@ -189,6 +196,30 @@ def _neighbour_code(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.intp]:
     """8-neighbour code of every pixel (bit i set when neighbour P(i+2) is on), one cv2.filter2D."""
     code = cv2.filter2D(img, cv2.CV_16S, _CODE_KERNEL, borderType=cv2.BORDER_CONSTANT)
     return code.astype(np.intp)
+
+
+# Staircase corners left by Zhang-Suen: (bits that must be on, bits that must be off) per corner.
+# E.g. N and E on with S, SW, W off: the pixel only joins N to E, which touch diagonally anyway.
+_CORNERS = (
+    (0b0000_0101, 0b0111_0000),  # N, E  | S, SW, W
+    (0b0001_0100, 0b1100_0001),  # E, S  | W, NW, N
+    (0b0101_0000, 0b0000_0111),  # S, W  | N, NE, E
+    (0b0100_0001, 0b0001_1100),  # W, N  | E, SE, S
+)
+_CORNER_LUTS = tuple(
+    np.array([(c & on) == on and (c & off) == 0 for c in range(256)], dtype=bool) for on, off in _CORNERS
+)
+
+
+def remove_staircases(mask: BoolArray) -> BoolArray:
+    """Delete the corner pixels of 8-connected staircases (4 passes, one per corner), so that a
+    line has one pixel per step, as cv2.line draws it; 8-connectivity and end points are kept."""
+    img = np.ascontiguousarray(mask, dtype=np.uint8)
+    if img.size == 0 or not img.any():
+        return img.astype(bool)
+    for lut in _CORNER_LUTS:
+        img[lut[_neighbour_code(img)] & (img == 1)] = 0
+    return img.astype(bool)
 
 
 def thin(mask: BoolArray, *, max_iterations: int = 100) -> BoolArray:
@@ -461,7 +492,9 @@ def _leaf_centre(
     pts = np.stack([lf.point for lf in leaves])
     dirs = np.stack([lf.direction for lf in leaves])
     wts = np.array([max(lf.t_out - lf.t_in, 1.0) for lf in leaves], dtype=np.float64)
-    c, _spread = _robust_meeting_point(pts, dirs, wts, 5.0, core_xy, params.core_prior_weight)
+    c, spread = _robust_meeting_point(pts, dirs, wts, 5.0, core_xy, params.core_prior_weight)
+    if spread < params.min_line_spread:
+        return None
     h, w = shape_hw
     m = params.centre_margin_px
     inside = bool(np.all(np.isfinite(c))) and -m <= c[0] <= w + m and -m <= c[1] <= h + m
@@ -563,7 +596,7 @@ def decode_instance(
             [p_in[0] + offset[0], p_in[1] + offset[1], p_out[0] + offset[0], p_out[1] + offset[1]]
         )
 
-    skel = mask.astype(bool)
+    skel = remove_staircases(mask.astype(bool))
     mean_prob = (
         float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
     )

@@ -94,6 +94,24 @@ def _demo(a: argparse.Namespace) -> int:
     return 0
 
 
+def _field(a: argparse.Namespace) -> int:
+    from train.synth.field import FieldConfig, synth_field
+
+    cfg = FieldConfig(
+        length_m=a.length_m,
+        width_m=a.width_m,
+        px_per_m=a.px_per_m,
+        density_per_m2=a.density,
+        lighting=a.lighting,
+        seed=a.seed,
+    )
+    t0 = time.monotonic()
+    path = synth_field(a.out, cfg, library_dir=a.library)
+    n = len(json.loads(path.read_text())["plants"])
+    print(f"wrote {path} ({n} plants over {cfg.length_m} m x {cfg.width_m} m, {time.monotonic() - t0:.1f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="nutsedge synth", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -125,6 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-n", type=int, default=6)
     s.add_argument("--sigma", type=float, default=12.0, help="σ of the NSPM shown, px (paper: 12)")
     s.set_defaults(fn=_sheet)
+    s = sub.add_parser("field", help="a long strip of turf with nutsedge at known positions (simulator)")
+    s.add_argument("--out", required=True)
+    s.add_argument("--length-m", type=float, default=20.0)
+    s.add_argument("--width-m", type=float, default=0.6)
+    s.add_argument("--px-per-m", type=float, default=2000.0)
+    s.add_argument("--density", type=float, default=4.0, help="plants per square metre")
+    s.add_argument("--lighting", type=float, default=0.15, help="brightness variation along the strip")
+    s.add_argument("--library", help="material library (default: procedural materials)")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(fn=_field)
     s = sub.add_parser("demo", help="procedural library -> synthetic dataset -> contact sheet")
     s.add_argument("--out", default="runs/demo")
     s.add_argument("-n", type=int, default=12)

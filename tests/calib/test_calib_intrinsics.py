@@ -20,7 +20,9 @@ def shared_photos() -> list[tuple[str, np.ndarray]]:
     return list(iter_folder(CHESSBOARD_PHOTOS))
 
 
-def test_shared_photos_give_the_known_rms_and_focal_length(shared_photos: list[tuple[str, np.ndarray]]) -> None:
+def test_shared_photos_give_the_known_rms_and_focal_length(
+    shared_photos: list[tuple[str, np.ndarray]],
+) -> None:
     board = ChessboardSpec(inner_corners_wh=(9, 6), square_m=0.025)
     detections, missing, size = detect_views(shared_photos, board)
     assert size == (640, 480)

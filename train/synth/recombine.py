@@ -178,6 +178,47 @@ def plant_count(
     return int(rng.integers(lo, max(hi, lo) + 1))
 
 
+def paste_template(
+    canvas: U8Image, template: Template, matrix: npt.NDArray[np.float64], *, shadow_strength: float = 0.25
+) -> tuple[tuple[int, int, int, int], npt.NDArray[np.float32]] | None:
+    """Alpha-composite ``template`` into ``canvas`` (RGB uint8, in place) through ``matrix``.
+
+    Only the plant's region is warped. Returns the region (x0, y0, x1, y1) and the warped alpha
+    in [0, 1] over it, or None when the plant falls outside the canvas. ``shadow_strength``
+    darkens the turf right around the leaves (a soft contact shadow).
+    """
+    h, w = canvas.shape[:2]
+    th, tw = template.rgba.shape[:2]
+    corners = transform_points(np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float64), matrix)
+    x0 = max(int(math.floor(corners[:, 0].min())), 0)
+    y0 = max(int(math.floor(corners[:, 1].min())), 0)
+    x1 = min(int(math.ceil(corners[:, 0].max())), w)
+    y1 = min(int(math.ceil(corners[:, 1].max())), h)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    # The affine maps continuous coordinates (pixel centres at +0.5); OpenCV's warp maps pixel
+    # indices: conjugate with the half-pixel shift, and move the origin to the region.
+    shift = np.array([[1, 0, -x0 - 0.5], [0, 1, -y0 - 0.5], [0, 0, 1]], np.float64)
+    pre = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]], np.float64)
+    local = (shift @ np.vstack([matrix, [0, 0, 1]]) @ pre)[:2]
+    warped = cv2.warpAffine(
+        template.rgba,
+        local,
+        (x1 - x0, y1 - y0),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    ).astype(np.float32)
+    alpha = warped[:, :, 3] / 255.0
+    region = canvas[y0:y1, x0:x1].astype(np.float32)
+    if shadow_strength > 0:
+        shadow = cv2.GaussianBlur(alpha, (0, 0), 3.0)
+        region *= (1.0 - shadow_strength * np.clip(shadow - alpha, 0, 1))[..., None]
+    a = alpha[..., None]
+    canvas[y0:y1, x0:x1] = np.clip(region * (1 - a) + warped[:, :, :3] * a + 0.5, 0, 255).astype(np.uint8)
+    return (x0, y0, x1, y1), alpha
+
+
 def recombine(
     background: U8Image,
     templates: Sequence[Template],
@@ -206,7 +247,7 @@ def recombine(
             )
             for i in chosen
         ]
-    canvas = background.astype(np.float32)
+    canvas = background.copy()
     pasted: list[PastedPlant] = []
     for place in placements:
         if not 0 <= place.template_index < len(templates):
@@ -216,37 +257,12 @@ def recombine(
         t = templates[place.template_index]
         theta, t_xy = place.theta_rad, place.center_px
         m = paper_matrix(theta, t_xy, t.center_px)
-        th, tw = t.rgba.shape[:2]
-        corners = transform_points(np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float64), m)
-        x0 = max(int(math.floor(corners[:, 0].min())), 0)
-        y0 = max(int(math.floor(corners[:, 1].min())), 0)
-        x1 = min(int(math.ceil(corners[:, 0].max())), w)
-        y1 = min(int(math.ceil(corners[:, 1].max())), h)
-        if x1 <= x0 or y1 <= y0:
+        placed = paste_template(canvas, t, m, shadow_strength=params.shadow_strength)
+        if placed is None:
             continue
-        # Warp into the plant's region only. The affine maps continuous coordinates; OpenCV's
-        # warp maps pixel centres, which is the same map for a rigid transform up to the
-        # half-pixel terms, handled by conjugating with the +0.5 shift.
-        shift = np.array([[1, 0, -x0 - 0.5], [0, 1, -y0 - 0.5], [0, 0, 1]], np.float64)
-        m3 = np.vstack([m, [0, 0, 1]])
-        pre = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]], np.float64)
-        local = (shift @ m3 @ pre)[:2]
-        warped = cv2.warpAffine(
-            t.rgba,
-            local,
-            (x1 - x0, y1 - y0),
-            flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=0,
-        ).astype(np.float32)
-        alpha = warped[:, :, 3:4] / 255.0
-        region = canvas[y0:y1, x0:x1]
-        if params.shadow_strength > 0:
-            shadow = cv2.GaussianBlur(alpha[:, :, 0], (0, 0), 3.0)[..., None]
-            region *= 1.0 - params.shadow_strength * np.clip(shadow - alpha, 0, 1)
-        region[:] = region * (1 - alpha) + warped[:, :, :3] * alpha
+        (x0, y0, x1, y1), alpha = placed
         full = np.zeros((h, w), bool)
-        full[y0:y1, x0:x1] = alpha[:, :, 0] > 0.5
+        full[y0:y1, x0:x1] = alpha > 0.5
         poly = transform_points(t.polygon_px, m)
         inside = clip_polygon(poly, w, h)
         if len(inside) == 0:
@@ -284,5 +300,5 @@ def recombine(
         above |= p.mask
     plants.reverse()
     factor = float(rng.uniform(*params.value_scale))
-    rgb = scale_value(np.clip(canvas, 0, 255).astype(np.uint8), factor)
+    rgb = scale_value(canvas, factor)
     return SyntheticImage(rgb=rgb, plants=tuple(plants), value_scale=factor)

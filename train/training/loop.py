@@ -290,6 +290,7 @@ def train_run(
     step_losses: list[float] = []
     ran = 0
     interrupted = False
+    stop = False
     with signals_caught(flag):
         for si in range(pos.stage, len(cfg.stages)):
             stage = cfg.stages[si]
@@ -448,6 +449,9 @@ def train_run(
             checkpoint(pos)
             if ctx.is_main:
                 plot_losses(read_jsonl(losses_path), run_dir / "losses.png")
+            if stop and si + 1 < len(cfg.stages):  # asked to stop on a stage's last step
+                interrupted = True
+                break
     if bar is not None:
         bar.close()
     if not interrupted and ctx.is_main:

@@ -65,7 +65,9 @@ def write_toy_coco(
             masks.append(m > 0)
         fname = f"images/{i:04d}.png"
         cv2.imwrite(str(folder / fname), img)
-        images.append({"id": i, "file_name": fname, "width": width_px, "height": height_px, "annotation_level": level})
+        images.append(
+            {"id": i, "file_name": fname, "width": width_px, "height": height_px, "annotation_level": level}
+        )
         for segs, m in zip(plants, masks, strict=True):
             ys, xs = np.nonzero(m)
             if len(xs) == 0:

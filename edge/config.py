@@ -1,0 +1,307 @@
+"""The daemon's one TOML configuration, validated once into frozen dataclasses.
+
+Every error names the key path, the value and what is allowed
+(``camera.fps: must be > 0, got -2``). ``nutsedge config --default`` prints
+:data:`DEFAULT_TOML`, the commented default; command-line flags override single keys with
+``--set section.key=value`` (TOML syntax for the value).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+DEFAULT_TOML = """\
+# nutsedge on-cart daemon configuration (`nutsedge run --config FILE`).
+# Every key is optional; these are the defaults.
+
+[camera]
+# Where frames come from: "sim:default" (the bundled demo field) or "sim:PATH/field.json",
+# a V4L2 device "/dev/video0" or index "0", "gst:PIPELINE", "rtsp://..." / "http://...",
+# a video file, or a folder of images.
+source = "sim:default"
+# OpenCV FileStorage camera file from `nutsedge calib`; "" = nominal uncalibrated camera (warns).
+calibration = ""
+width_px = 1200
+height_px = 800
+fps = 10.0
+# Reconnect back-off after the camera is lost, seconds (doubles up to the maximum).
+retry_initial_s = 0.5
+retry_max_s = 8.0
+
+[sim]
+# The simulated camera over a field file: cart speed, where it starts, motion blur and
+# exposure noise. "realtime = false" renders frames as fast as they are consumed (tests).
+speed_mps = 1.0
+start_x_m = 0.0
+exposure_ms = 2.0
+exposure_noise = 0.03
+realtime = true
+
+[model]
+# ONNX model with the nutsedge contract; "" = the shipped edge model.
+path = ""
+threads = 2
+# Detection score threshold; "model" = the threshold stored in the model's metadata.
+score_threshold = "model"
+
+[targets]
+min_confidence = 0.5
+# A frame older than this when its targets are ready sends nothing.
+latency_budget_ms = 300.0
+# Sprayer reach across the cart, metres (cart frame y), and how far behind the nozzle bar
+# (negative x) a target is still worth sending.
+reach_y_m = [-0.35, 0.35]
+min_x_m = -0.02
+# Two sightings closer than this on the ground are one plant.
+association_radius_m = 0.04
+# Cart speed when the autopilot does not report one, m/s.
+fallback_speed_mps = 1.0
+spray_radius_m = 0.03
+
+[link]
+# pymavlink connection string, or "sim" to start the simulated autopilot on loopback.
+url = "sim"
+# "targets" (NUTSEDGE_SPRAY_TARGET messages) or "relay" (COMMAND_LONG per nozzle, ArduPilot).
+mode = "targets"
+signing_key = ""
+system_id = 1
+heartbeat_timeout_s = 3.0
+
+[rerun]
+# save:PATH | serve[:ADDR] | connect:URL | off | default (rotating .rrd under runs/)
+spec = "default"
+jpeg_quality = 75
+image_scale = 0.5
+
+[run]
+runs_dir = "runs"
+# Stop after this many frames (0 = run until SIGTERM or the end of the source).
+max_frames = 0
+log_json = true
+"""
+
+
+class ConfigError(ValueError):
+    """A configuration key has a wrong type or value; the message names the key path."""
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    source: str = "sim:default"
+    calibration: str = ""
+    width_px: int = 1200
+    height_px: int = 800
+    fps: float = 10.0
+    retry_initial_s: float = 0.5
+    retry_max_s: float = 8.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    speed_mps: float = 1.0
+    start_x_m: float = 0.0
+    exposure_ms: float = 2.0
+    exposure_noise: float = 0.03
+    realtime: bool = True
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    path: str = ""
+    threads: int = 2
+    score_threshold: str | float = "model"
+
+
+@dataclass(frozen=True)
+class TargetsConfig:
+    min_confidence: float = 0.5
+    latency_budget_ms: float = 300.0
+    reach_y_m: tuple[float, float] = (-0.35, 0.35)
+    min_x_m: float = -0.02
+    association_radius_m: float = 0.04
+    fallback_speed_mps: float = 1.0
+    spray_radius_m: float = 0.03
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    url: str = "sim"
+    mode: str = "targets"
+    signing_key: str = ""
+    system_id: int = 1
+    heartbeat_timeout_s: float = 3.0
+
+
+@dataclass(frozen=True)
+class RerunConfig:
+    spec: str = "default"
+    jpeg_quality: int = 75
+    image_scale: float = 0.5
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    runs_dir: str = "runs"
+    max_frames: int = 0
+    log_json: bool = True
+
+
+@dataclass(frozen=True)
+class Config:
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    targets: TargetsConfig = field(default_factory=TargetsConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    rerun: RerunConfig = field(default_factory=RerunConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+
+def _check(ok: bool, key: str, value: Any, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: must be {allowed}, got {value!r}")
+
+
+def _coerce(key: str, value: Any, default: Any) -> Any:
+    """Type-check one value against its default's type."""
+    if isinstance(default, bool):
+        _check(isinstance(value, bool), key, value, "true or false")
+        return value
+    if isinstance(default, int):
+        _check(isinstance(value, int) and not isinstance(value, bool), key, value, "an integer")
+        return value
+    if isinstance(default, float):
+        _check(isinstance(value, int | float) and not isinstance(value, bool), key, value, "a number")
+        return float(value)
+    if isinstance(default, tuple):
+        _check(
+            isinstance(value, list)
+            and len(value) == len(default)
+            and all(isinstance(v, int | float) for v in value),
+            key,
+            value,
+            f"a list of {len(default)} numbers",
+        )
+        return tuple(float(v) for v in value)
+    if isinstance(default, str) and key == "model.score_threshold":
+        _check(
+            value == "model" or (isinstance(value, int | float) and not isinstance(value, bool)),
+            key,
+            value,
+            '"model" or a number in [0, 1]',
+        )
+        return value if value == "model" else float(value)
+    _check(isinstance(value, str), key, value, "a string")
+    return value
+
+
+def _validate(cfg: Config) -> Config:
+    c, s, m, t, lk, r, run = cfg.camera, cfg.sim, cfg.model, cfg.targets, cfg.link, cfg.rerun, cfg.run
+    _check(
+        c.width_px >= 16 and c.height_px >= 16,
+        "camera.width_px/height_px",
+        (c.width_px, c.height_px),
+        ">= 16",
+    )
+    _check(c.fps > 0, "camera.fps", c.fps, "> 0")
+    _check(c.source != "", "camera.source", c.source, "a source (see `nutsedge config --default`)")
+    _check(
+        0 < c.retry_initial_s <= c.retry_max_s,
+        "camera.retry_initial_s",
+        c.retry_initial_s,
+        f"in (0, camera.retry_max_s={c.retry_max_s}]",
+    )
+    _check(s.speed_mps >= 0, "sim.speed_mps", s.speed_mps, ">= 0")
+    _check(s.exposure_ms >= 0, "sim.exposure_ms", s.exposure_ms, ">= 0")
+    _check(0 <= s.exposure_noise < 1, "sim.exposure_noise", s.exposure_noise, "in [0, 1)")
+    _check(1 <= m.threads <= 64, "model.threads", m.threads, "in [1, 64]")
+    if isinstance(m.score_threshold, float):
+        _check(
+            0 <= m.score_threshold <= 1,
+            "model.score_threshold",
+            m.score_threshold,
+            '"model" or a number in [0, 1]',
+        )
+    _check(0 <= t.min_confidence <= 1, "targets.min_confidence", t.min_confidence, "in [0, 1]")
+    _check(t.latency_budget_ms > 0, "targets.latency_budget_ms", t.latency_budget_ms, "> 0")
+    _check(
+        t.reach_y_m[0] < t.reach_y_m[1], "targets.reach_y_m", list(t.reach_y_m), "[low, high] with low < high"
+    )
+    _check(t.association_radius_m > 0, "targets.association_radius_m", t.association_radius_m, "> 0")
+    _check(t.fallback_speed_mps >= 0, "targets.fallback_speed_mps", t.fallback_speed_mps, ">= 0")
+    _check(t.spray_radius_m > 0, "targets.spray_radius_m", t.spray_radius_m, "> 0")
+    _check(lk.mode in ("targets", "relay"), "link.mode", lk.mode, '"targets" or "relay"')
+    _check(1 <= lk.system_id <= 255, "link.system_id", lk.system_id, "in [1, 255]")
+    _check(lk.heartbeat_timeout_s > 0, "link.heartbeat_timeout_s", lk.heartbeat_timeout_s, "> 0")
+    _check(lk.url != "", "link.url", lk.url, 'a pymavlink connection string or "sim"')
+    _check(1 <= r.jpeg_quality <= 100, "rerun.jpeg_quality", r.jpeg_quality, "in [1, 100]")
+    _check(0 < r.image_scale <= 1, "rerun.image_scale", r.image_scale, "in (0, 1]")
+    _check(run.max_frames >= 0, "run.max_frames", run.max_frames, ">= 0")
+    return cfg
+
+
+def from_dict(doc: dict[str, Any]) -> Config:
+    """Build and validate a Config from parsed TOML; unknown sections and keys are errors."""
+    sections: dict[str, type] = {
+        "camera": CameraConfig,
+        "sim": SimConfig,
+        "model": ModelConfig,
+        "targets": TargetsConfig,
+        "link": LinkConfig,
+        "rerun": RerunConfig,
+        "run": RunConfig,
+    }
+    built: dict[str, Any] = {}
+    for name, value in doc.items():
+        if name not in sections:
+            raise ConfigError(f"{name}: unknown section; allowed: {', '.join(sections)}")
+        if not isinstance(value, dict):
+            raise ConfigError(f"{name}: must be a table ([{name}]), got {value!r}")
+        defaults = sections[name]()
+        known = {f.name for f in dataclasses.fields(defaults)}
+        kwargs = {}
+        for key, v in value.items():
+            if key not in known:
+                raise ConfigError(f"{name}.{key}: unknown key; allowed: {', '.join(sorted(known))}")
+            kwargs[key] = _coerce(f"{name}.{key}", v, getattr(defaults, key))
+        built[name] = dataclasses.replace(defaults, **kwargs)
+    return _validate(Config(**built))
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """``section.key=value`` (value in TOML syntax, bare words taken as strings)."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise ConfigError(f"--set {text!r}: expected section.key=value, e.g. camera.fps=5")
+    path, raw = text.split("=", 1)
+    section, key = path.strip().split(".", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return section, key, value
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Read the TOML file (or the defaults), apply ``--set`` overrides, validate."""
+    doc: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            doc = tomllib.loads(p.read_text())
+        except FileNotFoundError as exc:
+            raise ConfigError(
+                f"{p}: no such config file; `nutsedge config --default > {p}` writes one"
+            ) from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+    for text in overrides or []:
+        section, key, value = parse_override(text)
+        doc.setdefault(section, {})
+        if not isinstance(doc[section], dict):
+            raise ConfigError(f"{section}: must be a table")
+        doc[section][key] = value
+    return from_dict(doc)
