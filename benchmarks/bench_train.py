@@ -8,6 +8,10 @@ Each case: the model of configs/edge_kl_mbv3.toml (MobileNetV3) or configs/paper
 (skeleton level, so the mask head and P_S targets are in the step); one warm-up step, then the
 mean of ``--steps`` timed steps (forward, backward, optimiser). Results go to
 benchmarks/results/bench_train.json with the machine's description.
+
+``--nms-ceiling DATASET.json`` instead measures, on a dataset's *true* boxes and masks, the share
+of plants with another plant's box at IoU > 0.5 and the recall left after box NMS at several
+IoU thresholds and after mask-IoU suppression at 0.5 (train/model/suppression.py).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from train.coco import load_coco
@@ -86,6 +91,35 @@ def bench_case(
     }
 
 
+def nms_ceiling(dataset_json: Path) -> dict[str, Any]:
+    from train.model.suppression import box_nms_recall_ceiling, mask_nms_recall_ceiling, overlap_share
+
+    recs = load_coco(dataset_json)
+    boxes = [
+        torch.tensor([i.box_xyxy_px for i in r.instances], dtype=torch.float32).reshape(-1, 4) for r in recs
+    ]
+    out: dict[str, Any] = {
+        "dataset": str(dataset_json),
+        "images": len(recs),
+        "plants": sum(len(r.instances) for r in recs),
+        "share_with_neighbour_box_iou_gt_0.5": round(overlap_share(boxes, 0.5), 4),
+        "box_nms_recall_ceiling": {
+            str(t): round(box_nms_recall_ceiling(boxes, t), 4) for t in (0.5, 0.6, 0.7, 0.8)
+        },
+    }
+    if all(i.mask is not None for r in recs for i in r.instances):
+        masks = [
+            torch.from_numpy(np.stack([np.asarray(i.mask, bool) for i in r.instances]))
+            if r.instances
+            else torch.zeros(0, 1, 1)
+            for r in recs
+        ]
+        out["mask_nms_recall_ceiling"] = {
+            str(t): round(mask_nms_recall_ceiling(masks, t), 4) for t in (0.3, 0.5)
+        }
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--backbones", default="mobilenet_v3_large_fpn,resnet50_fpn,resnet101_fpn")
@@ -95,7 +129,17 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "bench_train.json")
+    ap.add_argument(
+        "--nms-ceiling", type=Path, metavar="DATASET_JSON", help="measure the NMS recall ceiling only"
+    )
     args = ap.parse_args()
+    if args.nms_ceiling is not None:
+        doc_nms = nms_ceiling(args.nms_ceiling)
+        print(json.dumps(doc_nms, indent=2))
+        out = args.out.with_name("nms_ceiling.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(doc_nms, indent=2))
+        return 0
     torch.set_num_threads(args.threads)
     results = []
     with tempfile.TemporaryDirectory() as tmp:

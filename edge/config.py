@@ -25,6 +25,8 @@ DEFAULT_TOML = """\
 source = "sim:default"
 # OpenCV FileStorage camera file from `nutsedge calib`; "" = nominal uncalibrated camera (warns).
 calibration = ""
+# With no calibration file: the nominal camera's distance ahead of the nozzle bar (cart x), m.
+default_x_m = 0.3
 width_px = 1200
 height_px = 800
 fps = 10.0
@@ -93,6 +95,7 @@ class ConfigError(ValueError):
 class CameraConfig:
     source: str = "sim:default"
     calibration: str = ""
+    default_x_m: float = 0.3
     width_px: int = 1200
     height_px: int = 800
     fps: float = 10.0

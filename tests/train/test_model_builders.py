@@ -88,6 +88,12 @@ def test_mask_resolution_and_head_widths_follow_config() -> None:
 def test_anchor_levels_match_backbone_and_mismatch_is_a_config_error() -> None:
     model = build_model(tiny_cfg(backbone="mobilenet_v3_large_fpn"))
     assert len(model.rpn.anchor_generator.sizes) == 4  # strides 16, 32, 32 + pool
+    images, targets = _plant_batch()
+    assert float(sum(model(images, targets).values()).detach()) > 0  # the RPN head fits every level
+    with pytest.raises(ConfigError, match="same number of sizes"):
+        build_model(
+            tiny_cfg(anchor_sizes_px=((32, 64), (128,), (256,), (512,)), backbone="mobilenet_v3_large_fpn")
+        )
     with pytest.raises(ConfigError, match=r"model\.anchor_sizes_px: resnet18_fpn gives 5 feature levels"):
         build_model(tiny_cfg(anchor_sizes_px=((32,), (64,), (128,))))
 

@@ -107,18 +107,14 @@ def _probe_levels(module: nn.Module, size_px: int = 256) -> tuple[tuple[str, ...
 
 
 def default_anchor_sizes_px(strides_px: tuple[int, ...]) -> tuple[tuple[int, ...], ...]:
-    """One size tuple per level, finest level first. 5 levels: torchvision's 32..512, one per level.
-    Fewer levels: the same 32..512 range split over them, the finest levels taking the extra sizes
-    (4 levels: (32, 64), (128,), (256,), (512,)), so plants of every size still get an anchor."""
-    all_sizes = (32, 64, 128, 256, 512)
+    """One size tuple per level, finest first, the same count on every level (torchvision's
+    RPNHead predicts a fixed number of anchors per location). 5 levels: torchvision's 32..512,
+    one per level. Fewer: ceil(5 / n) sizes per level, geometric from 32 to 512 px, so plants of
+    every size still get an anchor (4 levels: (32, 48), (71, 105), (156, 232), (345, 512))."""
     n = len(strides_px)
-    if n >= len(all_sizes):
+    if n >= 5:
         return tuple((32 * 2**i,) for i in range(n))
-    base, extra = divmod(len(all_sizes), n)
-    out: list[tuple[int, ...]] = []
-    start = 0
-    for i in range(n):
-        k = base + (1 if i < extra else 0)
-        out.append(all_sizes[start : start + k])
-        start += k
-    return tuple(out)
+    per = math.ceil(5 / n)
+    count = n * per
+    sizes = [round(32 * 16 ** (j / (count - 1))) for j in range(count)]
+    return tuple(tuple(sizes[i * per : (i + 1) * per]) for i in range(n))

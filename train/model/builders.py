@@ -72,6 +72,11 @@ def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
             f"model.anchor_sizes_px: {cfg.backbone} gives {len(bb.level_names)} feature levels "
             f"(strides {list(bb.strides_px)} px) but {len(sizes)} anchor size lists were given"
         )
+    if len({len(lvl) for lvl in sizes}) != 1:
+        raise ConfigError(
+            f"model.anchor_sizes_px: every level needs the same number of sizes (the RPN head predicts a "
+            f"fixed number of anchors per location), got {[list(lvl) for lvl in sizes]}"
+        )
     anchors = AnchorGenerator(sizes=sizes, aspect_ratios=(cfg.anchor_aspect_ratios,) * len(sizes))
     c = cfg.fpn_channels
     rpn_head = RPNHead(c, anchors.num_anchors_per_location()[0])

@@ -40,8 +40,8 @@ class TrainConfig:
     batch_size: int = 2
     """Images per process per step (the global batch is batch_size × world size)."""
     precision: str = "auto"
-    """"auto": bf16 autocast on CUDA when supported (else fp16 with a grad scaler), bf16 on CPU;
-    "fp32", "bf16", "fp16" force one (fp16 only on CUDA)."""
+    """"auto": bf16 autocast on CUDA when supported (else fp16 with a grad scaler), bf16 on a CPU
+    with native bf16 (oneDNN; else fp32); "fp32", "bf16", "fp16" force one (fp16 only on CUDA)."""
     num_workers: int = 0
     num_threads: int = 0
     """torch intra-op threads; 0 leaves torch's default."""

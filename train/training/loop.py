@@ -102,7 +102,9 @@ def resolve_precision(precision: str, device: str) -> tuple[torch.dtype | None, 
     if precision == "auto":
         if cuda:
             return (torch.bfloat16, False) if torch.cuda.is_bf16_supported() else (torch.float16, True)
-        return None, False
+        # Measured on the 2-core dev machine (AVX512 + AMX, benchmarks/bench_train.py):
+        # MobileNetV3-FPN at 640x427 trains 2.6x faster under bf16 autocast than in fp32.
+        return (torch.bfloat16, False) if torch.ops.mkldnn._is_mkldnn_bf16_supported() else (None, False)
     if precision == "fp32":
         return None, False
     if precision == "bf16":

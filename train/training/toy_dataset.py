@@ -12,6 +12,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from train.coco import CATEGORY, rle_encode
 
@@ -47,17 +48,23 @@ def write_toy_coco(
         plants = []
         for _ in range(n):
             cx, cy = rng.uniform(0.2, 0.8) * width_px, rng.uniform(0.2, 0.8) * height_px
-            segs = []
+            segs: list[list[float]] = []
             for _ in range(int(rng.integers(3, 6))):
                 ang = rng.uniform(0, 2 * np.pi)
                 length = rng.uniform(0.12, 0.3) * scale
                 segs.append([cx, cy, cx + length * np.cos(ang), cy + length * np.sin(ang)])
             plants.append(np.asarray(segs, np.float32))
-        masks = []
-        for segs in plants:
+        masks: list[npt.NDArray[np.bool_]] = []
+        for plant in plants:
             m = np.zeros((height_px, width_px), np.uint8)
-            for u1, v1, u2, v2 in segs:
-                cv2.line(m, (round(u1), round(v1)), (round(u2), round(v2)), 1, leaf_width_px)
+            for u1, v1, u2, v2 in plant:
+                cv2.line(
+                    m,
+                    (round(float(u1)), round(float(v1))),
+                    (round(float(u2)), round(float(v2))),
+                    1,
+                    leaf_width_px,
+                )
             green = (int(rng.integers(20, 60)), int(rng.integers(150, 230)), int(rng.integers(40, 90)))
             img[m > 0] = green
             for prev in masks:  # later plants hide earlier ones
@@ -68,8 +75,8 @@ def write_toy_coco(
         images.append(
             {"id": i, "file_name": fname, "width": width_px, "height": height_px, "annotation_level": level}
         )
-        for segs, m in zip(plants, masks, strict=True):
-            ys, xs = np.nonzero(m)
+        for plant, vis in zip(plants, masks, strict=True):
+            ys, xs = np.nonzero(vis)
             if len(xs) == 0:
                 continue
             x0, y0, x1, y1 = int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
@@ -78,14 +85,14 @@ def write_toy_coco(
                 "image_id": i,
                 "category_id": 1,
                 "bbox": [x0, y0, x1 - x0, y1 - y0],
-                "area": int(m.sum()),
+                "area": int(vis.sum()),
                 "iscrowd": 0,
-                "center_px": [float(segs[0, 0]), float(segs[0, 1])],
+                "center_px": [float(plant[0, 0]), float(plant[0, 1])],
             }
             if level == "mask":
-                ann["segmentation"] = rle_encode(m)
+                ann["segmentation"] = rle_encode(vis)
             if level == "skeleton":
-                ann["skeleton"] = segs.round(2).tolist()
+                ann["skeleton"] = plant.round(2).tolist()
             anns.append(ann)
             ann_id += 1
     out = folder / name

@@ -1,0 +1,401 @@
+"""Frame sources from one URL-like string, and a grabber thread that keeps only the newest frame.
+
+Sources (``open_source``):
+
+- ``sim:FIELD.json`` / ``sim:default``: the simulated camera over a field file (edge.field), the
+  cart driving along +x at a set speed; frames carry the true cart position.
+- ``/dev/videoN`` or ``N``: a V4L2 camera; ``gst:PIPELINE``: a GStreamer pipeline;
+  ``rtsp://``, ``http(s)://``: a stream; a video file; a folder of images (sorted by name).
+
+Every frame carries a monotonic and a wall-clock timestamp taken when it was captured.
+:class:`FrameGrabber` reads in its own thread and keeps only the newest frame (inference never
+works on a backlog), drops and counts corrupt, wrong-size and frozen frames, and reconnects a
+lost camera with exponential back-off, reporting it; it never raises into the caller.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from calib.model import CameraModel
+from edge.field import Field, load_field
+
+LOG = logging.getLogger(__name__)
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+DEFAULT_FIELD = Path(__file__).resolve().parent / "assets" / "demo_field" / "field.json"
+
+
+class CameraError(RuntimeError):
+    """A camera source cannot be opened or has ended; the message says what to check."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    index: int
+    image_rgb: npt.NDArray[np.uint8]
+    t_mono_ns: int
+    t_wall_ns: int
+    truth: dict[str, Any] = field(default_factory=dict)
+    """What a simulator knows (e.g. ``cart_x_m``); empty for a real camera."""
+
+
+class FrameSource(Protocol):
+    """Something that yields frames; ``read`` returns None at the end of the source."""
+
+    name: str
+
+    def read(self) -> Frame | None: ...
+
+    def close(self) -> None: ...
+
+
+class SimCamera:
+    """A camera at a fixed pose on a cart driving along a field strip (+x, y = 0).
+
+    Each camera pixel's ground point (cart frame, via calib) is computed once; a frame is one
+    ``cv2.remap`` of the field image shifted by the cart's position, plus motion blur (the cart's
+    travel during the exposure, along the image's vertical axis) and exposure noise (a gain per
+    frame and sensor noise per pixel). ``realtime`` paces frames at ``fps`` of wall time; without
+    it, frame k is at simulated time k / fps whenever it is read (deterministic tests).
+    """
+
+    def __init__(
+        self,
+        *,
+        field_map: Field,
+        camera: CameraModel,
+        fps: float,
+        speed_mps: float,
+        start_x_m: float = 0.0,
+        exposure_ms: float = 2.0,
+        exposure_noise: float = 0.03,
+        realtime: bool = True,
+        seed: int = 0,
+    ):
+        self.name = f"sim:{field_map.path}"
+        self.field = field_map
+        self.camera = camera
+        self.fps = fps
+        self.speed_mps = speed_mps
+        self.start_x_m = start_x_m
+        self.exposure_s = exposure_ms / 1000.0
+        self.exposure_noise = exposure_noise
+        self.realtime = realtime
+        self._rng = np.random.default_rng(seed)
+        self._image = field_map.load_image()
+        w, h = camera.image_size_wh
+        us, vs = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        ground = camera.pixel_to_ground(np.stack([us.ravel(), vs.ravel()], 1)).reshape(h, w, 2)
+        if not np.all(np.isfinite(ground)):
+            raise CameraError("the simulated camera sees above the horizon; check its calibration")
+        ppm = field_map.px_per_m
+        self._map_col = ((ground[..., 1] + field_map.width_m / 2) * ppm - 0.5).astype(np.float32)
+        self._map_row0 = (ground[..., 0] * ppm - 0.5).astype(np.float32)
+        self._max_ahead_m = float(ground[..., 0].max())
+        self._m_per_px = camera.m_per_px_at_centre()
+        self._index = 0
+        self._t0 = time.monotonic()
+
+    def cart_x_at(self, index: int) -> float:
+        return self.start_x_m + self.speed_mps * index / self.fps
+
+    def read(self) -> Frame | None:
+        k = self._index
+        x = self.cart_x_at(k)
+        if x + self._max_ahead_m > self.field.length_m:
+            return None
+        if self.realtime:
+            delay = self._t0 + k / self.fps - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        t_mono, t_wall = time.monotonic_ns(), time.time_ns()
+        map_row = self._map_row0 + np.float32(x * self.field.px_per_m)
+        img = np.asarray(
+            cv2.remap(self._image, self._map_col, map_row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
+            np.uint8,
+        )
+        blur_px = int(round(self.speed_mps * self.exposure_s / self._m_per_px))
+        if blur_px >= 2:
+            img = np.asarray(cv2.blur(img, (1, blur_px)), np.uint8)
+        if self.exposure_noise > 0:
+            gain = 1.0 + self._rng.normal(0.0, self.exposure_noise)
+            noise = self._rng.normal(0.0, 2.0, img.shape).astype(np.float32)
+            noisy = img.astype(np.float32) * np.float32(gain) + noise
+            img = np.clip(noisy, 0, 255).astype(np.uint8)
+        self._index += 1
+        return Frame(
+            index=k,
+            image_rgb=np.asarray(img, np.uint8),
+            t_mono_ns=t_mono,
+            t_wall_ns=t_wall,
+            truth={"cart_x_m": x},
+        )
+
+    def close(self) -> None:
+        pass
+
+
+class OpenCVSource:
+    """A V4L2 device, GStreamer pipeline, stream or video file through ``cv2.VideoCapture``."""
+
+    def __init__(self, spec: str, *, width_px: int, height_px: int, fps: float):
+        self.name = spec
+        if spec.startswith("gst:"):
+            cap = cv2.VideoCapture(spec[4:], cv2.CAP_GSTREAMER)
+        elif spec.isdigit():
+            cap = cv2.VideoCapture(int(spec), cv2.CAP_V4L2)
+        else:
+            cap = cv2.VideoCapture(spec)
+        if not cap.isOpened():
+            raise CameraError(
+                f"{spec}: cannot open the camera or stream (is it connected, is the path right, "
+                "does this user have access, e.g. the 'video' group?)"
+            )
+        if spec.isdigit() or spec.startswith("/dev/video"):
+            cap.set(cv2.CAP_PROP_FRAME_WIDTH, width_px)
+            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height_px)
+            cap.set(cv2.CAP_PROP_FPS, fps)
+        self._cap = cap
+        self._index = 0
+
+    def read(self) -> Frame | None:
+        ok, bgr = self._cap.read()
+        t_mono, t_wall = time.monotonic_ns(), time.time_ns()
+        if not ok or bgr is None:
+            return None
+        self._index += 1
+        rgb = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr.ndim == 3 else bgr, dtype=np.uint8)
+        return Frame(index=self._index - 1, image_rgb=rgb, t_mono_ns=t_mono, t_wall_ns=t_wall)
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class ImageFolderSource:
+    """The images of a folder in name order; unreadable files become corrupt frames."""
+
+    def __init__(self, folder: Path, *, fps: float, realtime: bool = False):
+        self.name = str(folder)
+        self._paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not self._paths:
+            raise CameraError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+        self._iter: Iterator[Path] = iter(self._paths)
+        self._index = 0
+        self.fps, self.realtime = fps, realtime
+        self._t0 = time.monotonic()
+
+    def read(self) -> Frame | None:
+        path = next(self._iter, None)
+        if path is None:
+            return None
+        if self.realtime:
+            delay = self._t0 + self._index / self.fps - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        t_mono, t_wall = time.monotonic_ns(), time.time_ns()
+        self._index += 1
+        img = (
+            np.zeros((0, 0, 3), np.uint8)
+            if bgr is None
+            else np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8)
+        )
+        return Frame(
+            index=self._index - 1,
+            image_rgb=img,
+            t_mono_ns=t_mono,
+            t_wall_ns=t_wall,
+            truth={"path": str(path)},
+        )
+
+    def close(self) -> None:
+        pass
+
+
+def open_source(
+    spec: str,
+    *,
+    camera: CameraModel,
+    fps: float,
+    sim_speed_mps: float = 1.0,
+    sim_start_x_m: float = 0.0,
+    sim_exposure_ms: float = 2.0,
+    sim_exposure_noise: float = 0.03,
+    realtime: bool = True,
+) -> FrameSource:
+    """Open the source a ``camera.source`` string names; CameraError says what is wrong."""
+    w, h = camera.image_size_wh
+    if spec.startswith("sim:"):
+        target = spec[4:]
+        path = DEFAULT_FIELD if target in ("", "default") else Path(target)
+        if not path.exists():
+            raise CameraError(
+                f"{spec}: no field file at {path}; make one with `nutsedge synth field --out DIR`"
+            )
+        return SimCamera(
+            field_map=load_field(path),
+            camera=camera,
+            fps=fps,
+            speed_mps=sim_speed_mps,
+            start_x_m=sim_start_x_m,
+            exposure_ms=sim_exposure_ms,
+            exposure_noise=sim_exposure_noise,
+            realtime=realtime,
+        )
+    p = Path(spec)
+    if p.is_dir():
+        return ImageFolderSource(p, fps=fps, realtime=realtime)
+    if (
+        not (spec.isdigit() or spec.startswith(("gst:", "rtsp://", "http://", "https://", "/dev/")))
+        and not p.exists()
+    ):
+        raise CameraError(
+            f"{spec}: no such file, folder or device; see `nutsedge config --default` for the forms"
+        )
+    return OpenCVSource(spec, width_px=w, height_px=h, fps=fps)
+
+
+@dataclass
+class GrabberStats:
+    frames: int = 0
+    delivered: int = 0
+    replaced: int = 0
+    """Frames overwritten by a newer one before inference took them."""
+    dropped: Counter[str] = field(default_factory=Counter)
+    reconnects: int = 0
+    ended: bool = False
+    last_error: str = ""
+
+
+class FrameGrabber:
+    """Reads a source in a thread and keeps only the newest good frame.
+
+    A frame is dropped (and counted by reason) when it is empty or not uint8 RGB ("corrupt"),
+    not the configured size ("wrong_size"), or bit-identical to the one before ("frozen" — a real
+    sensor never repeats itself exactly). When the source fails it is closed and reopened after
+    ``retry_initial_s``, doubling up to ``retry_max_s``. ``reopen`` makes a new source (None: the
+    end of a finite source is final).
+    """
+
+    def __init__(
+        self,
+        *,
+        source: FrameSource,
+        size_wh: tuple[int, int],
+        reopen: Any = None,
+        retry_initial_s: float = 0.5,
+        retry_max_s: float = 8.0,
+    ):
+        self._source: FrameSource | None = source
+        self.size_wh = size_wh
+        self._reopen = reopen
+        self.retry_initial_s, self.retry_max_s = retry_initial_s, retry_max_s
+        self.stats = GrabberStats()
+        self._latest: Frame | None = None
+        self._last_good_mono_ns = 0
+        self._prev_digest: bytes | None = None
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="frame-grabber", daemon=True)
+
+    def start(self) -> FrameGrabber:
+        self._thread.start()
+        return self
+
+    def _check(self, frame: Frame) -> str | None:
+        img = frame.image_rgb
+        if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3 or img.size == 0:
+            return "corrupt"
+        if (img.shape[1], img.shape[0]) != self.size_wh:
+            return "wrong_size"
+        digest = img[::7, ::7].tobytes()
+        frozen = digest == self._prev_digest
+        self._prev_digest = digest
+        return "frozen" if frozen else None
+
+    def _run(self) -> None:
+        backoff = self.retry_initial_s
+        while not self._stop.is_set():
+            if self._source is None:
+                if self._reopen is None:
+                    break
+                try:
+                    self._source = self._reopen()
+                    LOG.info("camera reopened", extra={"event": "camera_reopened"})
+                    self.stats.reconnects += 1
+                    backoff = self.retry_initial_s
+                except Exception as exc:  # any failure to reopen is retried, never fatal
+                    self.stats.last_error = str(exc)
+                    LOG.warning("camera reopen failed, retrying in %.1f s: %s", backoff, exc)
+                    self._stop.wait(backoff)
+                    backoff = min(backoff * 2, self.retry_max_s)
+                    continue
+            try:
+                frame = self._source.read()
+            except Exception as exc:  # a driver error is a lost camera: reconnect
+                self.stats.last_error = str(exc)
+                frame = None
+                LOG.warning("camera read failed: %s", exc)
+            if frame is None:
+                self._source.close()
+                self._source = None
+                if self._reopen is None:
+                    break
+                self.stats.dropped["camera_lost"] += 1
+                continue
+            self.stats.frames += 1
+            reason = self._check(frame)
+            if reason is not None:
+                self.stats.dropped[reason] += 1
+                continue
+            with self._cond:
+                if self._latest is not None:
+                    self.stats.replaced += 1
+                self._latest = frame
+                self._last_good_mono_ns = frame.t_mono_ns
+                self._cond.notify_all()
+        with self._cond:
+            self.stats.ended = True
+            self._cond.notify_all()
+
+    def latest(self, timeout_s: float) -> Frame | None:
+        """The newest unconsumed frame, waiting up to ``timeout_s``; None if none arrived."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._latest is None and not self.stats.ended:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            frame, self._latest = self._latest, None
+            if frame is not None:
+                self.stats.delivered += 1
+            return frame
+
+    @property
+    def ended(self) -> bool:
+        with self._cond:
+            return self.stats.ended and self._latest is None
+
+    def healthy(self, max_age_s: float) -> bool:
+        """A good frame arrived within ``max_age_s``."""
+        return (
+            self._last_good_mono_ns > 0 and (time.monotonic_ns() - self._last_good_mono_ns) / 1e9 < max_age_s
+        )
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        if self._source is not None:
+            self._source.close()

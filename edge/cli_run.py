@@ -1,0 +1,197 @@
+"""``nutsedge run``, ``nutsedge config`` and ``nutsedge doctor``: the cart operator's commands.
+
+nutsedge run [--config FILE] [--set section.key=value ...] [--link URL] [--rerun SPEC]
+             [--source SRC] [--max-frames N]
+nutsedge config --default          print the commented default configuration
+nutsedge config --check FILE       validate a file and print what it resolves to
+nutsedge doctor [--config FILE]    check camera, model, calibration, link and disk
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from edge.config import DEFAULT_TOML, Config, ConfigError, load_config
+
+LOG = logging.getLogger("nutsedge")
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="TOML file (default: built-in defaults)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one key")
+
+
+def _load(a: argparse.Namespace, extra: list[str]) -> Config:
+    return load_config(a.config, [*a.set, *extra])
+
+
+def run_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="nutsedge run", description="The on-cart daemon (see `nutsedge config --default`)."
+    )
+    _add_config_args(p)
+    p.add_argument(
+        "--link", help="pymavlink connection string of the autopilot (default: simulated on loopback)"
+    )
+    p.add_argument("--rerun", help="save:PATH | serve[:ADDR] | connect:URL | off | default")
+    p.add_argument("--source", help="camera source (sim:FIELD, /dev/video0, file, folder, ...)")
+    p.add_argument("--max-frames", type=int, help="stop after N frames")
+    p.add_argument("--run-dir", help="where the journal, recording and summary go (default runs/run-TIME)")
+    a = p.parse_args(argv)
+    extra = []
+    if a.link:
+        extra.append(f"link.url={json.dumps(a.link)}")
+    if a.rerun:
+        extra.append(f"rerun.spec={json.dumps(a.rerun)}")
+    if a.source:
+        extra.append(f"camera.source={json.dumps(a.source)}")
+    if a.max_frames is not None:
+        extra.append(f"run.max_frames={a.max_frames}")
+    try:
+        cfg = _load(a, extra)
+    except ConfigError as exc:
+        print(f"nutsedge run: config: {exc}", file=sys.stderr)
+        return 2
+    from edge.daemon import Daemon, StartupError, new_run_dir
+    from edge.logs import setup_logging
+
+    setup_logging("INFO", json_lines=cfg.run.log_json)
+    run_dir = Path(a.run_dir) if a.run_dir else new_run_dir(cfg.run.runs_dir)
+    daemon = Daemon(config=cfg, run_dir=run_dir)
+    daemon.install_signal_handlers()
+    try:
+        summary = daemon.run()
+    except StartupError as exc:
+        print(f"nutsedge run: not started, nothing sprayed: {exc}", file=sys.stderr)
+        return 3
+    print(_summary_text(summary))
+    return 0
+
+
+def _summary_text(s: dict) -> str:  # type: ignore[type-arg]
+    dropped = ", ".join(f"{k} {v}" for k, v in sorted(s.get("targets_dropped", {}).items())) or "none"
+    rec = ", ".join(s.get("recording", [])) or "off"
+    return (
+        f"nutsedge run: {s['frames']} frames in {s['seconds']} s ({s['fps']} fps), {s['detections']} detections, "
+        f"{s['plants']} plants\n"
+        f"  targets sent {s['targets_sent']}, dropped: {dropped}\n"
+        f"  capture-to-target latency p50 {s['latency_ms_p50']} ms, p95 {s['latency_ms_p95']} ms\n"
+        f"  stopped: {s.get('stop_reason', '')}\n"
+        f"  journal: {s.get('journal', '')}\n  recording: {rec}\n  summary: {s['run_dir']}/summary.json"
+    )
+
+
+def config_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="nutsedge config")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--default", action="store_true", help="print the commented default configuration")
+    g.add_argument("--check", metavar="FILE", help="validate FILE and print the resolved configuration")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    a = p.parse_args(argv)
+    if a.default:
+        print(DEFAULT_TOML, end="")
+        return 0
+    try:
+        cfg = load_config(a.check, a.set)
+    except ConfigError as exc:
+        print(f"nutsedge config: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    return 0
+
+
+def doctor_main(argv: list[str]) -> int:
+    """Check each part the daemon needs and say what is wrong; exit 0 only if all are fine."""
+    p = argparse.ArgumentParser(prog="nutsedge doctor")
+    _add_config_args(p)
+    p.add_argument("--link-timeout-s", type=float, default=3.0)
+    a = p.parse_args(argv)
+    results: list[tuple[str, bool, str]] = []
+    try:
+        cfg = _load(a, [])
+        results.append(("config", True, a.config or "built-in defaults"))
+    except ConfigError as exc:
+        print(f"FAIL config: {exc}")
+        return 2
+    from edge.capture import CameraError, open_source
+    from edge.daemon import build_camera
+    from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
+
+    try:
+        cam = build_camera(cfg)
+        results.append(
+            (
+                "calibration",
+                cam.is_calibrated,
+                cam.describe().splitlines()[0]
+                if cam.is_calibrated
+                else "UNCALIBRATED nominal camera: run `nutsedge calib`",
+            )
+        )
+    except Exception as exc:
+        results.append(("calibration", False, str(exc)))
+        cam = None
+    try:
+        model = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
+        eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
+        results.append(("model", True, f"{model} v{eng.contract.version}, input {eng.contract.input_hw}"))
+    except ModelError as exc:
+        results.append(("model", False, str(exc)))
+    if cam is not None:
+        try:
+            src = open_source(cfg.camera.source, camera=cam, fps=cfg.camera.fps, realtime=False)
+            frame = src.read()
+            src.close()
+            ok = (
+                frame is not None
+                and (frame.image_rgb.shape[1], frame.image_rgb.shape[0]) == cam.image_size_wh
+            )
+            results.append(
+                (
+                    "camera",
+                    ok,
+                    f"{cfg.camera.source}: " + ("frame ok" if ok else "no frame of the configured size"),
+                )
+            )
+        except CameraError as exc:
+            results.append(("camera", False, str(exc)))
+    if cfg.link.url == "sim":
+        results.append(("link", True, "simulated autopilot (loopback)"))
+    else:
+        from edge.mavlink.link import MavLink
+
+        try:
+            link = MavLink(
+                url=cfg.link.url,
+                signing_key_path=Path(cfg.link.signing_key) if cfg.link.signing_key else None,
+            ).start()
+            link.set_pipeline_healthy(True)
+            deadline = time.monotonic() + a.link_timeout_s
+            while not link.healthy and time.monotonic() < deadline:
+                time.sleep(0.1)
+                link.set_pipeline_healthy(True)
+            h = link.health()
+            link.close()
+            results.append(
+                ("link", h.healthy, cfg.link.url + ("" if h.healthy else ": " + "; ".join(h.reasons)))
+            )
+        except Exception as exc:
+            results.append(("link", False, f"{cfg.link.url}: {exc}"))
+    runs = Path(cfg.run.runs_dir)
+    runs.mkdir(parents=True, exist_ok=True)
+    free_gb = shutil.disk_usage(runs).free / 1e9
+    results.append(("disk", free_gb > 1.0, f"{free_gb:.1f} GB free under {runs}"))
+    for name, ok, msg in results:
+        print(f"{'ok  ' if ok else 'FAIL'} {name}: {msg}")
+    return 0 if all(ok for name, ok, _ in results if name != "calibration") else 1
+
+
+def main(argv: list[str]) -> int:
+    return run_main(argv)

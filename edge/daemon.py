@@ -1,0 +1,417 @@
+"""The on-cart loop (DESIGN.md "The edge loop"): frames in, spray targets out.
+
+capture -> preprocess -> onnxruntime -> paste masks -> decode skeletons -> plant centre ->
+pixel to ground (calib) -> associate with earlier sightings -> MAVLink -> journal and Rerun.
+
+Fail closed: no target leaves before the camera, the model and the link are healthy; a frame
+older than its latency budget sends nothing; losing the autopilot's heartbeat stops spraying
+(the link refuses); SIGTERM / SIGINT stop spraying, flush the journal and the recording, and
+exit 0. ``Daemon`` is a loop with ``start / step / close`` (``run`` drives it).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+import warnings
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from calib.camera_file import load_camera
+from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
+from edge.capture import CameraError, Frame, FrameGrabber, open_source
+from edge.config import Config
+from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
+from edge.journal import TargetJournal
+from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.sim_autopilot import SimAutopilot
+from edge.recording import Recorder, parse_rerun_spec
+from edge.sdnotify import notify
+from edge.skeleton import decode_instance
+from edge.targets import Associator, Odometer, Sighting, Update
+
+LOG = logging.getLogger("nutsedge.daemon")
+TARGET_FLAG_UPDATE = 2
+
+
+class StartupError(RuntimeError):
+    """Something the daemon needs is missing or broken; nothing was sprayed."""
+
+
+@dataclass
+class RunStats:
+    frames: int = 0
+    detections: int = 0
+    plants: int = 0
+    sent: int = 0
+    dropped: Counter[str] = field(default_factory=Counter)
+    latency_ms: list[float] = field(default_factory=list)
+    t_start: float = field(default_factory=time.monotonic)
+
+    def summary(self) -> dict[str, Any]:
+        dt = max(time.monotonic() - self.t_start, 1e-9)
+        lat = np.array(self.latency_ms) if self.latency_ms else np.zeros(1)
+        return {
+            "frames": self.frames,
+            "fps": round(self.frames / dt, 2),
+            "detections": self.detections,
+            "plants": self.plants,
+            "targets_sent": self.sent,
+            "targets_dropped": dict(self.dropped),
+            "latency_ms_p50": round(float(np.percentile(lat, 50)), 1),
+            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
+            "seconds": round(dt, 1),
+        }
+
+
+def build_camera(cfg: Config) -> CameraModel:
+    size = (cfg.camera.width_px, cfg.camera.height_px)
+    if cfg.camera.calibration:
+        return load_camera(cfg.camera.calibration, image_size_wh=size)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UncalibratedCameraWarning)
+        cam = default_camera(size, camera_xy_cart_m=(cfg.camera.default_x_m, 0.0))
+    for w in caught:
+        LOG.warning("%s", w.message, extra={"event": "uncalibrated_camera"})
+    return cam
+
+
+class Daemon:
+    """``Daemon(config=cfg, run_dir=Path(...)).run()`` -> summary dict."""
+
+    def __init__(self, *, config: Config, run_dir: Path, realtime: bool | None = None):
+        self.cfg = config
+        self.run_dir = run_dir
+        self.realtime = config.sim.realtime if realtime is None else realtime
+        self.stats = RunStats()
+        self._stop = threading.Event()
+        self.stop_reason = ""
+        self.sim: SimAutopilot | None = None
+        self.link: MavLink | None = None
+        self.grabber: FrameGrabber | None = None
+        self.recorder: Recorder | None = None
+        self.journal: TargetJournal | None = None
+        self.odometer = Odometer()
+        self.associator = Associator(radius_m=config.targets.association_radius_m)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Open everything; raises StartupError (nothing sprayed) when a part is not usable."""
+        cfg = self.cfg
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.journal = TargetJournal(self.run_dir / "targets.jsonl")
+        try:
+            self.camera = build_camera(cfg)
+        except Exception as exc:
+            raise StartupError(f"camera calibration: {exc}") from exc
+        model_path = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
+        threshold = None if cfg.model.score_threshold == "model" else float(cfg.model.score_threshold)
+        try:
+            self.engine = InferenceEngine(
+                model_path=model_path, threads=cfg.model.threads, score_threshold=threshold
+            )
+        except ModelError as exc:
+            raise StartupError(f"model: {exc}") from exc
+        try:
+            source = open_source(
+                cfg.camera.source,
+                camera=self.camera,
+                fps=cfg.camera.fps,
+                sim_speed_mps=cfg.sim.speed_mps,
+                sim_start_x_m=cfg.sim.start_x_m,
+                sim_exposure_ms=cfg.sim.exposure_ms,
+                sim_exposure_noise=cfg.sim.exposure_noise,
+                realtime=self.realtime,
+            )
+        except CameraError as exc:
+            raise StartupError(f"camera: {exc}") from exc
+        reopen = None
+        if not cfg.camera.source.startswith("sim:") and not Path(cfg.camera.source).is_dir():
+
+            def reopen() -> Any:
+                return open_source(cfg.camera.source, camera=self.camera, fps=cfg.camera.fps)
+
+        self.grabber = FrameGrabber(
+            source=source,
+            size_wh=self.camera.image_size_wh,
+            reopen=reopen,
+            retry_initial_s=cfg.camera.retry_initial_s,
+            retry_max_s=cfg.camera.retry_max_s,
+        )
+        url = cfg.link.url
+        key_path = Path(cfg.link.signing_key) if cfg.link.signing_key else None
+        if url == "sim":
+            from edge.mavlink.signing import load_signing_key
+
+            key = load_signing_key(key_path) if key_path else None
+            self.sim = SimAutopilot(
+                url="udpin:127.0.0.1:0", ground_speed_mps=cfg.sim.speed_mps, signing_key=key
+            ).start()
+            url = self.sim.peer_url
+        try:
+            self.link = MavLink(
+                url=url,
+                system_id=cfg.link.system_id,
+                signing_key_path=key_path,
+                heartbeat_timeout_s=cfg.link.heartbeat_timeout_s,
+            ).start()
+        except Exception as exc:
+            raise StartupError(f"link {url}: {exc}") from exc
+        spec = parse_rerun_spec(cfg.rerun.spec, run_dir=self.run_dir)
+        self.recorder = Recorder(
+            spec=spec,
+            run_dir=self.run_dir,
+            jpeg_quality=cfg.rerun.jpeg_quality,
+            image_scale=cfg.rerun.image_scale,
+        )
+        self.recorder.log_camera(self.camera)
+        self.link.set_pipeline_healthy(True)
+        deadline = time.monotonic() + 5.0
+        while not self.link.healthy and time.monotonic() < deadline and not self._stop.is_set():
+            time.sleep(0.05)
+            self.link.set_pipeline_healthy(True)
+        if not self.link.healthy:
+            LOG.warning("link not healthy yet: %s; targets wait", "; ".join(self.link.health().reasons))
+        self.grabber.start()
+        notify("READY=1")
+        LOG.info(
+            "started",
+            extra={
+                "event": "started",
+                "model": str(model_path),
+                "source": cfg.camera.source,
+                "link": url,
+                "run_dir": str(self.run_dir),
+            },
+        )
+
+    def request_stop(self, reason: str) -> None:
+        self.stop_reason = self.stop_reason or reason
+        self._stop.set()
+
+    def install_signal_handlers(self) -> None:
+        def on_signal(signum: int, _frame: FrameType | None) -> None:
+            self.request_stop(signal.Signals(signum).name)
+
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+
+    # -- one frame ---------------------------------------------------------------------------
+
+    def step(self) -> bool:
+        """Process the newest frame; False when the run is over."""
+        assert self.grabber is not None and self.link is not None
+        if self._stop.is_set():
+            return False
+        frame = self.grabber.latest(timeout_s=1.0)
+        camera_ok = self.grabber.healthy(max_age_s=max(2.0, 3.0 / self.cfg.camera.fps))
+        self.link.set_pipeline_healthy(camera_ok)
+        if frame is None:
+            if self.grabber.ended:
+                self.request_stop("end of source")
+                return False
+            LOG.warning("no frame from the camera", extra={"event": "camera_stall"})
+            return True
+        self._process(frame)
+        if self.link.healthy:
+            notify("WATCHDOG=1")
+        max_frames = self.cfg.run.max_frames
+        if max_frames and self.stats.frames >= max_frames:
+            self.request_stop("max_frames")
+            return False
+        return True
+
+    def _speed_mps(self) -> float:
+        assert self.link is not None
+        motion = self.link.motion()
+        return motion.ground_speed_mps if motion is not None else self.cfg.targets.fallback_speed_mps
+
+    def _process(self, frame: Frame) -> None:
+        assert self.link is not None and self.recorder is not None
+        result = self.engine.infer(frame.image_rgb)
+        t1 = time.perf_counter()
+        plants = [
+            decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
+            for inst in result.instances
+        ]
+        t2 = time.perf_counter()
+        centres_px = np.array(
+            [
+                p.centre_px
+                if p.centre_px is not None
+                else ((i.box_xyxy_px[0] + i.box_xyxy_px[2]) / 2, (i.box_xyxy_px[1] + i.box_xyxy_px[3]) / 2)
+                for p, i in zip(plants, result.instances, strict=True)
+            ],
+            np.float64,
+        ).reshape(-1, 2)
+        ground = self.camera.pixel_to_ground(centres_px)
+        self.odometer.advance(time.monotonic_ns(), self._speed_mps())
+        s_capture = self.odometer.at(frame.t_mono_ns)
+        sightings = [
+            Sighting(
+                x_cart_m=float(g[0]),
+                y_cart_m=float(g[1]),
+                confidence=inst.score,
+                radius_m=self.cfg.targets.spray_radius_m,
+                frame_index=frame.index,
+                t_capture_ns=frame.t_mono_ns,
+            )
+            for g, inst in zip(ground, result.instances, strict=True)
+            if np.all(np.isfinite(g))
+        ]
+        updates = self.associator.update(sightings, s_capture)
+        sent_ids, targets_xy = self._send(frame, updates, s_capture)
+        t3 = time.perf_counter()
+        latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
+        self.stats.frames += 1
+        self.stats.detections += len(result.instances)
+        self.stats.plants = self.associator._next_id - 1
+        self.stats.latency_ms.append(latency_ms)
+        timings = {
+            **result.timings_ms,
+            "decode": (t2 - t1) * 1e3,
+            "targets": (t3 - t2) * 1e3,
+            "capture_to_targets": latency_ms,
+        }
+        self.recorder.log_frame(
+            frame_index=frame.index,
+            capture_wall_ns=frame.t_wall_ns,
+            image_rgb=frame.image_rgb,
+            boxes_xyxy_px=np.array([i.box_xyxy_px for i in result.instances], np.float32).reshape(-1, 4),
+            scores=np.array([i.score for i in result.instances], np.float32),
+            skeletons_px=[p.segments_px for p in plants],
+            centres_px=centres_px,
+            targets_cart_m=np.array(targets_xy, np.float64).reshape(-1, 2),
+            target_ids=sent_ids,
+            target_radius_m=self.cfg.targets.spray_radius_m,
+            latency_ms=timings,
+            fps=self.stats.frames / max(time.monotonic() - self.stats.t_start, 1e-9),
+            drops={**dict(self.grabber.stats.dropped), "replaced": self.grabber.stats.replaced}
+            if self.grabber
+            else {},
+            link_state="healthy" if self.link.healthy else "; ".join(self.link.health().reasons),
+        )
+
+    def _send(
+        self, frame: Frame, updates: list[Update], s_capture: float
+    ) -> tuple[list[int], list[tuple[float, float]]]:
+        """Filter, send and journal the targets of one frame; returns the ids and cart xy sent."""
+        assert self.link is not None and self.journal is not None
+        cfg = self.cfg.targets
+        sent_ids: list[int] = []
+        sent_xy: list[tuple[float, float]] = []
+        for u in updates:
+            if not (u.is_new or u.moved):
+                continue
+            t = u.track
+            x, y = t.cart_xy_m(s_capture)  # where the plant was, in the cart frame, at capture time
+            base = {
+                "target_id": t.target_id,
+                "x_cart_m": round(x, 4),
+                "y_cart_m": round(y, 4),
+                "radius_m": t.radius_m,
+                "confidence": round(t.confidence, 4),
+                "frame_index": frame.index,
+                "update": not u.is_new,
+            }
+            age_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
+            reason = ""
+            if t.confidence < cfg.min_confidence:
+                reason = "low_confidence"
+            elif not (cfg.reach_y_m[0] <= y <= cfg.reach_y_m[1]) or x < cfg.min_x_m:
+                reason = "out_of_reach"
+            elif age_ms > cfg.latency_budget_ms:
+                reason = f"stale_frame ({age_ms:.0f} ms > {cfg.latency_budget_ms:.0f} ms)"
+            if reason:
+                self._drop(base, reason)
+                continue
+            target = SprayTarget(
+                target_id=t.target_id,
+                x_cart_m=x,
+                y_cart_m=y,
+                radius_m=t.radius_m,
+                confidence=t.confidence,
+                captured_local_ns=frame.t_mono_ns,
+                flags=TARGET_FLAG_UPDATE if not u.is_new else 1,
+            )
+            # Write-ahead: the journal line is durable before the target is on the wire, so a
+            # SIGKILL can never lose a target that was sent; an "intent" without its "sent"
+            # line means the process died in between (the reader reports it).
+            self.journal.intent(**base)
+            result = self.link.send_target(target)
+            if result.sent:
+                self.journal.sent(**base, capture_time_usec=result.time_capture_usec)
+                t.sent_xy_odom_m = (t.x_odom_m, t.y_m)
+                self.stats.sent += 1
+                sent_ids.append(t.target_id)
+                sent_xy.append((x, y))
+            else:
+                self._drop(base, f"link: {result.reason}")
+        return sent_ids, sent_xy
+
+    def _drop(self, base: dict[str, Any], reason: str) -> None:
+        assert self.journal is not None
+        key = reason.split(" (")[0].split(":")[0]
+        self.stats.dropped[key] += 1
+        self.journal.dropped(**base, reason=reason)
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    def close(self) -> dict[str, Any]:
+        """Stop spraying first (link closed: no heartbeat, no targets), then flush everything."""
+        notify("STOPPING=1")
+        if self.link is not None:
+            self.link.set_pipeline_healthy(False)
+            self.link.close()
+        if self.grabber is not None:
+            self.grabber.close()
+        if self.sim is not None:
+            self.sim.close()
+        summary = self.stats.summary()
+        summary["stop_reason"] = self.stop_reason
+        summary["run_dir"] = str(self.run_dir)
+        if self.journal is not None:
+            self.journal.close()
+            summary["journal"] = str(self.journal.path)
+        if self.recorder is not None:
+            self.recorder.close()
+            summary["recording"] = [str(p) for p in self.recorder.paths]
+        if self.grabber is not None:
+            summary["camera_drops"] = {
+                **dict(self.grabber.stats.dropped),
+                "replaced": self.grabber.stats.replaced,
+            }
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+        LOG.info(
+            "stopped",
+            extra={"event": "stopped", **{k: v for k, v in summary.items() if k != "targets_dropped"}},
+        )
+        return summary
+
+    def run(self) -> dict[str, Any]:
+        try:
+            self.start()
+            while self.step():
+                pass
+        finally:
+            summary = self.close()
+        return summary
+
+
+def new_run_dir(runs_dir: str | Path) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(runs_dir) / f"run-{stamp}"
+    path, k = base, 1
+    while path.exists():
+        path = base.with_name(f"{base.name}-{k}")
+        k += 1
+    return path

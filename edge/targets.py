@@ -1,0 +1,155 @@
+"""From plant centres on the ground to spray targets: odometry, association, filtering.
+
+Consecutive frames overlap, so a plant is seen several times. Every sighting is put into an
+odometry frame (x_odom = x_cart + distance travelled at capture time; the cart drives along +x
+of its own frame), where a plant stands still; a sighting within ``radius_m`` of a live track is
+that track (nearest first, one sighting per track and frame), anything else is a new plant with
+a new target id. A track is sent once when it is first seen and again (same id, flag UPDATE) only
+if its estimate moves by more than ``update_move_m``; it is forgotten once the cart has left it
+behind (``forget_behind_m`` behind the nozzle bar).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+
+class Odometer:
+    """Distance travelled (m) as a function of monotonic time, from reported speeds."""
+
+    def __init__(self, *, history: int = 4096):
+        self._t_ns: deque[int] = deque(maxlen=history)
+        self._s_m: deque[float] = deque(maxlen=history)
+        self._speed = 0.0
+
+    def advance(self, t_mono_ns: int, speed_mps: float) -> None:
+        """Integrate the previous speed up to ``t_mono_ns``, then use ``speed_mps`` from there."""
+        if self._t_ns and t_mono_ns <= self._t_ns[-1]:
+            self._speed = speed_mps
+            return
+        s = self._s_m[-1] + self._speed * (t_mono_ns - self._t_ns[-1]) / 1e9 if self._t_ns else 0.0
+        self._t_ns.append(t_mono_ns)
+        self._s_m.append(s)
+        self._speed = speed_mps
+
+    def at(self, t_mono_ns: int) -> float:
+        """Distance at ``t_mono_ns`` (interpolated; extrapolated with the last speed)."""
+        if not self._t_ns:
+            return 0.0
+        if t_mono_ns >= self._t_ns[-1]:
+            return self._s_m[-1] + self._speed * (t_mono_ns - self._t_ns[-1]) / 1e9
+        ts = list(self._t_ns)
+        i = bisect.bisect_right(ts, t_mono_ns)
+        if i == 0:
+            return self._s_m[0]
+        t0, t1 = ts[i - 1], ts[i]
+        s0, s1 = self._s_m[i - 1], self._s_m[i]
+        return s0 + (s1 - s0) * (t_mono_ns - t0) / max(t1 - t0, 1)
+
+    @property
+    def speed_mps(self) -> float:
+        return self._speed
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """One decoded plant of one frame, on the ground in the cart frame at capture time."""
+
+    x_cart_m: float
+    y_cart_m: float
+    confidence: float
+    radius_m: float
+    frame_index: int
+    t_capture_ns: int
+
+
+@dataclass
+class Track:
+    target_id: int
+    x_odom_m: float
+    y_m: float
+    confidence: float
+    radius_m: float
+    hits: int = 1
+    first_frame: int = 0
+    last_frame: int = 0
+    sent_xy_odom_m: tuple[float, float] | None = None
+    history: list[tuple[float, float]] = field(default_factory=list)
+
+    def cart_xy_m(self, odometer_m: float) -> tuple[float, float]:
+        return (self.x_odom_m - odometer_m, self.y_m)
+
+
+@dataclass(frozen=True)
+class Update:
+    """What a frame did to a track: ``is_new`` (first sighting) or ``moved`` (re-send)."""
+
+    track: Track
+    is_new: bool
+    moved: bool
+
+
+class Associator:
+    def __init__(self, *, radius_m: float, update_move_m: float = 0.01, forget_behind_m: float = 0.3):
+        if radius_m <= 0:
+            raise ValueError(f"radius_m must be > 0, got {radius_m}")
+        self.radius_m = radius_m
+        self.update_move_m = update_move_m
+        self.forget_behind_m = forget_behind_m
+        self.tracks: list[Track] = []
+        self._next_id = 1
+
+    def update(self, sightings: list[Sighting], odometer_at_capture_m: float) -> list[Update]:
+        """Match one frame's sightings to tracks; returns every track the frame touched."""
+        self.tracks = [t for t in self.tracks if t.x_odom_m - odometer_at_capture_m > -self.forget_behind_m]
+        pts = np.array([[s.x_cart_m + odometer_at_capture_m, s.y_cart_m] for s in sightings]).reshape(-1, 2)
+        taken: set[int] = set()
+        updates: list[Update] = []
+        if self.tracks and len(pts):
+            tr = np.array([[t.x_odom_m, t.y_m] for t in self.tracks])
+            d = np.linalg.norm(pts[:, None, :] - tr[None, :, :], axis=-1)
+            for flat in np.argsort(d, axis=None):
+                i, j = divmod(int(flat), len(self.tracks))
+                if d[i, j] > self.radius_m:
+                    break
+                if i in taken or any(u.track is self.tracks[j] for u in updates):
+                    continue
+                taken.add(i)
+                updates.append(self._merge(self.tracks[j], pts[i], sightings[i]))
+        for i, s in enumerate(sightings):
+            if i in taken:
+                continue
+            t = Track(
+                target_id=self._next_id,
+                x_odom_m=float(pts[i, 0]),
+                y_m=float(pts[i, 1]),
+                confidence=s.confidence,
+                radius_m=s.radius_m,
+                first_frame=s.frame_index,
+                last_frame=s.frame_index,
+                history=[(float(pts[i, 0]), float(pts[i, 1]))],
+            )
+            self._next_id += 1
+            self.tracks.append(t)
+            updates.append(Update(track=t, is_new=True, moved=False))
+        return updates
+
+    def _merge(self, t: Track, xy_odom: npt.NDArray[np.float64], s: Sighting) -> Update:
+        t.history.append((float(xy_odom[0]), float(xy_odom[1])))
+        h = np.array(t.history)
+        t.x_odom_m, t.y_m = float(np.median(h[:, 0])), float(np.median(h[:, 1]))
+        t.hits += 1
+        t.last_frame = s.frame_index
+        t.confidence = max(t.confidence, s.confidence)
+        t.radius_m = max(t.radius_m, s.radius_m)
+        moved = (
+            t.sent_xy_odom_m is not None
+            and math.dist(t.sent_xy_odom_m, (t.x_odom_m, t.y_m)) > self.update_move_m
+        )
+        return Update(track=t, is_new=False, moved=moved)

@@ -1,0 +1,187 @@
+import json
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calib.model import default_camera
+from edge.capture import CameraError, Frame, FrameGrabber, ImageFolderSource, SimCamera, open_source
+from edge.field import FieldError, load_field
+
+
+def _field(tmp_path: Path, dot_xy_m: tuple[float, float], length_m: float = 3.0) -> Path:
+    ppm = 1000.0
+    img = np.full((int(length_m * ppm), 600, 3), 90, np.uint8)
+    col = (dot_xy_m[1] + 0.3) * ppm - 0.5
+    row = dot_xy_m[0] * ppm - 0.5
+    cv2.circle(img, (int(round(col)), int(round(row))), 6, (0, 0, 255), -1)  # BGR red
+    cv2.imwrite(str(tmp_path / "f.png"), img)
+    doc = {
+        "format": "nutsedge-field",
+        "version": 1,
+        "image": "f.png",
+        "px_per_m": ppm,
+        "length_m": length_m,
+        "width_m": 0.6,
+        "plants": [{"id": 0, "center_m": list(dot_xy_m), "radius_m": 0.01}],
+    }
+    (tmp_path / "field.json").write_text(json.dumps(doc))
+    return tmp_path / "field.json"
+
+
+@pytest.fixture
+def camera():  # type: ignore[no-untyped-def]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return default_camera((600, 400), camera_xy_cart_m=(0.3, 0.0))
+
+
+def _red_centre(img: np.ndarray) -> np.ndarray:
+    m = (img[:, :, 0] > 200) & (img[:, :, 1] < 60)
+    ys, xs = np.nonzero(m)
+    return np.array([xs.mean(), ys.mean()])
+
+
+def test_sim_camera_puts_a_plant_where_the_camera_model_says(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
+    field = load_field(_field(tmp_path, (1.5, 0.05)))
+    sim = SimCamera(
+        field_map=field,
+        camera=camera,
+        fps=10,
+        speed_mps=0.5,
+        start_x_m=1.1,
+        exposure_ms=0,
+        exposure_noise=0,
+        realtime=False,
+    )
+    for _ in range(4):
+        frame = sim.read()
+        assert frame is not None
+        x_cart = frame.truth["cart_x_m"]
+        expected = camera.ground_to_pixel(np.array([[1.5 - x_cart, 0.05]]))[0]
+        got = _red_centre(frame.image_rgb)
+        assert np.linalg.norm(got - expected) < 1.5, (frame.index, got, expected)
+    assert frame.truth["cart_x_m"] == pytest.approx(1.1 + 3 * 0.05)
+    # The cart drives forward (+x): the plant moves down the image (image up = forward).
+    assert sim.cart_x_at(1) > sim.cart_x_at(0)
+
+
+def test_sim_camera_ends_at_the_end_of_the_strip(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
+    field = load_field(_field(tmp_path, (1.0, 0.0), length_m=1.2))
+    sim = SimCamera(field_map=field, camera=camera, fps=10, speed_mps=2.0, realtime=False)
+    frames = 0
+    while sim.read() is not None:
+        frames += 1
+    assert 0 < frames < 10
+
+
+def test_field_file_errors(tmp_path: Path) -> None:
+    with pytest.raises(FieldError, match="no such field file"):
+        load_field(tmp_path / "none.json")
+    (tmp_path / "bad.json").write_text(
+        json.dumps(
+            {
+                "format": "nutsedge-field",
+                "version": 1,
+                "image": "x.png",
+                "px_per_m": 0,
+                "length_m": 1,
+                "width_m": 1,
+            }
+        )
+    )
+    with pytest.raises(FieldError, match="px_per_m must be > 0"):
+        load_field(tmp_path / "bad.json")
+    f = load_field(_field(tmp_path, (1.0, 0.0)))
+    cv2.imwrite(str(tmp_path / "f.png"), np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(FieldError, match="image is 10x10 px"):
+        f.load_image()
+
+
+def test_open_source_errors(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(CameraError, match="no field file"):
+        open_source("sim:/nope/field.json", camera=camera, fps=10)
+    with pytest.raises(CameraError, match="no such file, folder or device"):
+        open_source(str(tmp_path / "missing.mp4"), camera=camera, fps=10)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CameraError, match="no images"):
+        open_source(str(tmp_path / "empty"), camera=camera, fps=10)
+    with pytest.raises(CameraError, match="cannot open"):
+        open_source("/dev/video99", camera=camera, fps=10)
+
+
+class ListSource:
+    name = "list"
+
+    def __init__(self, images: list[np.ndarray | None], fail_after: bool = False):
+        self.images = list(images)
+        self.closed = False
+
+    def read(self) -> Frame | None:
+        time.sleep(0.005)
+        if not self.images:
+            return None
+        img = self.images.pop(0)
+        if img is None:
+            raise OSError("device unplugged")
+        return Frame(index=0, image_rgb=img, t_mono_ns=time.monotonic_ns(), t_wall_ns=time.time_ns())
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_grabber_drops_bad_frames_and_keeps_the_newest(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    good = [rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(3)]
+    frames = [
+        good[0],
+        good[0],
+        np.zeros((40, 50, 3), np.uint8),
+        np.zeros((40, 60), np.uint8),
+        np.zeros((0, 0, 3), np.uint8),
+        good[1],
+        good[2],
+    ]
+    g = FrameGrabber(source=ListSource(frames), size_wh=(60, 40)).start()
+    deadline = time.monotonic() + 5
+    while not g.stats.ended and time.monotonic() < deadline:
+        time.sleep(0.01)
+    latest = g.latest(timeout_s=1.0)
+    g.close()
+    assert latest is not None and np.array_equal(latest.image_rgb, good[2])
+    assert g.stats.dropped == {"frozen": 1, "wrong_size": 1, "corrupt": 2}
+    assert g.stats.replaced >= 1  # inference never works on a backlog
+
+
+def test_grabber_reconnects_a_lost_camera_with_backoff() -> None:
+    img = np.random.default_rng(1).integers(0, 255, (20, 30, 3), dtype=np.uint8)
+    opened: list[float] = []
+
+    def reopen() -> ListSource:
+        opened.append(time.monotonic())
+        if len(opened) < 3:
+            raise CameraError("still unplugged")
+        return ListSource([img.copy()])
+
+    g = FrameGrabber(
+        source=ListSource([None]), size_wh=(30, 20), reopen=reopen, retry_initial_s=0.05, retry_max_s=0.2
+    ).start()
+    frame = g.latest(timeout_s=3.0)
+    g.close()
+    assert frame is not None
+    assert g.stats.reconnects >= 1 and len(opened) >= 3
+    assert opened[2] - opened[1] >= opened[1] - opened[0] - 0.01  # back-off grows
+
+
+def test_image_folder_source(tmp_path: Path) -> None:
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), np.full((8, 8, 3), i * 50, np.uint8))
+    (tmp_path / "3.png").write_bytes(b"broken")
+    src = ImageFolderSource(tmp_path, fps=100)
+    shapes = []
+    while (f := src.read()) is not None:
+        shapes.append(f.image_rgb.shape)
+    assert shapes == [(8, 8, 3)] * 3 + [(0, 0, 3)]

@@ -1,0 +1,60 @@
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from edge.cli import main as nutsedge
+from edge.config import DEFAULT_TOML, Config, ConfigError, from_dict, load_config
+
+
+def test_commented_default_is_the_default() -> None:
+    assert from_dict(tomllib.loads(DEFAULT_TOML)) == Config()
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        ({"camera": {"fps": -2}}, r"camera.fps: must be > 0, got -2"),
+        ({"camera": {"fps": "fast"}}, r"camera.fps: must be a number, got 'fast'"),
+        ({"camera": {"colour": 1}}, r"camera.colour: unknown key"),
+        ({"cameras": {}}, r"cameras: unknown section"),
+        ({"targets": {"reach_y_m": [0.3, -0.3]}}, r"targets.reach_y_m: must be \[low, high\]"),
+        ({"targets": {"reach_y_m": [1]}}, r"targets.reach_y_m: must be a list of 2 numbers"),
+        ({"targets": {"min_confidence": 2}}, r"targets.min_confidence: must be in \[0, 1\]"),
+        ({"link": {"mode": "laser"}}, r"link.mode: must be \"targets\" or \"relay\""),
+        ({"link": {"system_id": 0}}, r"link.system_id: must be in \[1, 255\]"),
+        ({"model": {"score_threshold": "high"}}, r"model.score_threshold"),
+        ({"model": {"threads": True}}, r"model.threads: must be an integer"),
+        ({"rerun": {"image_scale": 0}}, r"rerun.image_scale"),
+        ({"run": {"max_frames": -1}}, r"run.max_frames"),
+        ({"sim": {"realtime": "yes"}}, r"sim.realtime: must be true or false"),
+        ({"camera": 3}, r"camera: must be a table"),
+    ],
+)
+def test_every_error_names_the_key_and_value(doc: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        from_dict(doc)
+
+
+def test_file_and_overrides(tmp_path: Path) -> None:
+    f = tmp_path / "c.toml"
+    f.write_text('[camera]\nfps = 5\n[link]\nurl = "udpout:127.0.0.1:14550"\n')
+    cfg = load_config(f, ["camera.fps=7.5", "targets.reach_y_m=[-0.2, 0.2]", "rerun.spec=off"])
+    assert cfg.camera.fps == 7.5 and cfg.link.url == "udpout:127.0.0.1:14550"
+    assert cfg.targets.reach_y_m == (-0.2, 0.2) and cfg.rerun.spec == "off"
+    with pytest.raises(ConfigError, match="expected section.key=value"):
+        load_config(None, ["fps=3"])
+    with pytest.raises(ConfigError, match="no such config file"):
+        load_config(tmp_path / "missing.toml")
+    f.write_text("[camera\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(f)
+
+
+def test_config_cli(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert nutsedge(["config", "--default"]) == 0
+    assert "[camera]" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[camera]\nfps = 0\n")
+    assert nutsedge(["config", "--check", str(bad)]) == 2
+    assert "camera.fps" in capsys.readouterr().err

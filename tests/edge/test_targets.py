@@ -1,0 +1,62 @@
+import pytest
+
+from edge.targets import Associator, Odometer, Sighting
+
+
+def s(x: float, y: float, frame: int, conf: float = 0.9) -> Sighting:
+    return Sighting(
+        x_cart_m=x, y_cart_m=y, confidence=conf, radius_m=0.03, frame_index=frame, t_capture_ns=frame
+    )
+
+
+def test_odometer_integrates_and_interpolates() -> None:
+    odo = Odometer()
+    odo.advance(0, 1.0)
+    odo.advance(1_000_000_000, 2.0)  # 1 m after 1 s at 1 m/s
+    assert odo.at(500_000_000) == pytest.approx(0.5)
+    assert odo.at(1_500_000_000) == pytest.approx(2.0)  # extrapolated at 2 m/s
+    odo.advance(2_000_000_000, 0.0)
+    assert odo.at(1_500_000_000) == pytest.approx(2.0)
+    assert odo.at(3_000_000_000) == pytest.approx(3.0)
+    assert Odometer().at(5) == 0.0
+
+
+def test_same_plant_seen_in_overlapping_frames_gets_one_id() -> None:
+    a = Associator(radius_m=0.04)
+    # The cart moves 0.1 m per frame: the plant's cart x shrinks by 0.1 each frame.
+    first = a.update([s(0.6, 0.1, 0), s(0.5, -0.2, 0)], odometer_at_capture_m=0.0)
+    assert [u.is_new for u in first] == [True, True]
+    ids = {round(u.track.y_m, 2): u.track.target_id for u in first}
+    second = a.update([s(0.505, 0.102, 1), s(0.398, -0.199, 1), s(0.3, 0.0, 1)], odometer_at_capture_m=0.1)
+    new = [u for u in second if u.is_new]
+    old = [u for u in second if not u.is_new]
+    assert len(new) == 1 and len(old) == 2
+    assert {round(u.track.y_m, 1): u.track.target_id for u in old} == {0.1: ids[0.1], -0.2: ids[-0.2]}
+    assert len({u.track.target_id for u in second}) == 3
+
+
+def test_two_close_plants_stay_two_and_passed_plants_are_forgotten() -> None:
+    a = Associator(radius_m=0.04, forget_behind_m=0.3)
+    a.update([s(0.5, 0.0, 0), s(0.5, 0.1, 0)], 0.0)
+    upd = a.update([s(0.4, 0.0, 1), s(0.4, 0.1, 1)], 0.1)
+    assert [u.is_new for u in upd] == [False, False]
+    assert len(a.tracks) == 2
+    a.update([], 1.0)  # the cart has moved 1 m: both plants are 0.5 m behind it
+    assert a.tracks == []
+
+
+def test_moved_estimate_is_flagged_for_an_update() -> None:
+    a = Associator(radius_m=0.05, update_move_m=0.01)
+    (u,) = a.update([s(0.5, 0.0, 0)], 0.0)
+    u.track.sent_xy_odom_m = (u.track.x_odom_m, u.track.y_m)
+    (u2,) = a.update([s(0.53, 0.0, 1)], 0.0)
+    assert not u2.is_new and u2.moved  # median of 0.50 and 0.53 moved 1.5 cm
+    (u3,) = a.update([s(0.50, 0.0, 2)], 0.0)
+    assert not u3.moved
+
+
+def test_empty_frames() -> None:
+    a = Associator(radius_m=0.04)
+    assert a.update([], 0.0) == []
+    with pytest.raises(ValueError):
+        Associator(radius_m=0)
