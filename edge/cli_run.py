@@ -17,6 +17,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from edge.config import DEFAULT_TOML, Config, ConfigError, load_config
 
@@ -75,7 +76,7 @@ def run_main(argv: list[str]) -> int:
     return 0
 
 
-def _summary_text(s: dict) -> str:  # type: ignore[type-arg]
+def _summary_text(s: dict[str, Any]) -> str:
     dropped = ", ".join(f"{k} {v}" for k, v in sorted(s.get("targets_dropped", {}).items())) or "none"
     rec = ", ".join(s.get("recording", [])) or "off"
     return (

@@ -42,7 +42,7 @@ def test_file_and_overrides(tmp_path: Path) -> None:
     cfg = load_config(f, ["camera.fps=7.5", "targets.reach_y_m=[-0.2, 0.2]", "rerun.spec=off"])
     assert cfg.camera.fps == 7.5 and cfg.link.url == "udpout:127.0.0.1:14550"
     assert cfg.targets.reach_y_m == (-0.2, 0.2) and cfg.rerun.spec == "off"
-    with pytest.raises(ConfigError, match="expected section.key=value"):
+    with pytest.raises(ConfigError, match=r"expected section\.key=value"):
         load_config(None, ["fps=3"])
     with pytest.raises(ConfigError, match="no such config file"):
         load_config(tmp_path / "missing.toml")

@@ -112,7 +112,7 @@ def test_no_rois_gives_zero_loss_still_in_the_graph(loss: object) -> None:
         [torch.zeros(0, dtype=torch.int64)],
         [torch.zeros(0, dtype=torch.int64)],
     )
-    assert float(out) == 0.0 and out.requires_grad
+    assert float(out.detach()) == 0.0 and out.requires_grad
     out.backward()
     out2 = loss(logits, [], [], [], [])
-    assert float(out2) == 0.0
+    assert float(out2.detach()) == 0.0

@@ -120,7 +120,7 @@ def test_derived_skeleton_finds_the_leaves_and_centre() -> None:
     assert centre == pytest.approx((100.5, 100.5), abs=3)
     tips = seg[:, 2:]
     assert np.all(np.hypot(tips[:, 0] - 100.5, tips[:, 1] - 100.5) > 65)
-    empty, c = derive_skeleton(np.zeros((10, 10), bool))
+    empty, _ = derive_skeleton(np.zeros((10, 10), bool))
     assert len(empty) == 0
 
 
@@ -141,13 +141,13 @@ def test_mask_import_and_its_errors(tmp_path: Path) -> None:
     with pytest.raises(LibraryError, match="single-channel"):
         import_mask_folder(tmp_path / "images", tmp_path / "masks", class_id=2)
     (tmp_path / "masks" / "a.png").write_bytes(b"not a png")
-    with pytest.raises(LibraryError, match="a.png: cannot be read"):
+    with pytest.raises(LibraryError, match=r"a\.png: cannot be read"):
         import_mask_folder(tmp_path / "images", tmp_path / "masks", class_id=2)
     cv2.imwrite(str(tmp_path / "masks" / "a.png"), np.zeros((20, 30), np.uint8))
     with pytest.raises(LibraryError, match="mask is 30x20 but its photo is 300x200"):
         read_class_mask(tmp_path / "masks" / "a.png", (200, 300))
     (tmp_path / "masks" / "a.png").unlink()
-    with pytest.raises(LibraryError, match="no mask a.png"):
+    with pytest.raises(LibraryError, match=r"no mask a\.png"):
         import_mask_folder(tmp_path / "images", tmp_path / "masks", class_id=2)
 
 

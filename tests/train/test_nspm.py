@@ -65,7 +65,7 @@ def test_sigma_fit_from_a_drawn_mask() -> None:
     # Each pixel at distance d from a horizontal midrib is nutsedge with probability
     # exp(-d²/2σ²), σ = 5: the pixel-count histogram over d is then half-normal with σ = 5.
     rng = np.random.default_rng(0)
-    vs, us = np.mgrid[0:200, 50:350]
+    vs, _ = np.mgrid[0:200, 50:350]
     d_true = np.abs(vs + 0.5 - 100.0)
     mask = np.zeros((200, 400), bool)
     mask[:, 50:350] = rng.random(d_true.shape) < np.exp(-(d_true**2) / (2 * 5.0**2))

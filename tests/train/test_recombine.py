@@ -62,7 +62,7 @@ def test_plant_cut_by_the_border_is_clipped_consistently(templates, turf) -> Non
     img = recombine(turf, templates, np.random.default_rng(0), placements=[Placement(0, 0.7, (3.0, 290.0))])
     (p,) = img.plants
     x0, y0, x1, y1 = p.box_xyxy_px
-    assert 0 <= x0 and x1 <= w and 0 <= y0 and y1 <= h
+    assert x0 >= 0 and x1 <= w and y0 >= 0 and y1 <= h
     assert x0 == 0.0 and y1 == float(h)  # really cut on two sides
     seg = p.skeleton_px
     assert len(seg) > 0

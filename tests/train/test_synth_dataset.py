@@ -39,7 +39,7 @@ def test_dataset_views_and_contract(library: Path, tmp_path: Path) -> None:
         for inst in rec.instances:
             assert inst.mask is not None and inst.mask.shape == (192, 256) and inst.mask.any()
             x, y, w, h = inst.box_xywh_px
-            assert 0 <= x and x + w <= 256 + 1e-3 and 0 <= y and y + h <= 192 + 1e-3
+            assert x >= 0 and x + w <= 256 + 1e-3 and y >= 0 and y + h <= 192 + 1e-3
             assert len(inst.skeleton_px) >= 1 and inst.center_px is not None
 
 

@@ -1,0 +1,953 @@
+"""Rerun recording of the edge loop: one ``--rerun`` flag picks the sink, stable entity paths.
+
+Sinks (``parse_rerun_spec``): ``save:PATH`` | ``serve[:HOST][:PORT]`` | ``connect[:URL]`` | ``off`` |
+``default`` (a rotating ``.rrd`` under the run directory). ``serve`` binds to 127.0.0.1 unless a
+host is given.
+
+A viewer that is absent never slows or stops spraying. Measured with rerun-sdk 0.41 on this
+machine: ``connect_grpc`` to a port where nothing listens blocks its caller for 5 s, ``disconnect``
+again for 5 s, and once ~300 MB are queued ``log`` blocks its caller until a viewer appears; a
+``flush`` with a timeout raises. So every call into Rerun happens on one worker thread
+(``Recorder``); the daemon's thread only puts a packet on a bounded queue and never waits: a
+full queue drops the frame and counts it. For ``connect`` the worker probes the viewer's TCP port
+(at most every ``probe_interval_s``) and logs no frames while it is unreachable, so the SDK's
+buffer does not grow. Errors from the SDK are caught on the worker, counted and exposed
+(``Recorder.status()``), never raised into the loop.
+
+Entity paths (stable, DESIGN.md):
+
+    camera/image        EncodedImage (JPEG, ``jpeg_quality``) or raw Image, every ``image_every_n``
+    camera/detections   Boxes2D, labels "nutsedge 0.93"
+    camera/masks        LineStrips2D: outline of each instance's mask / P_o at half its peak
+    camera/skeletons    LineStrips2D: the decoded leaf segments (paper III-B.4)
+    camera/centres      Points2D: plant centres (spray points)
+    world               ViewCoordinates FRD (cart frame: x forward, y right, z down, metres)
+    world/camera        Transform3D (camera pose in the cart frame) + Pinhole (K, image size)
+    world/footprint     LineStrips3D: the image's outline on the ground, when given
+    world/targets       Points3D on the ground plane z = ground_z_cart_m, radius = spray radius
+    metrics/latency_ms/<stage>, metrics/fps, metrics/drops/<reason>, metrics/recorder/<counter>
+                        Scalars
+    link/state          TextLog, on every change
+    log                 TextLog (``log_text``, ``RecorderLogHandler``)
+
+Everything under ``camera/`` is in pixels of the *logged* image: frame pixels × ``image_scale``
+(the overlays are scaled with the image so they line up in the 2D view).
+Timelines: ``frame`` (sequence = frame index) and ``capture_time`` (timestamp of the capture).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import queue
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+from urllib.parse import urlsplit
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from calib.model import CameraModel
+
+LOG = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+RerunMode = Literal["save", "serve", "connect", "off"]
+MaskInput = Sequence[tuple[npt.NDArray[Any], tuple[int, int]]] | npt.NDArray[Any]
+"""Per instance ``(map [h, w], offset (u, v) px)``, or one frame composite [H, W]."""
+
+DEFAULT_SERVE_HOST = "127.0.0.1"
+DEFAULT_PORT = 9876
+DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy"
+_URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
+
+SPEC_FORMS = (
+    "save:PATH (an .rrd file)",
+    "serve[:HOST][:PORT] (a gRPC server, 127.0.0.1:9876 unless given)",
+    "connect[:URL] (a viewer, e.g. connect:rerun+http://192.168.1.5:9876/proxy)",
+    "off",
+    "default (a rotating .rrd under the run directory)",
+)
+
+# Entity paths, in one place so the blueprint, the daemon and the tests agree.
+PATH_IMAGE = "camera/image"
+PATH_DETECTIONS = "camera/detections"
+PATH_MASKS = "camera/masks"
+PATH_SKELETONS = "camera/skeletons"
+PATH_CENTRES = "camera/centres"
+PATH_WORLD = "world"
+PATH_CAMERA_3D = "world/camera"
+PATH_FOOTPRINT = "world/footprint"
+PATH_TARGETS = "world/targets"
+PATH_LATENCY = "metrics/latency_ms"
+PATH_FPS = "metrics/fps"
+PATH_DROPS = "metrics/drops"
+PATH_RECORDER = "metrics/recorder"
+PATH_LINK = "link/state"
+PATH_LOG = "log"
+
+TIMELINE_FRAME = "frame"
+TIMELINE_CAPTURE = "capture_time"
+
+# One colour per plant index (cycled), so a plant's box, outline, skeleton and centre match.
+_PALETTE = np.array(
+    [
+        [255, 99, 71],
+        [65, 105, 225],
+        [255, 215, 0],
+        [50, 205, 50],
+        [238, 130, 238],
+        [0, 206, 209],
+        [255, 140, 0],
+        [186, 85, 211],
+    ],
+    dtype=np.uint8,
+)
+
+
+class RerunSpecError(ValueError):
+    """A ``--rerun`` value that is none of the allowed forms; the message lists them."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RerunSpec:
+    """Where the recording goes.
+
+    mode: "save" (a file; ``path`` None means the default rotating file under the run
+        directory), "serve" (a gRPC server on ``host``:``port``), "connect" (a viewer at ``url``),
+        "off".
+    """
+
+    mode: RerunMode
+    path: Path | None = None
+    host: str = DEFAULT_SERVE_HOST
+    port: int = DEFAULT_PORT
+    url: str = DEFAULT_CONNECT_URL
+
+
+def _spec_error(spec: str, why: str) -> RerunSpecError:
+    forms = "\n  ".join(SPEC_FORMS)
+    return RerunSpecError(f"--rerun {spec!r}: {why}. Allowed forms:\n  {forms}")
+
+
+def _parse_port(spec: str, text: str) -> int:
+    if not text.isdigit() or not 0 < int(text) < 65536:
+        raise _spec_error(spec, f"port {text!r} is not a number in 1..65535")
+    return int(text)
+
+
+def parse_rerun_spec(spec: str, *, run_dir: str | Path | None = None) -> RerunSpec:
+    """Parse ``save:PATH | serve[:HOST][:PORT] | connect[:URL] | off | default``.
+
+    ``serve:9000`` and ``serve:0.0.0.0:9000`` and ``serve:0.0.0.0`` are all accepted; a bare
+    ``serve`` binds 127.0.0.1:9876 (only this machine can connect). ``connect`` without a URL
+    means the viewer on this machine. ``default`` writes ``RUN_DIR/recording.rrd`` when
+    ``run_dir`` is given (else the Recorder's run directory decides). Raises ``RerunSpecError``
+    naming the allowed forms.
+    """
+    text = spec.strip()
+    head, sep, rest = text.partition(":")
+    if text in ("off", "none"):
+        return RerunSpec(mode="off")
+    if text == "default":
+        return RerunSpec(mode="save", path=None if run_dir is None else Path(run_dir) / "recording.rrd")
+    if head == "save":
+        if not rest:
+            raise _spec_error(spec, "save needs a path, e.g. save:runs/field.rrd")
+        return RerunSpec(mode="save", path=Path(rest).expanduser())
+    if head == "serve":
+        if not sep:
+            return RerunSpec(mode="serve")
+        if not rest:
+            raise _spec_error(spec, "serve: needs a host and/or port after the colon")
+        host, _, port_text = rest.rpartition(":")
+        if not host and rest.isdigit():
+            return RerunSpec(mode="serve", port=_parse_port(spec, rest))
+        if not host:  # "serve:HOST"
+            return RerunSpec(mode="serve", host=rest)
+        return RerunSpec(mode="serve", host=host.strip("[]"), port=_parse_port(spec, port_text))
+    if head == "connect":
+        if not sep:
+            return RerunSpec(mode="connect")
+        if not rest.startswith(_URL_SCHEMES):
+            raise _spec_error(spec, f"the viewer URL must start with one of {', '.join(_URL_SCHEMES)}")
+        if urlsplit(rest).hostname is None:
+            raise _spec_error(spec, f"the viewer URL {rest!r} has no host")
+        return RerunSpec(mode="connect", url=rest)
+    raise _spec_error(spec, "unknown form")
+
+
+def _url_host_port(url: str) -> tuple[str, int]:
+    parts = urlsplit(url)
+    port = parts.port
+    if port is None:
+        port = 80 if parts.scheme == "rerun+http" else 443
+    return parts.hostname or "127.0.0.1", port
+
+
+def viewer_reachable(host: str, port: int, *, timeout_s: float = 0.3) -> bool:
+    """True when something accepts a TCP connection on host:port (the viewer's gRPC port)."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+# --- pure conversions (frame pixels -> logged-image pixels), empty input allowed -------------
+
+
+def scale_uv_px(uv_px: npt.ArrayLike, scale: float) -> FloatArray:
+    """(u, v) frame px [N, 2] -> logged-image px [N, 2]: the point u is at u·s (pixel edges scale)."""
+    uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+    return uv * scale
+
+
+def skeleton_strips_px(
+    skeletons_px: Sequence[npt.ArrayLike], scale: float
+) -> tuple[list[FloatArray], npt.NDArray[np.int64]]:
+    """Leaf segments per plant ([K, 4] u1, v1, u2, v2 frame px) -> 2-point strips and their plant index."""
+    strips: list[FloatArray] = []
+    plant: list[int] = []
+    for i, seg in enumerate(skeletons_px):
+        s = np.asarray(seg, dtype=np.float64).reshape(-1, 4) * scale
+        strips.extend(s.reshape(-1, 2, 2))
+        plant.extend([i] * len(s))
+    return strips, np.asarray(plant, dtype=np.int64)
+
+
+def mask_outlines_px(
+    masks: MaskInput,
+    scale: float,
+    *,
+    level: float = 0.5,
+) -> tuple[list[FloatArray], npt.NDArray[np.int64]]:
+    """Outlines of masks or P_o, in logged-image px, with the instance index of each outline.
+
+    ``masks`` is either one ``(map [h, w], offset (u, v) px)`` per instance (what
+    ``edge.skeleton.box_map_from_roi`` returns: a probability map over the box) or one frame
+    composite [H, W]: integer instance labels (0 = background, i + 1 = instance i) or a float map.
+    A float map is cut at ``level`` × its own peak, so a sigmoid mask (peak ~1) and a KL-trained
+    P_o (eq. (5)-(6), peak well below 1) both outline the plant. Map pixel (col, row) is the
+    point (col + 0.5, row + 0.5) of the map (the labels' convention, train/synth/nspm.py).
+    """
+    outlines: list[FloatArray] = []
+    owner: list[int] = []
+
+    def add(binary: npt.NDArray[np.uint8], offset: tuple[int, int], index: int) -> None:
+        contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        for c in contours:
+            if len(c) < 2:
+                continue
+            pts = c.reshape(-1, 2).astype(np.float64) + 0.5 + np.asarray(offset, np.float64)
+            outlines.append(np.vstack([pts, pts[:1]]) * scale)
+            owner.append(index)
+
+    def cut(prob: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
+        peak = float(prob.max()) if prob.size else 0.0
+        if not peak > 0:
+            return np.zeros(prob.shape, np.uint8)
+        return (prob >= level * peak).astype(np.uint8)
+
+    if isinstance(masks, np.ndarray):
+        frame = masks
+        if frame.size == 0:
+            return outlines, np.zeros(0, np.int64)
+        if np.issubdtype(frame.dtype, np.integer):
+            for label in np.unique(frame):
+                if label > 0:
+                    add((frame == label).astype(np.uint8), (0, 0), int(label) - 1)
+        else:
+            add(cut(frame.astype(np.float32)), (0, 0), 0)
+    else:
+        for i, (prob, offset) in enumerate(masks):
+            arr = np.asarray(prob, dtype=np.float32)
+            if arr.ndim == 2 and arr.size:
+                add(cut(arr), (int(offset[0]), int(offset[1])), i)
+    return outlines, np.asarray(owner, dtype=np.int64)
+
+
+def plant_colours(indices: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """RGB [N, 3] colour of each plant index (cycled palette)."""
+    idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+    return _PALETTE[idx % len(_PALETTE)]
+
+
+def encode_jpeg(image_rgb: npt.NDArray[np.uint8], quality: int) -> bytes:
+    """RGB (or grey) uint8 -> JPEG bytes (OpenCV, faster than the SDK's PIL ``compress``)."""
+    img = image_rgb if image_rgb.ndim == 2 else cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError(f"JPEG encoding failed for an image of shape {image_rgb.shape}")
+    return buf.tobytes()
+
+
+# --- what the loop hands over ---------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RecordedCamera:
+    """The camera as drawn in 3D: K [3, 3] px for ``image_size_wh``, pose in the cart frame (FRD, m).
+
+    rotation_cart_from_cam: R [3, 3], a camera-frame (OpenCV: x right, y down, z out of the lens)
+        direction expressed in the cart frame (``calib.frames``).
+    camera_position_cart_m: [3] camera centre in the cart frame.
+    ground_z_cart_m: the ground is the plane z = ground_z_cart_m; targets are drawn on it.
+    footprint_cart_m: optional [P, 2] outline of the image on the ground (x, y), drawn closed.
+    """
+
+    camera_matrix_px: FloatArray
+    image_size_wh: tuple[int, int]
+    rotation_cart_from_cam: FloatArray
+    camera_position_cart_m: FloatArray
+    ground_z_cart_m: float = 0.0
+    footprint_cart_m: FloatArray | None = None
+
+    @classmethod
+    def from_model(cls, model: CameraModel) -> RecordedCamera:
+        """From a ``calib.model.CameraModel``; the footprint is the image border cast on the ground."""
+        w, h = model.image_size_wh
+        border = np.array(
+            [[u, -0.5] for u in np.linspace(-0.5, w - 0.5, 9)]
+            + [[w - 0.5, v] for v in np.linspace(-0.5, h - 0.5, 7)[1:]]
+            + [[u, h - 0.5] for u in np.linspace(w - 0.5, -0.5, 9)[1:]]
+            + [[-0.5, v] for v in np.linspace(h - 0.5, -0.5, 7)[1:-1]]
+        )
+        ground = model.pixel_to_ground(border)
+        footprint = ground[np.all(np.isfinite(ground), axis=1)]
+        return cls(
+            camera_matrix_px=np.asarray(model.camera_matrix, np.float64),
+            image_size_wh=(int(w), int(h)),
+            rotation_cart_from_cam=np.asarray(model.rotation_cart_from_cam, np.float64),
+            camera_position_cart_m=np.asarray(model.camera_position_cart_m, np.float64),
+            ground_z_cart_m=float(model.ground_z_cart_m),
+            footprint_cart_m=footprint if len(footprint) >= 3 else None,
+        )
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Frame:
+    frame_index: int
+    capture_wall_ns: int
+    image_rgb: npt.NDArray[np.uint8] | None
+    boxes_xyxy_px: npt.ArrayLike | None
+    scores: npt.ArrayLike | None
+    class_ids: npt.ArrayLike | None
+    masks: MaskInput | None
+    skeletons_px: Sequence[npt.ArrayLike] | None
+    centres_px: npt.ArrayLike | None
+    targets_cart_m: npt.ArrayLike | None
+    target_ids: Sequence[int] | npt.ArrayLike | None
+    target_radius_m: float | npt.ArrayLike | None
+    latency_ms: Mapping[str, float] | None
+    fps: float | None
+    drops: Mapping[str, int] | None
+    link_state: str | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Text:
+    level: str
+    message: str
+    wall_ns: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Flush:
+    done: threading.Event
+    timeout_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class RecorderStatus:
+    """What the recorder has done, for the daemon's logs and health (never raises to get it).
+
+    healthy: the worker is alive, the last call into Rerun succeeded, and (connect) the viewer
+        is reachable. The daemon keeps spraying either way; it only reports this.
+    frames_dropped: per reason: "queue_full" (the worker is behind or blocked),
+        "viewer_unreachable" (connect mode, nothing listening), "closed" (after ``close``).
+    """
+
+    mode: RerunMode
+    healthy: bool
+    frames_queued: int
+    frames_logged: int
+    frames_dropped: dict[str, int]
+    errors: int
+    last_error: str | None
+    files: tuple[Path, ...]
+
+
+@dataclass(kw_only=True)
+class _Counters:
+    queued: int = 0
+    logged: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    errors: int = 0
+    last_error: str | None = None
+    last_ok: bool = True
+    viewer_ok: bool = True
+
+    def drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+
+
+_STOP = object()
+
+
+def default_blueprint() -> rrb.Blueprint:
+    """Camera with overlays (left), ground in 3D and the time series (right), logs below."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="camera", name="camera: detections, masks, skeletons, centres"),
+                rrb.TextLogView(
+                    origin="/", contents=[f"{PATH_LOG}/**", f"{PATH_LINK}/**"], name="log and link"
+                ),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                rrb.Spatial3DView(origin=PATH_WORLD, name="ground, cart frame FRD (m): targets and camera"),
+                rrb.TimeSeriesView(origin=PATH_LATENCY, name="latency per stage (ms)"),
+                rrb.TimeSeriesView(
+                    origin="metrics",
+                    contents=[f"{PATH_FPS}/**", f"{PATH_DROPS}/**", f"{PATH_RECORDER}/**"],
+                    name="fps, drops",
+                ),
+                row_shares=[2, 1, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline=TIMELINE_FRAME),
+        collapse_panels=False,
+    )
+
+
+class Recorder:
+    """Log the edge loop to Rerun from a worker thread; the caller never blocks (see the module doc).
+
+    ``log_frame`` / ``log_text`` / ``log_camera`` return at once (``False`` when the packet was
+    dropped). Arrays are not copied: do not write into them after handing them over.
+    ``flush`` and ``close`` wait at most their timeout. With ``spec`` "off" nothing starts and
+    every call returns at once.
+
+    jpeg_quality: JPEG quality of camera/image; None logs raw RGB (≈ 8× larger).
+    image_scale: the image (and every camera/ overlay) is logged at this scale of the frame.
+    image_every_n: log the image on every n-th frame only (overlays and metrics on every frame).
+    rotate_mb: file sinks start a new file when the current one passes this size; files are
+        then named ``<stem>-000.rrd``, ``-001`` ...; None writes one file.
+    max_files: keep at most this many rotated files of this recorder (oldest deleted); None keeps all.
+    queue_frames: frames waiting for the worker before new ones are dropped.
+    """
+
+    def __init__(
+        self,
+        *,
+        spec: RerunSpec | str,
+        application_id: str = "nutsedge",
+        run_dir: str | Path = "runs",
+        recording_name: str | None = None,
+        jpeg_quality: int | None = 75,
+        image_scale: float = 0.5,
+        image_every_n: int = 1,
+        rotate_mb: float | None = 256.0,
+        max_files: int | None = None,
+        queue_frames: int = 4,
+        class_names: Sequence[str] = ("nutsedge",),
+        camera: RecordedCamera | None = None,
+        serve_memory_limit: str = "256MiB",
+        probe_interval_s: float = 2.0,
+        blueprint: rrb.Blueprint | None = None,
+    ) -> None:
+        self.spec = parse_rerun_spec(spec) if isinstance(spec, str) else spec
+        if jpeg_quality is not None and not 1 <= jpeg_quality <= 100:
+            raise ValueError(f"jpeg_quality: must be in 1..100 or None (raw), got {jpeg_quality}")
+        if not 0 < image_scale <= 1:
+            raise ValueError(f"image_scale: must be in (0, 1], got {image_scale}")
+        if image_every_n < 1:
+            raise ValueError(f"image_every_n: must be >= 1, got {image_every_n}")
+        if rotate_mb is not None and not rotate_mb > 0:
+            raise ValueError(f"rotate_mb: must be > 0 or None, got {rotate_mb}")
+        if max_files is not None and max_files < 1:
+            raise ValueError(f"max_files: must be >= 1 or None, got {max_files}")
+        if queue_frames < 1:
+            raise ValueError(f"queue_frames: must be >= 1, got {queue_frames}")
+        self.application_id = application_id
+        self.run_dir = Path(run_dir)
+        self.jpeg_quality = jpeg_quality
+        self.image_scale = float(image_scale)
+        self.image_every_n = int(image_every_n)
+        self.rotate_bytes = None if rotate_mb is None else int(rotate_mb * 1e6)
+        self.max_files = max_files
+        self.class_names = tuple(class_names)
+        self.serve_memory_limit = serve_memory_limit
+        self.probe_interval_s = float(probe_interval_s)
+        self._recording_name = recording_name or time.strftime("nutsedge-%Y%m%d-%H%M%S")
+        self._camera = camera
+        self._blueprint_arg = blueprint
+        self._lock = threading.Lock()
+        self._counts = _Counters()
+        self._files: list[Path] = []
+        self._closed = False
+        self._link_state: str | None = None
+        self._queue: queue.Queue[object] = queue.Queue(maxsize=queue_frames)
+        # Text and camera packets go to their own small queue so a frame backlog never drops them first.
+        self._side: queue.Queue[object] = queue.Queue(maxsize=256)
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if self.spec.mode != "off":
+            self._thread = threading.Thread(target=self._run, name="rerun-recorder", daemon=True)
+            self._thread.start()
+
+    # --- the caller's side: never blocks -----------------------------------------------------
+
+    @property
+    def enabled(self) -> bool:
+        return self.spec.mode != "off"
+
+    def log_frame(
+        self,
+        *,
+        frame_index: int,
+        capture_wall_ns: int,
+        image_rgb: npt.NDArray[np.uint8] | None = None,
+        boxes_xyxy_px: npt.ArrayLike | None = None,
+        scores: npt.ArrayLike | None = None,
+        class_ids: npt.ArrayLike | None = None,
+        masks: MaskInput | None = None,
+        skeletons_px: Sequence[npt.ArrayLike] | None = None,
+        centres_px: npt.ArrayLike | None = None,
+        targets_cart_m: npt.ArrayLike | None = None,
+        target_ids: Sequence[int] | npt.ArrayLike | None = None,
+        target_radius_m: float | npt.ArrayLike | None = None,
+        latency_ms: Mapping[str, float] | None = None,
+        fps: float | None = None,
+        drops: Mapping[str, int] | None = None,
+        link_state: str | None = None,
+    ) -> bool:
+        """Queue one frame's record; True if queued, False if dropped (off, closed, queue full).
+
+        image_rgb: uint8 [H, W, 3] RGB (or [H, W] grey) frame.
+        boxes_xyxy_px [N, 4], scores [N], class_ids [N] (index into ``class_names``): detections.
+        masks: per instance ``(map [h, w], offset (u, v))`` or one frame composite (``mask_outlines_px``).
+        skeletons_px: per plant, leaf segments [K, 4] (u1, v1, u2, v2) frame px (paper III-B.4).
+        centres_px [N, 2]: plant centres (u, v) frame px.
+        targets_cart_m [M, 2] (x, y) cart frame, target_ids [M], target_radius_m scalar or [M].
+        latency_ms: per stage; drops: cumulative counts per reason; link_state: e.g. "up", "no heartbeat".
+        """
+        if self._thread is None:
+            return False
+        if self._closed:
+            self._count_drop("closed")
+            return False
+        packet = _Frame(
+            frame_index=int(frame_index),
+            capture_wall_ns=int(capture_wall_ns),
+            image_rgb=image_rgb,
+            boxes_xyxy_px=boxes_xyxy_px,
+            scores=scores,
+            class_ids=class_ids,
+            masks=masks,
+            skeletons_px=skeletons_px,
+            centres_px=centres_px,
+            targets_cart_m=targets_cart_m,
+            target_ids=target_ids,
+            target_radius_m=target_radius_m,
+            latency_ms=latency_ms,
+            fps=fps,
+            drops=drops,
+            link_state=link_state,
+        )
+        try:
+            self._queue.put_nowait(packet)
+        except queue.Full:
+            self._count_drop("queue_full")
+            return False
+        with self._lock:
+            self._counts.queued += 1
+        return True
+
+    def log_text(self, level: str, message: str) -> bool:
+        """Queue a line for the ``log`` entity (TextLog); False if dropped."""
+        return self._put_side(_Text(level=level.upper(), message=message, wall_ns=time.time_ns()))
+
+    def log_camera(self, camera: RecordedCamera | CameraModel) -> bool:
+        """Set (or replace) the camera drawn in 3D (a ``calib`` CameraModel is converted with
+        ``RecordedCamera.from_model``); it is logged static, and again in every new file."""
+        if self._thread is None or self._closed:
+            return False
+        if not isinstance(camera, RecordedCamera):
+            camera = RecordedCamera.from_model(camera)
+        return self._put_side(camera)
+
+    def flush(self, *, timeout_s: float = 2.0) -> bool:
+        """Wait (at most ``timeout_s``) until everything queued reached the sink; True if it did."""
+        if self._thread is None or not self._thread.is_alive():
+            return self._thread is None
+        if self._closed:
+            return False
+        done = threading.Event()
+        deadline = time.monotonic() + timeout_s
+        try:  # behind the frames already queued, so they are flushed too
+            self._queue.put(_Flush(done=done, timeout_s=timeout_s), timeout=timeout_s)
+        except queue.Full:
+            return False
+        return done.wait(max(0.0, deadline - time.monotonic()))
+
+    def close(self, *, timeout_s: float = 5.0) -> bool:
+        """Log what is queued, finalise the file (its footer), stop the worker; True if it finished in time.
+
+        A worker stuck in the SDK (a viewer that never answers) is left behind as a daemon
+        thread, and Rerun's exit handler, which would wait for it, is unregistered, so the
+        process still exits promptly.
+        """
+        if self._closed:
+            return self._thread is None or not self._thread.is_alive()
+        self._closed = True
+        if self._thread is None:
+            return True
+        self._stop.set()
+        self._wake.set()
+        with contextlib.suppress(queue.Full):
+            self._queue.put_nowait(_STOP)
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            import rerun as rr
+
+            LOG.warning("rerun recorder did not stop within %.1f s; leaving it behind", timeout_s)
+            rr.unregister_shutdown()
+            return False
+        return True
+
+    def status(self) -> RecorderStatus:
+        with self._lock:
+            c = self._counts
+            alive = self._thread is not None and self._thread.is_alive()
+            return RecorderStatus(
+                mode=self.spec.mode,
+                healthy=self.spec.mode == "off" or (alive and c.last_ok and c.viewer_ok),
+                frames_queued=c.queued,
+                frames_logged=c.logged,
+                frames_dropped=dict(c.dropped),
+                errors=c.errors,
+                last_error=c.last_error,
+                files=tuple(self._files),
+            )
+
+    @property
+    def paths(self) -> tuple[Path, ...]:
+        """The .rrd files written so far (oldest first; pruned ones left out)."""
+        with self._lock:
+            return tuple(self._files)
+
+    @property
+    def healthy(self) -> bool:
+        return self.status().healthy
+
+    @property
+    def errors(self) -> int:
+        return self.status().errors
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _put_side(self, item: object) -> bool:
+        if self._thread is None or self._closed:
+            return False
+        try:
+            self._side.put_nowait(item)
+        except queue.Full:
+            self._count_drop("side_queue_full")
+            return False
+        self._wake.set()
+        return True
+
+    def _count_drop(self, reason: str) -> None:
+        with self._lock:
+            self._counts.drop(reason)
+
+    # --- the worker: the only thread that calls Rerun ----------------------------------------
+
+    def _guard(self, what: str, fn: Callable[[], object]) -> bool:
+        try:
+            fn()
+        except Exception as exc:  # the SDK's errors must never reach the loop; counted instead
+            with self._lock:
+                self._counts.errors += 1
+                self._counts.last_error = f"{what}: {type(exc).__name__}: {exc}"
+                self._counts.last_ok = False
+            LOG.warning("rerun %s failed: %s", what, exc)
+            return False
+        with self._lock:
+            self._counts.last_ok = True
+        return True
+
+    def _file_path(self, index: int) -> Path:
+        base = self.run_dir / f"{self._recording_name}.rrd" if self.spec.path is None else self.spec.path
+        if self.rotate_bytes is None:
+            return base
+        return base.with_name(f"{base.stem}-{index:03d}{base.suffix or '.rrd'}")
+
+    def _run(self) -> None:
+        import rerun as rr
+
+        rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
+        blueprint = self._blueprint_arg if self._blueprint_arg is not None else default_blueprint()
+        state = {"file_index": 0, "next_probe": 0.0, "open": False}
+        probe_host, probe_port = _url_host_port(self.spec.url)
+
+        def open_sink() -> None:
+            mode = self.spec.mode
+            if mode == "save":
+                path = self._file_path(int(state["file_index"]))
+                path.parent.mkdir(parents=True, exist_ok=True)
+                rec.save(path, default_blueprint=blueprint)
+                with self._lock:
+                    self._files.append(path)
+            elif mode == "serve":
+                sink = rr.GrpcServerSink(
+                    bind_ip=self.spec.host, port=self.spec.port, server_memory_limit=self.serve_memory_limit
+                )
+                rec.set_sinks(sink, default_blueprint=blueprint)
+            else:
+                rec.connect_grpc(self.spec.url, default_blueprint=blueprint)
+            rec.send_recording_name(self._recording_name)
+            self._log_static(rec)
+            state["open"] = True
+
+        def sink_ready() -> bool:
+            """save / serve: open once. connect: only while the viewer's port answers (probed at most
+            every probe_interval_s), so neither connect_grpc nor log ever waits for an absent viewer."""
+            if self.spec.mode != "connect":
+                return bool(state["open"])
+            now = time.monotonic()
+            if now >= float(state["next_probe"]):
+                state["next_probe"] = now + self.probe_interval_s
+                ok = viewer_reachable(probe_host, probe_port)
+                with self._lock:
+                    self._counts.viewer_ok = ok
+                if ok and not state["open"]:
+                    self._guard("connecting to the viewer", open_sink)
+            with self._lock:
+                return bool(state["open"]) and self._counts.viewer_ok
+
+        def handle(item: object) -> None:
+            if isinstance(item, _Frame):
+                if not sink_ready():
+                    self._count_drop("viewer_unreachable" if self.spec.mode == "connect" else "sink_closed")
+                    return
+                if self._guard("logging a frame", partial(self._log_frame, rec, item)):
+                    with self._lock:
+                        self._counts.logged += 1
+                if self.spec.mode == "save" and self.rotate_bytes is not None:
+                    try:
+                        size = self._file_path(int(state["file_index"])).stat().st_size
+                    except OSError:
+                        size = 0
+                    if size >= self.rotate_bytes:
+                        state["file_index"] = int(state["file_index"]) + 1
+                        self._guard("rotating the file", open_sink)
+                        self._prune_files()
+            elif isinstance(item, _Text):
+                if sink_ready():
+                    self._guard("logging text", partial(self._log_text, rec, item))
+            elif isinstance(item, RecordedCamera):
+                self._camera = item
+                if state["open"]:
+                    self._guard("logging the camera", partial(self._log_static, rec))
+            elif isinstance(item, _Flush):
+                if state["open"]:
+                    self._guard("flushing", partial(rec.flush, timeout_sec=item.timeout_s))
+                item.done.set()
+
+        with self._lock:
+            self._counts.viewer_ok = self.spec.mode != "connect"
+        if self.spec.mode != "connect" and not self._guard("opening the sink", open_sink):
+            LOG.warning("rerun sink %s could not be opened; recording nothing", self.spec)
+        while (item := self._next_item()) is not _STOP:
+            handle(item)
+        # Log what is still queued (bounded by the queue sizes), then finalise the file's footer.
+        for q in (self._side, self._queue):
+            while True:
+                try:
+                    handle(q.get_nowait())
+                except queue.Empty:
+                    break
+        if state["open"]:
+            self._guard("flushing", partial(rec.flush, timeout_sec=2.0))
+            self._guard("closing the sink", rec.disconnect)
+        with self._lock:
+            self._counts.viewer_ok = False
+
+    def _next_item(self) -> object:
+        while True:
+            try:
+                return self._side.get_nowait()
+            except queue.Empty:
+                pass
+            try:
+                return self._queue.get(timeout=0.05)
+            except queue.Empty:
+                if self._stop.is_set() and self._side.empty():
+                    return _STOP
+
+    def _prune_files(self) -> None:
+        if self.max_files is None:
+            return
+        with self._lock:
+            old = self._files[: -self.max_files]
+            self._files = self._files[-self.max_files :]
+        for path in old:
+            with contextlib.suppress(OSError):
+                path.unlink()
+
+    def _log_static(self, rec: rr.RecordingStream) -> None:
+        import rerun as rr
+
+        rec.log(PATH_WORLD, rr.ViewCoordinates.FRD, static=True)
+        if self._link_state is not None:
+            rec.log(PATH_LINK, rr.TextLog(f"link {self._link_state}", level="INFO"))
+        cam = self._camera
+        if cam is None:
+            return
+        k = np.asarray(cam.camera_matrix_px, np.float64)
+        rot = np.asarray(cam.rotation_cart_from_cam, np.float64)
+        pos = np.asarray(cam.camera_position_cart_m, np.float64).reshape(3)
+        height_m = float(cam.ground_z_cart_m - pos[2])
+        rec.log(PATH_CAMERA_3D, rr.Transform3D(translation=pos, mat3x3=rot), static=True)
+        rec.log(
+            PATH_CAMERA_3D,
+            rr.Pinhole(
+                image_from_camera=k,
+                resolution=list(cam.image_size_wh),
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=height_m if height_m > 0 else None,
+            ),
+            static=True,
+        )
+        if cam.footprint_cart_m is not None and len(cam.footprint_cart_m) >= 3:
+            xy = np.asarray(cam.footprint_cart_m, np.float64).reshape(-1, 2)
+            ring = np.column_stack([xy, np.full(len(xy), cam.ground_z_cart_m)])
+            rec.log(PATH_FOOTPRINT, rr.LineStrips3D([np.vstack([ring, ring[:1]])]), static=True)
+
+    def _log_text(self, rec: rr.RecordingStream, t: _Text) -> None:
+        import rerun as rr
+
+        rec.set_time(TIMELINE_CAPTURE, timestamp=np.datetime64(t.wall_ns, "ns"))
+        rec.log(PATH_LOG, rr.TextLog(t.message, level=t.level))
+
+    def _log_frame(self, rec: rr.RecordingStream, f: _Frame) -> None:
+        import rerun as rr
+
+        s = self.image_scale
+        rec.set_time(TIMELINE_FRAME, sequence=f.frame_index)
+        rec.set_time(TIMELINE_CAPTURE, timestamp=np.datetime64(f.capture_wall_ns, "ns"))
+        if f.image_rgb is not None and f.frame_index % self.image_every_n == 0:
+            img: npt.NDArray[Any] = np.asarray(f.image_rgb)
+            if s != 1.0:
+                h, w = img.shape[:2]
+                size = (max(1, round(w * s)), max(1, round(h * s)))
+                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+            if self.jpeg_quality is None:
+                rec.log(PATH_IMAGE, rr.Image(img, color_model="L" if img.ndim == 2 else "RGB"))
+            else:
+                rec.log(
+                    PATH_IMAGE,
+                    rr.EncodedImage(contents=encode_jpeg(img, self.jpeg_quality), media_type="image/jpeg"),
+                )
+        if f.boxes_xyxy_px is not None:
+            boxes = np.asarray(f.boxes_xyxy_px, np.float64).reshape(-1, 4) * s
+            n = len(boxes)
+            scores = np.asarray(f.scores if f.scores is not None else np.full(n, math.nan), np.float64)
+            cls = np.asarray(f.class_ids if f.class_ids is not None else np.zeros(n), np.int64).reshape(-1)
+            labels = [
+                f"{self.class_names[c] if 0 <= c < len(self.class_names) else c} {sc:.2f}"
+                for c, sc in zip(cls.tolist(), scores.reshape(-1).tolist(), strict=True)
+            ]
+            rec.log(
+                PATH_DETECTIONS,
+                rr.Boxes2D(
+                    array=boxes,
+                    array_format=rr.Box2DFormat.XYXY,
+                    labels=labels,
+                    colors=plant_colours(np.arange(n)),
+                ),
+            )
+        if f.masks is not None:
+            outlines, owner = mask_outlines_px(f.masks, s)
+            rec.log(PATH_MASKS, rr.LineStrips2D(outlines, colors=plant_colours(owner), radii=0.6))
+        if f.skeletons_px is not None:
+            strips, plant = skeleton_strips_px(f.skeletons_px, s)
+            rec.log(PATH_SKELETONS, rr.LineStrips2D(strips, colors=plant_colours(plant), radii=1.0))
+        if f.centres_px is not None:
+            uv = scale_uv_px(f.centres_px, s)
+            rec.log(PATH_CENTRES, rr.Points2D(uv, radii=3.0, colors=plant_colours(np.arange(len(uv)))))
+        if f.targets_cart_m is not None:
+            self._log_targets(rec, f)
+        for stage, ms in (f.latency_ms or {}).items():
+            rec.log(f"{PATH_LATENCY}/{stage}", rr.Scalars(float(ms)))
+        if f.fps is not None:
+            rec.log(PATH_FPS, rr.Scalars(float(f.fps)))
+        for reason, count in (f.drops or {}).items():
+            rec.log(f"{PATH_DROPS}/{reason}", rr.Scalars(float(count)))
+        with self._lock:
+            dropped = sum(self._counts.dropped.values())
+            errors = self._counts.errors
+        rec.log(f"{PATH_RECORDER}/frames_dropped", rr.Scalars(float(dropped)))
+        rec.log(f"{PATH_RECORDER}/errors", rr.Scalars(float(errors)))
+        if f.link_state is not None and f.link_state != self._link_state:
+            self._link_state = f.link_state
+            level = "INFO" if f.link_state in ("up", "healthy", "ok") else "WARN"
+            rec.log(PATH_LINK, rr.TextLog(f"link {f.link_state}", level=level))
+
+    def _log_targets(self, rec: rr.RecordingStream, f: _Frame) -> None:
+        import rerun as rr
+
+        xy = np.asarray(f.targets_cart_m, np.float64).reshape(-1, 2)
+        m = len(xy)
+        ground_z = self._camera.ground_z_cart_m if self._camera is not None else 0.0
+        xyz = np.column_stack([xy, np.full(m, ground_z)])
+        radii = np.broadcast_to(
+            np.asarray(f.target_radius_m if f.target_radius_m is not None else 0.02, np.float64), (m,)
+        )
+        ids = [] if f.target_ids is None else [int(i) for i in np.asarray(f.target_ids).reshape(-1)]
+        labels = [f"#{i}" for i in ids] if len(ids) == m else None
+        rec.log(
+            PATH_TARGETS,
+            rr.Points3D(xyz, radii=radii, labels=labels, colors=plant_colours(np.arange(m))),
+        )
+
+
+class RecorderLogHandler(logging.Handler):
+    """Forward log records to a ``Recorder``'s ``log`` entity (non-blocking, like every Recorder call)."""
+
+    def __init__(self, recorder: Recorder, *, level: int = logging.INFO) -> None:
+        super().__init__(level=level)
+        self.recorder = recorder
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.name.startswith(__name__):  # the recorder's own warnings would loop back
+            return
+        try:
+            self.recorder.log_text(record.levelname, f"{record.name}: {record.getMessage()}")
+        except Exception:
+            self.handleError(record)

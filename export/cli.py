@@ -1,0 +1,94 @@
+"""``nutsedge export CHECKPOINT --out model.onnx``: the trained model as the edge's ONNX contract.
+
+Library apart from the entry point: this parses arguments and calls export.pipeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="nutsedge export",
+        description="Export a trained checkpoint to one ONNX file (edge/model_contract.py) and "
+        "check it against torch in onnxruntime; fails (exit 1) when parity does not hold.",
+    )
+    p.add_argument("checkpoint", type=Path, help="a .pt checkpoint, model_final.pt, or a training run folder")
+    p.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
+    p.add_argument(
+        "--eval-json", type=Path, default=None, help="evaluation figures (JSON object) to ship in the metadata"
+    )
+    p.add_argument(
+        "--score-threshold",
+        type=float,
+        default=None,
+        help="default detection threshold the edge uses (else evaluation's score_threshold, else 0.5)",
+    )
+    p.add_argument(
+        "--frame-width-px",
+        type=int,
+        default=1200,
+        help="width of the dataset frames train.sigma_px is given in (default 1200)",
+    )
+    p.add_argument("--threads", type=int, default=2, help="torch threads while exporting")
+    return p
+
+
+def _read_eval(path: Path | None) -> dict[str, Any] | None:
+    if path is None:
+        return None
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--eval-json {path}: not a readable JSON file ({exc})") from exc
+    if not isinstance(doc, dict):
+        raise ValueError(f"--eval-json {path}: must hold a JSON object, got {type(doc).__name__}")
+    return doc
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    if not str(args.out).endswith(".onnx"):
+        print(f"nutsedge export: --out must end in .onnx, got {args.out}", file=sys.stderr)
+        return 2
+    try:
+        import torch
+    except ImportError:
+        print('nutsedge export: needs torch; install the train extra: pip install ".[train]"', file=sys.stderr)
+        return 2
+    torch.set_num_threads(max(args.threads, 1))
+    from export.checkpoint_io import CheckpointReadError, load_trained
+    from export.onnx_export import ExportError
+    from export.parity import ParityError
+    from export.pipeline import export_model
+    from export.wrapper import WrapError
+    from train.model.config import ConfigError
+
+    try:
+        evaluation = _read_eval(args.eval_json)
+        loaded = load_trained(args.checkpoint)
+        result = export_model(
+            model=loaded.model,
+            config=loaded.config,
+            config_dict=loaded.config_dict,
+            out=args.out,
+            evaluation=evaluation if evaluation is not None else loaded.evaluation,
+            score_threshold=args.score_threshold,
+            frame_width_px=args.frame_width_px,
+            code_version=loaded.code_version,
+        )
+    except (CheckpointReadError, ConfigError, ExportError, ParityError, WrapError, ValueError) as exc:
+        print(f"nutsedge export: {exc}", file=sys.stderr)
+        return 1
+    c = result.contract
+    print(
+        f"wrote {result.path} ({result.path.stat().st_size / 1e6:.1f} MB): input {c.input_hw[1]}x{c.input_hw[0]}, "
+        f"opset {c.opset}, version {c.version}; export {result.export_s:.1f} s, parity {result.parity_s:.1f} s"
+    )
+    print(result.parity.summary())
+    return 0

@@ -1,0 +1,67 @@
+"""A tiny randomly initialised edge-architecture model (MobileNetV3-FPN, 128×128) for the export tests."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from train.model.builders import build_model
+from train.training.config import RunConfig, load_config
+
+REPO = Path(__file__).resolve().parents[2]
+TINY_TOML = REPO / "configs" / "tiny_test.toml"
+
+
+@dataclass(frozen=True)
+class Tiny:
+    model: Any
+    config: RunConfig
+    config_dict: dict[str, Any]
+
+
+def tiny_config() -> RunConfig:
+    """configs/tiny_test.toml with the cart's backbone, narrower, and a mask-IoU suppression set."""
+    cfg = load_config(TINY_TOML)
+    model = dataclasses.replace(
+        cfg.model,
+        backbone="mobilenet_v3_large_fpn",
+        fpn_channels=32,
+        box_head_dim=64,
+        mask_head_channels=(16, 16),
+        mask_predictor_channels=16,
+        detections_per_img=10,
+        mask_nms_thresh=0.5,
+    )
+    return dataclasses.replace(cfg, model=model)
+
+
+def tiny_model(seed: int = 0) -> Tiny:
+    torch.manual_seed(seed)
+    cfg = tiny_config()
+    return Tiny(model=build_model(cfg.model).eval(), config=cfg, config_dict=cfg.to_dict())
+
+
+@pytest.fixture(scope="session")
+def tiny() -> Tiny:
+    torch.set_num_threads(2)
+    return tiny_model()
+
+
+@pytest.fixture(scope="session")
+def exported(tiny: Tiny, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    from export.pipeline import export_model
+
+    out = tmp_path_factory.mktemp("export") / "tiny.onnx"
+    return export_model(
+        model=tiny.model,
+        config=tiny.config,
+        config_dict=tiny.config_dict,
+        out=out,
+        evaluation={"recall": 0.76, "precision": 0.9, "score_threshold": 0.4},
+        code_version="test",
+    )
