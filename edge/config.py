@@ -78,6 +78,9 @@ heartbeat_timeout_s = 3.0
 spec = "default"
 jpeg_quality = 75
 image_scale = 0.5
+# A new .rrd file every rotate_mb; keep at most max_files of them (0 = keep all).
+rotate_mb = 256.0
+max_files = 20
 
 [run]
 runs_dir = "runs"
@@ -144,6 +147,8 @@ class RerunConfig:
     spec: str = "default"
     jpeg_quality: int = 75
     image_scale: float = 0.5
+    rotate_mb: float = 256.0
+    max_files: int = 20
 
 
 @dataclass(frozen=True)
@@ -243,6 +248,8 @@ def _validate(cfg: Config) -> Config:
     _check(lk.url != "", "link.url", lk.url, 'a pymavlink connection string or "sim"')
     _check(1 <= r.jpeg_quality <= 100, "rerun.jpeg_quality", r.jpeg_quality, "in [1, 100]")
     _check(0 < r.image_scale <= 1, "rerun.image_scale", r.image_scale, "in (0, 1]")
+    _check(r.rotate_mb > 0, "rerun.rotate_mb", r.rotate_mb, "> 0")
+    _check(r.max_files >= 0, "rerun.max_files", r.max_files, ">= 0 (0 = keep all)")
     _check(run.max_frames >= 0, "run.max_frames", run.max_frames, ">= 0")
     return cfg
 

@@ -11,6 +11,7 @@ exit 0. ``Daemon`` is a loop with ``start / step / close`` (``run`` drives it).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import signal
@@ -30,11 +31,11 @@ from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
 from edge.capture import CameraError, Frame, FrameGrabber, open_source
 from edge.config import Config
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
-from edge.journal import TargetJournal
+from edge.journal import JournalEntry, TargetJournal
 from edge.mavlink.link import MavLink, SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
 from edge.recording import Recorder, parse_rerun_spec
-from edge.sdnotify import notify
+from edge.sdnotify import Notifier
 from edge.skeleton import decode_instance
 from edge.targets import Associator, Odometer, Sighting, Update
 
@@ -100,6 +101,7 @@ class Daemon:
         self.recorder: Recorder | None = None
         self.journal: TargetJournal | None = None
         self.odometer = Odometer()
+        self.notifier = Notifier()
         self.associator = Associator(radius_m=config.targets.association_radius_m)
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -172,6 +174,8 @@ class Daemon:
             run_dir=self.run_dir,
             jpeg_quality=cfg.rerun.jpeg_quality,
             image_scale=cfg.rerun.image_scale,
+            rotate_mb=cfg.rerun.rotate_mb,
+            max_files=cfg.rerun.max_files or None,
         )
         self.recorder.log_camera(self.camera)
         self.link.set_pipeline_healthy(True)
@@ -182,7 +186,7 @@ class Daemon:
         if not self.link.healthy:
             LOG.warning("link not healthy yet: %s; targets wait", "; ".join(self.link.health().reasons))
         self.grabber.start()
-        notify("READY=1")
+        self.notifier.ready("processing frames")
         LOG.info(
             "started",
             extra={
@@ -222,8 +226,11 @@ class Daemon:
             LOG.warning("no frame from the camera", extra={"event": "camera_stall"})
             return True
         self._process(frame)
-        if self.link.healthy:
-            notify("WATCHDOG=1")
+        # The watchdog is fed by a loop that processes frames, whatever the link says: a lost
+        # autopilot already stops spraying (the link refuses targets) and a restart would not
+        # bring it back; a hung camera or model would be restarted.
+        if camera_ok:
+            self.notifier.watchdog_if_due()
         max_frames = self.cfg.run.max_frames
         if max_frames and self.stats.frames >= max_frames:
             self.request_stop("max_frames")
@@ -288,6 +295,7 @@ class Daemon:
             image_rgb=frame.image_rgb,
             boxes_xyxy_px=np.array([i.box_xyxy_px for i in result.instances], np.float32).reshape(-1, 4),
             scores=np.array([i.score for i in result.instances], np.float32),
+            masks=[(i.prob_box, i.offset_uv_px) for i in result.instances],
             skeletons_px=[p.segments_px for p in plants],
             centres_px=centres_px,
             targets_cart_m=np.array(targets_xy, np.float64).reshape(-1, 2),
@@ -304,25 +312,33 @@ class Daemon:
     def _send(
         self, frame: Frame, updates: list[Update], s_capture: float
     ) -> tuple[list[int], list[tuple[float, float]]]:
-        """Filter, send and journal the targets of one frame; returns the ids and cart xy sent."""
+        """Filter, send and journal the targets of one frame; returns the ids and cart xy sent.
+
+        Write-ahead with group commit: every target the frame will try is journalled as an
+        ``intent`` in one durable write before any goes on the wire, then the outcomes
+        (``sent`` with the autopilot's capture time, or ``dropped`` with the reason) in a second
+        one, before anything reports them. A SIGKILL in between leaves intents without outcome,
+        which ``edge.journal.read_journal`` lists; nothing reported as sent is ever lost.
+        """
         assert self.link is not None and self.journal is not None
         cfg = self.cfg.targets
-        sent_ids: list[int] = []
-        sent_xy: list[tuple[float, float]] = []
+        outcomes: list[JournalEntry] = []
+        to_send: list[tuple[Update, SprayTarget, JournalEntry]] = []
         for u in updates:
             if not (u.is_new or u.moved):
                 continue
             t = u.track
             x, y = t.cart_xy_m(s_capture)  # where the plant was, in the cart frame, at capture time
-            base = {
-                "target_id": t.target_id,
-                "x_cart_m": round(x, 4),
-                "y_cart_m": round(y, 4),
-                "radius_m": t.radius_m,
-                "confidence": round(t.confidence, 4),
-                "frame_index": frame.index,
-                "update": not u.is_new,
-            }
+            entry = JournalEntry(
+                event="intent",
+                target_id=t.target_id,
+                x_cart_m=round(x, 4),
+                y_cart_m=round(y, 4),
+                radius_m=t.radius_m,
+                confidence=round(t.confidence, 4),
+                frame_index=frame.index,
+                extra={"update": not u.is_new},
+            )
             age_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
             reason = ""
             if t.confidence < cfg.min_confidence:
@@ -332,7 +348,7 @@ class Daemon:
             elif age_ms > cfg.latency_budget_ms:
                 reason = f"stale_frame ({age_ms:.0f} ms > {cfg.latency_budget_ms:.0f} ms)"
             if reason:
-                self._drop(base, reason)
+                outcomes.append(self._dropped(entry, reason))
                 continue
             target = SprayTarget(
                 target_id=t.target_id,
@@ -343,32 +359,34 @@ class Daemon:
                 captured_local_ns=frame.t_mono_ns,
                 flags=TARGET_FLAG_UPDATE if not u.is_new else 1,
             )
-            # Write-ahead: the journal line is durable before the target is on the wire, so a
-            # SIGKILL can never lose a target that was sent; an "intent" without its "sent"
-            # line means the process died in between (the reader reports it).
-            self.journal.intent(**base)
+            to_send.append((u, target, entry))
+        self.journal.record([e for _, _, e in to_send])
+        sent_ids: list[int] = []
+        sent_xy: list[tuple[float, float]] = []
+        for u, target, entry in to_send:
             result = self.link.send_target(target)
             if result.sent:
-                self.journal.sent(**base, capture_time_usec=result.time_capture_usec)
-                t.sent_xy_odom_m = (t.x_odom_m, t.y_m)
-                self.stats.sent += 1
-                sent_ids.append(t.target_id)
-                sent_xy.append((x, y))
+                outcomes.append(
+                    dataclasses.replace(entry, event="sent", capture_time_usec=result.time_capture_usec)
+                )
+                u.track.sent_xy_odom_m = (u.track.x_odom_m, u.track.y_m)
+                sent_ids.append(target.target_id)
+                sent_xy.append((target.x_cart_m, target.y_cart_m))
             else:
-                self._drop(base, f"link: {result.reason}")
+                outcomes.append(self._dropped(entry, f"link: {result.reason}"))
+        self.journal.record(outcomes)
+        self.stats.sent += len(sent_ids)
         return sent_ids, sent_xy
 
-    def _drop(self, base: dict[str, Any], reason: str) -> None:
-        assert self.journal is not None
-        key = reason.split(" (")[0].split(":")[0]
-        self.stats.dropped[key] += 1
-        self.journal.dropped(**base, reason=reason)
+    def _dropped(self, entry: JournalEntry, reason: str) -> JournalEntry:
+        self.stats.dropped[reason.split(" (")[0].split(":")[0]] += 1
+        return dataclasses.replace(entry, event="dropped", reason=reason)
 
     # -- shutdown ----------------------------------------------------------------------------
 
     def close(self) -> dict[str, Any]:
         """Stop spraying first (link closed: no heartbeat, no targets), then flush everything."""
-        notify("STOPPING=1")
+        self.notifier.stopping()
         if self.link is not None:
             self.link.set_pipeline_healthy(False)
             self.link.close()
@@ -379,6 +397,7 @@ class Daemon:
         summary = self.stats.summary()
         summary["stop_reason"] = self.stop_reason
         summary["run_dir"] = str(self.run_dir)
+        self.notifier.close()
         if self.journal is not None:
             self.journal.close()
             summary["journal"] = str(self.journal.path)

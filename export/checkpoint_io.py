@@ -45,7 +45,9 @@ def resolve_checkpoint(path: Path) -> Path:
             return final
         latest = latest_checkpoint(path)
         if latest is None:
-            raise CheckpointReadError(f"{path}: a folder with neither {FINAL_MODEL} nor checkpoints/latest.txt")
+            raise CheckpointReadError(
+                f"{path}: a folder with neither {FINAL_MODEL} nor checkpoints/latest.txt"
+            )
         return latest
     if not path.is_file():
         raise CheckpointReadError(f"{path}: no such checkpoint; give a .pt file or a training run folder")

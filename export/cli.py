@@ -21,7 +21,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("checkpoint", type=Path, help="a .pt checkpoint, model_final.pt, or a training run folder")
     p.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
     p.add_argument(
-        "--eval-json", type=Path, default=None, help="evaluation figures (JSON object) to ship in the metadata"
+        "--eval-json",
+        type=Path,
+        default=None,
+        help="evaluation figures (JSON object) to ship in the metadata",
     )
     p.add_argument(
         "--score-threshold",
@@ -35,7 +38,13 @@ def _parser() -> argparse.ArgumentParser:
         default=1200,
         help="width of the dataset frames train.sigma_px is given in (default 1200)",
     )
-    p.add_argument("--threads", type=int, default=2, help="torch threads while exporting")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch and onnxruntime threads for the parity check (default 1: on a loaded 2-core machine "
+        "two spinning OpenMP threads made torch eager 30x slower)",
+    )
     return p
 
 
@@ -59,7 +68,9 @@ def main(argv: list[str]) -> int:
     try:
         import torch
     except ImportError:
-        print('nutsedge export: needs torch; install the train extra: pip install ".[train]"', file=sys.stderr)
+        print(
+            'nutsedge export: needs torch; install the train extra: pip install ".[train]"', file=sys.stderr
+        )
         return 2
     torch.set_num_threads(max(args.threads, 1))
     from export.checkpoint_io import CheckpointReadError, load_trained
@@ -81,6 +92,7 @@ def main(argv: list[str]) -> int:
             score_threshold=args.score_threshold,
             frame_width_px=args.frame_width_px,
             code_version=loaded.code_version,
+            parity_threads=max(args.threads, 1),
         )
     except (CheckpointReadError, ConfigError, ExportError, ParityError, WrapError, ValueError) as exc:
         print(f"nutsedge export: {exc}", file=sys.stderr)

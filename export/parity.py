@@ -136,10 +136,13 @@ def match_greedy(
 
 def compare_outputs(name: str, ref: Outputs, got: Outputs, *, score_thresh: float) -> FrameParity:
     """Compare one frame's torch outputs (``ref``) with onnxruntime's (``got``)."""
-    rb, rs, rl = (np.asarray(ref[k]) for k in ("boxes", "scores", "labels"))
-    gb, gs, gl = (np.asarray(got[k]) for k in ("boxes", "scores", "labels"))
-    rb, gb = rb.reshape(-1, 4), gb.reshape(-1, 4)
-    pairs = match_greedy(rb, rs, rl.astype(np.int64), gb, gl.astype(np.int64))
+    rb = np.asarray(ref["boxes"], np.float32).reshape(-1, 4)
+    gb = np.asarray(got["boxes"], np.float32).reshape(-1, 4)
+    rs = np.asarray(ref["scores"], np.float32).reshape(-1)
+    gs = np.asarray(got["scores"], np.float32).reshape(-1)
+    rl = np.asarray(ref["labels"], np.int64).reshape(-1)
+    gl = np.asarray(got["labels"], np.int64).reshape(-1)
+    pairs = match_greedy(rb, rs, rl, gb, gl)
     failures: list[str] = []
     ii = np.array([p[0] for p in pairs], int)
     jj = np.array([p[1] for p in pairs], int)
@@ -155,7 +158,10 @@ def compare_outputs(name: str, ref: Outputs, got: Outputs, *, score_thresh: floa
     if mask_d > MASK_ATOL:
         failures.append(f"mask probability differs by {mask_d:.3g} > {MASK_ATOL}")
     swaps = 0
-    for side, scores, other, used in (("torch", rs, gs, set(ii.tolist())), ("onnx", gs, rs, set(jj.tolist()))):
+    for side, scores, other, used in (
+        ("torch", rs, gs, set(ii.tolist())),
+        ("onnx", gs, rs, set(jj.tolist())),
+    ):
         floor = float(other.min()) if len(other) else score_thresh
         for k in range(len(scores)):
             if k in used:

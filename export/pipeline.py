@@ -75,6 +75,7 @@ def export_model(
     code_version: str = "unknown",
     frames: Sequence[Frame] | None = None,
     opset: int = OPSET,
+    parity_threads: int = 1,
 ) -> ExportResult:
     """Export ``model`` (trained with ``config``) to ``out`` and check it; see the module docstring."""
     import onnx
@@ -107,7 +108,7 @@ def export_model(
         partial.unlink(missing_ok=True)
         raise
     t1 = time.perf_counter()
-    engine = InferenceEngine(model_path=partial, threads=2)
+    engine = InferenceEngine(model_path=partial, threads=parity_threads)
     report = check_parity(
         frames if frames is not None else parity_frames(hw),
         torch_run=torch_runner(module),

@@ -28,9 +28,7 @@ class Frame:
 
 def noise_frame(hw: tuple[int, int], *, seed: int) -> Frame:
     rng = np.random.default_rng(seed)
-    return Frame(
-        name=f"noise_{seed}", rgb=rng.integers(0, 256, (*hw, 3), dtype=np.uint8), n_plants=-1
-    )
+    return Frame(name=f"noise_{seed}", rgb=rng.integers(0, 256, (*hw, 3), dtype=np.uint8), n_plants=-1)
 
 
 def turf_frame(hw: tuple[int, int], *, seed: int) -> Frame:

@@ -41,6 +41,9 @@ class EdgeExportModule(nn.Module):
     labels LongTensor[N] and, for a Mask R-CNN, mask_probs FloatTensor[N, 1, M, M].
     """
 
+    mean: torch.Tensor
+    std: torch.Tensor
+
     def __init__(self, *, model: Any, input_hw: tuple[int, int]) -> None:
         super().__init__()
         for part in ("backbone", "rpn", "roi_heads", "transform"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,14 +42,25 @@ def tiny_config() -> RunConfig:
 
 
 def tiny_model(seed: int = 0) -> Tiny:
+    torch.set_num_threads(1)  # two OpenMP threads on a shared 2-core machine: 30x slower
     torch.manual_seed(seed)
     cfg = tiny_config()
     return Tiny(model=build_model(cfg.model).eval(), config=cfg, config_dict=cfg.to_dict())
 
 
 @pytest.fixture(scope="session")
+def make_tiny() -> Callable[[int], Tiny]:
+    """A fresh tiny model per call (seeded): for tests that change its weights or parts."""
+    return tiny_model
+
+
+@pytest.fixture(scope="session")
+def tiny_cfg() -> RunConfig:
+    return tiny_config()
+
+
+@pytest.fixture(scope="session")
 def tiny() -> Tiny:
-    torch.set_num_threads(2)
     return tiny_model()
 
 

@@ -1,0 +1,71 @@
+"""``nutsedge export`` as the lead registers it: export.cli:main(argv) -> int."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from edge.inference import InferenceEngine
+from export.checkpoint_io import load_trained
+from export.cli import main
+
+
+@pytest.fixture()
+def run_dir(tmp_path: Path, tiny_cfg: Any) -> Path:
+    """A training run folder with a checkpoint written by train/training/checkpoint.py."""
+    from train.model.builders import build_model
+    from train.training.checkpoint import Position, save_checkpoint
+
+    torch.set_num_threads(1)
+    cfg = tiny_cfg
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    save_checkpoint(
+        tmp_path / "run",
+        model=model,
+        optimizer=opt,
+        scheduler=torch.optim.lr_scheduler.LambdaLR(opt, lambda _: 1.0),
+        scaler_state=None,
+        position=Position(),
+        config=cfg.to_dict(),
+        data_digest="test",
+        code_version="test",
+    )
+    return tmp_path / "run"
+
+
+def test_export_a_run_folder(
+    run_dir: Path, tmp_path: Path, tiny_cfg: Any, capsys: pytest.CaptureFixture[str]
+) -> None:
+    evaluation = tmp_path / "eval.json"
+    evaluation.write_text(json.dumps({"R_a": 0.81, "score_threshold": 0.35}))
+    out = tmp_path / "m.onnx"
+    rc = main([str(run_dir), "--out", str(out), "--eval-json", str(evaluation), "--score-threshold", "0.6"])
+    assert rc == 0, capsys.readouterr().err
+    assert "wrote" in capsys.readouterr().out
+    engine = InferenceEngine(model_path=out, threads=1)
+    assert engine.contract.evaluation == {"R_a": 0.81, "score_threshold": 0.35}
+    assert engine.contract.score_threshold == 0.6  # the flag wins over the evaluation's
+    assert engine.contract.config_digest != ""
+    loaded = load_trained(run_dir)
+    assert loaded.config.model == tiny_cfg.model
+
+
+def test_bad_inputs_fail_with_a_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([str(tmp_path / "nope.pt"), "--out", str(tmp_path / "m.onnx")]) == 1
+    assert "no such checkpoint" in capsys.readouterr().err
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a pickle")
+    assert main([str(junk), "--out", str(tmp_path / "m.onnx")]) == 1
+    assert "not a readable torch checkpoint" in capsys.readouterr().err
+    assert main([str(junk), "--out", str(tmp_path / "m.txt")]) == 2
+    assert "must end in .onnx" in capsys.readouterr().err
+    not_ours = tmp_path / "state.pt"
+    torch.save({"weights": 1}, not_ours)
+    assert main([str(not_ours), "--out", str(tmp_path / "m.onnx")]) == 1
+    assert "not a nutsedge training checkpoint" in capsys.readouterr().err

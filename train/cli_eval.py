@@ -1,0 +1,57 @@
+"""``nutsedge eval MODEL.onnx --data DATASET.json``: the paper's metrics for a model on a test set.
+
+    nutsedge eval edge/models/nutsedge_edge.onnx --data data/ds-test/annotations.json \\
+        [--out eval.json] [--review-dir DIR] [--limit N] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from edge.inference import ModelError
+from train.coco import DatasetError
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="nutsedge eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "model", help="ONNX model with the nutsedge contract (export a checkpoint with `nutsedge export`)"
+    )
+    p.add_argument("--data", required=True, help="COCO dataset JSON (train/coco.py contract)")
+    p.add_argument("--out", help="write the table and per-image rows as JSON here")
+    p.add_argument("--review-dir", help="write the inconsistent cases R_c as a review folder (III-C.2)")
+    p.add_argument("--limit", type=int, default=0, help="only the first N images")
+    p.add_argument("--threads", type=int, default=2)
+    a = p.parse_args(argv)
+    from train.evaluate import evaluate_onnx, format_table, write_result
+
+    if Path(a.model).suffix != ".onnx":
+        print(
+            f"nutsedge eval: {a.model}: give an .onnx file (export a checkpoint first: `nutsedge export CKPT --out m.onnx`)",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        result = evaluate_onnx(a.model, a.data, threads=a.threads, limit=a.limit)
+    except (ModelError, DatasetError, ValueError, OSError) as exc:
+        print(f"nutsedge eval: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(result.table))
+    if a.out:
+        print(f"written {write_result(result, a.out)}")
+    if a.review_dir:
+        from train.review import review_inputs, write_review
+
+        items = []
+        for ev, (path, human, model) in zip(result.evals, result.inputs, strict=True):
+            items.extend(review_inputs(ev, image_path=path, human=human, model=model))
+        print(f"review: {write_review(Path(a.review_dir), items)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
