@@ -196,3 +196,7 @@ def doctor_main(argv: list[str]) -> int:
 
 def main(argv: list[str]) -> int:
     return run_main(argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_main(sys.argv[1:]))

@@ -1,0 +1,243 @@
+"""The daemon end to end on loopback: simulated camera over the demo field, a real ONNX model in
+onnxruntime (a tiny randomly initialised export that always emits detections: these tests check
+the plumbing and the fail-closed rules, not detection quality), the simulated autopilot as the
+MAVLink peer, a real journal and a real Rerun recording."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from edge.config import ConfigError, load_config
+from edge.daemon import Daemon, StartupError
+from edge.journal import read_journal
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    import torch
+
+    from export.pipeline import export_model
+    from train.model.builders import build_model
+    from train.training.config import load_config as load_train_config
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    cfg = load_train_config(REPO / "configs" / "tiny_test.toml")
+    model_cfg = dataclasses.replace(
+        cfg.model,
+        backbone="mobilenet_v3_large_fpn",
+        fpn_channels=32,
+        box_head_dim=64,
+        mask_head_channels=(16, 16),
+        mask_predictor_channels=16,
+        detections_per_img=5,
+        box_score_thresh=0.0,  # always emit detections_per_img, whatever the random weights say
+        input_width_px=192,
+        input_height_px=128,
+    )
+    cfg = dataclasses.replace(cfg, model=model_cfg)
+    out = tmp_path_factory.mktemp("edge-model") / "tiny.onnx"
+    export_model(
+        model=build_model(cfg.model).eval(),
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=out,
+        evaluation={"note": "random weights, for tests"},
+        code_version="test",
+        score_threshold=0.0,
+    )
+    return out
+
+
+def overrides(model: Path, run_dir: Path, *extra: str) -> list[str]:
+    return [
+        f'model.path="{model}"',
+        "model.threads=1",
+        "sim.realtime=false",
+        "targets.min_confidence=0.0",
+        "targets.latency_budget_ms=60000",
+        "targets.reach_y_m=[-5.0, 5.0]",
+        "targets.min_x_m=-5.0",
+        f'rerun.spec="save:{run_dir / "rec.rrd"}"',
+        "run.log_json=false",
+        *extra,
+    ]
+
+
+def run_daemon(model: Path, run_dir: Path, *extra: str) -> tuple[Daemon, dict]:  # type: ignore[type-arg]
+    cfg = load_config(None, overrides(model, run_dir, *extra))
+    d = Daemon(config=cfg, run_dir=run_dir)
+    received: list[dict] = []  # type: ignore[type-arg]
+    try:
+        d.start()
+        while d.step():
+            pass
+    finally:
+        if d.sim is not None:
+            received = d.sim.received("NUTSEDGE_SPRAY_TARGET")
+        summary = d.close()
+    summary["received"] = received
+    return d, summary
+
+
+def rrd_verify(path: Path) -> None:
+    rerun = Path(sys.executable).parent / "rerun"
+    proc = subprocess.run(
+        [str(rerun), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_bounded_run_sends_targets_the_autopilot_receives(edge_model: Path, tmp_path: Path) -> None:
+    d, s = run_daemon(edge_model, tmp_path, "run.max_frames=6")
+    assert s["frames"] == 6 and s["stop_reason"] == "max_frames"
+    journal = read_journal(tmp_path / "targets.jsonl")
+    assert not journal.torn and not journal.unresolved
+    sent = [e for e in journal.entries if e["event"] == "sent"]
+    assert len(sent) == s["targets_sent"] > 0
+    got = s["received"]
+    # Every target the journal says was sent reached the pymavlink peer, decoded field by field.
+    assert sorted(m["target_id"] for m in got) == sorted(e["target_id"] for e in sent)
+    # Same order per target id (a NEW, then UPDATEs when the estimate moved).
+    for tid in {e["target_id"] for e in sent}:
+        mine = [e for e in sent if e["target_id"] == tid]
+        theirs = [m for m in got if m["target_id"] == tid]
+        for e, m in zip(mine, theirs, strict=True):
+            assert m["x_m"] == pytest.approx(e["x_cart_m"], abs=1e-4)
+            assert m["y_m"] == pytest.approx(e["y_cart_m"], abs=1e-4)
+            assert m["time_capture_usec"] == e["capture_time_usec"] and m["signed"] is False
+        assert [m["flags"] for m in theirs] == [1] + [2] * (len(theirs) - 1)
+    # Plausible ground coordinates: inside the nominal camera's footprint (0.08-0.52 m ahead).
+    footprint = d.camera.footprint_cart_m()
+    for e in sent:
+        assert footprint[:, 0].min() - 0.05 <= e["x_cart_m"] <= footprint[:, 0].max() + 0.05
+        assert abs(e["y_cart_m"]) <= abs(footprint[:, 1]).max() + 0.05
+    assert s["recording"]
+    for path in s["recording"]:
+        rrd_verify(Path(path))
+
+
+def test_stale_frames_send_nothing(edge_model: Path, tmp_path: Path) -> None:
+    _, s = run_daemon(edge_model, tmp_path, "run.max_frames=3", "targets.latency_budget_ms=0.001")
+    assert s["targets_sent"] == 0 and s["received"] == []
+    assert s["targets_dropped"].get("stale_frame", 0) > 0
+
+
+def test_losing_the_heartbeat_stops_targets(edge_model: Path, tmp_path: Path) -> None:
+    cfg = load_config(None, overrides(edge_model, tmp_path, "link.heartbeat_timeout_s=0.5"))
+    d = Daemon(config=cfg, run_dir=tmp_path)
+    try:
+        d.start()
+        assert d.step() and d.stats.sent > 0
+        assert d.sim is not None
+        d.sim.send_heartbeat = False
+        time.sleep(1.0)
+        before = len(d.sim.received("NUTSEDGE_SPRAY_TARGET"))
+        for _ in range(3):
+            d.step()
+        after = len(d.sim.received("NUTSEDGE_SPRAY_TARGET"))
+    finally:
+        summary = d.close()
+    assert after == before, "targets left after the autopilot's heartbeat was lost"
+    reasons = [
+        e.get("reason") for e in read_journal(tmp_path / "targets.jsonl").entries if e["event"] == "dropped"
+    ]
+    assert any(r and r.startswith("link:") and "heartbeat" in r for r in reasons), reasons
+    assert summary["targets_dropped"].get("link", 0) > 0
+
+
+def test_startup_failures_spray_nothing(edge_model: Path, tmp_path: Path) -> None:
+    with pytest.raises(StartupError, match="model: .*no such model file"):
+        cfg = load_config(None, overrides(tmp_path / "missing.onnx", tmp_path))
+        Daemon(config=cfg, run_dir=tmp_path / "a").run()
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not an onnx file at all")
+    with pytest.raises(StartupError, match="not a loadable ONNX model"):
+        Daemon(config=load_config(None, overrides(bad, tmp_path)), run_dir=tmp_path / "b").run()
+    with pytest.raises(StartupError, match="camera: .*no such file, folder or device"):
+        cfg = load_config(None, overrides(edge_model, tmp_path, f'camera.source="{tmp_path / "nocam.mp4"}"'))
+        Daemon(config=cfg, run_dir=tmp_path / "c").run()
+    with pytest.raises(ConfigError, match="camera.fps"):
+        load_config(None, overrides(edge_model, tmp_path, "camera.fps=0"))
+    for name in ("a", "b", "c"):
+        journal = read_journal(tmp_path / name / "targets.jsonl")
+        assert journal.entries == []
+
+
+def test_sigterm_mid_run_leaves_a_complete_journal_and_recording(edge_model: Path, tmp_path: Path) -> None:
+    args = [sys.executable, "-m", "edge.cli_run", "--run-dir", str(tmp_path / "run")]
+    for o in overrides(edge_model, tmp_path, "sim.realtime=true", "camera.fps=5"):
+        args += ["--set", o]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+    journal_path = tmp_path / "run" / "targets.jsonl"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        if journal_path.exists() and '"sent"' in journal_path.read_text():
+            break
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-3000:]
+    assert "stopped: SIGTERM" in out
+    journal = read_journal(journal_path)
+    assert not journal.torn and not journal.unresolved
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["targets_sent"] == len([e for e in journal.entries if e["event"] == "sent"]) > 0
+    assert summary["recording"]
+    for path in summary["recording"]:
+        rrd_verify(Path(path))
+
+
+def test_targets_cross_mavproxy_to_the_autopilot(
+    edge_model: Path, tmp_path: Path, mavlink_mavproxy: Path
+) -> None:
+    import socket
+
+    from edge.mavlink.sim_autopilot import SimAutopilot
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        router_port = int(sock.getsockname()[1])
+    with SimAutopilot(heartbeat_rate_hz=5, ground_speed_mps=1.0) as sim:
+        router = subprocess.Popen(
+            [
+                str(mavlink_mavproxy.parent / "python"),
+                str(mavlink_mavproxy),
+                f"--master=udpout:127.0.0.1:{sim.port}",
+                f"--out=udpin:127.0.0.1:{router_port}",
+                "--daemon",
+                "--nowait",
+                "--no-state",
+                "--default-modules=",
+                "--source-system=250",
+            ],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            _, s = run_daemon(
+                edge_model, tmp_path, "run.max_frames=4", f'link.url="udpout:127.0.0.1:{router_port}"'
+            )
+            got = sim.wait_for("NUTSEDGE_SPRAY_TARGET", count=max(s["targets_sent"], 1), timeout_s=5)
+        finally:
+            router.terminate()
+            router.communicate(timeout=10)
+    sent = [e for e in read_journal(tmp_path / "targets.jsonl").entries if e["event"] == "sent"]
+    assert len(sent) == s["targets_sent"] > 0
+    assert sorted(m["target_id"] for m in got) == sorted(e["target_id"] for e in sent)
