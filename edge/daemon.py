@@ -55,6 +55,7 @@ class RunStats:
     sent: int = 0
     dropped: Counter[str] = field(default_factory=Counter)
     latency_ms: list[float] = field(default_factory=list)
+    stage_ms: dict[str, list[float]] = field(default_factory=dict)
     t_start: float = field(default_factory=time.monotonic)
 
     def summary(self) -> dict[str, Any]:
@@ -69,6 +70,7 @@ class RunStats:
             "targets_dropped": dict(self.dropped),
             "latency_ms_p50": round(float(np.percentile(lat, 50)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
+            "stage_ms_p50": {k: round(float(np.median(v)), 2) for k, v in self.stage_ms.items() if v},
             "seconds": round(dt, 1),
         }
 
@@ -88,11 +90,20 @@ def build_camera(cfg: Config) -> CameraModel:
 class Daemon:
     """``Daemon(config=cfg, run_dir=Path(...)).run()`` -> summary dict."""
 
-    def __init__(self, *, config: Config, run_dir: Path, realtime: bool | None = None):
+    def __init__(
+        self,
+        *,
+        config: Config,
+        run_dir: Path,
+        realtime: bool | None = None,
+        engine: InferenceEngine | None = None,
+    ):
+        """``engine`` replaces the configured model (benchmarks drive the same loop with others)."""
         self.cfg = config
         self.run_dir = run_dir
         self.realtime = config.sim.realtime if realtime is None else realtime
         self.stats = RunStats()
+        self._engine_override = engine
         self._stop = threading.Event()
         self.stop_reason = ""
         self.sim: SimAutopilot | None = None
@@ -117,12 +128,15 @@ class Daemon:
             raise StartupError(f"camera calibration: {exc}") from exc
         model_path = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
         threshold = None if cfg.model.score_threshold == "model" else float(cfg.model.score_threshold)
-        try:
-            self.engine = InferenceEngine(
-                model_path=model_path, threads=cfg.model.threads, score_threshold=threshold
-            )
-        except ModelError as exc:
-            raise StartupError(f"model: {exc}") from exc
+        if self._engine_override is not None:
+            self.engine = self._engine_override
+        else:
+            try:
+                self.engine = InferenceEngine(
+                    model_path=model_path, threads=cfg.model.threads, score_threshold=threshold
+                )
+            except ModelError as exc:
+                raise StartupError(f"model: {exc}") from exc
         try:
             source = open_source(
                 cfg.camera.source,
@@ -281,7 +295,7 @@ class Daemon:
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
         self.stats.frames += 1
         self.stats.detections += len(result.instances)
-        self.stats.plants = self.associator._next_id - 1
+        self.stats.plants = self.associator.plants_seen
         self.stats.latency_ms.append(latency_ms)
         timings = {
             **result.timings_ms,
@@ -289,6 +303,8 @@ class Daemon:
             "targets": (t3 - t2) * 1e3,
             "capture_to_targets": latency_ms,
         }
+        for k, v in timings.items():
+            self.stats.stage_ms.setdefault(k, []).append(v)
         self.recorder.log_frame(
             frame_index=frame.index,
             capture_wall_ns=frame.t_wall_ns,

@@ -8,6 +8,7 @@ the frame (``edge.skeleton.box_map_from_roi``), which is what the skeleton decod
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,8 +45,119 @@ class InferenceResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-class InferenceEngine:
-    """``InferenceEngine(model_path=..., threads=2).infer(frame_rgb)``."""
+def letterbox_scale(frame_wh: tuple[int, int], input_hw: tuple[int, int]) -> float:
+    """The training loader's top-left letterbox factor (train/training/data.py): keep aspect, fit."""
+    return min(input_hw[1] / frame_wh[0], input_hw[0] / frame_wh[1])
+
+
+def letterbox(
+    frame_rgb: npt.NDArray[np.uint8], input_hw: tuple[int, int]
+) -> tuple[npt.NDArray[np.uint8], float]:
+    """Resize keeping aspect into a black canvas of the input size, top-left: (canvas, scale)."""
+    h, w = frame_rgb.shape[:2]
+    ih, iw = input_hw
+    s = letterbox_scale((w, h), input_hw)
+    nw, nh = min(round(w * s), iw), min(round(h * s), ih)
+    resized = cv2.resize(frame_rgb, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    if (nw, nh) == (iw, ih):
+        return np.asarray(resized, np.uint8), s
+    canvas = np.zeros((ih, iw, 3), np.uint8)
+    canvas[:nh, :nw] = resized
+    return canvas, s
+
+
+def mask_nms(instances: list[Instance], *, iou_thresh: float, prob_thresh: float) -> list[Instance]:
+    """Drop an instance whose mask (P_o > prob_thresh) overlaps a higher-scoring one's by more
+    than ``iou_thresh`` IoU. Box NMS alone at 0.5 would also drop overlapping plants; masks of
+    two plants overlap far less than their boxes, duplicates of one plant almost entirely."""
+    order = sorted(range(len(instances)), key=lambda k: -instances[k].score)
+    kept: list[int] = []
+    for k in order:
+        a = instances[k]
+        duplicate = False
+        for j in kept:
+            b = instances[j]
+            x0, y0 = min(a.offset_uv_px[0], b.offset_uv_px[0]), min(a.offset_uv_px[1], b.offset_uv_px[1])
+            x1 = max(a.offset_uv_px[0] + a.prob_box.shape[1], b.offset_uv_px[0] + b.prob_box.shape[1])
+            y1 = max(a.offset_uv_px[1] + a.prob_box.shape[0], b.offset_uv_px[1] + b.prob_box.shape[0])
+            ma = np.zeros((y1 - y0, x1 - x0), bool)
+            mb = np.zeros_like(ma)
+            ua, va = a.offset_uv_px[0] - x0, a.offset_uv_px[1] - y0
+            ub, vb = b.offset_uv_px[0] - x0, b.offset_uv_px[1] - y0
+            ma[va : va + a.prob_box.shape[0], ua : ua + a.prob_box.shape[1]] = a.prob_box > prob_thresh
+            mb[vb : vb + b.prob_box.shape[0], ub : ub + b.prob_box.shape[1]] = b.prob_box > prob_thresh
+            union = np.count_nonzero(ma | mb)
+            if union and np.count_nonzero(ma & mb) / union > iou_thresh:
+                duplicate = True
+                break
+        if not duplicate:
+            kept.append(k)
+    return [instances[k] for k in sorted(kept)]
+
+
+class Detector:
+    """What every engine shares: the training's letterbox, boxes back to frame pixels, the
+    per-RoI maps pasted at box resolution, score threshold and mask-aware duplicate removal.
+    Subclasses implement :meth:`run` (input [1, 3, H, W] in [0, 1] -> the contract's outputs)."""
+
+    input_hw: tuple[int, int]
+    score_threshold: float
+    mask_threshold: float = 0.5
+    mask_nms_iou: float | None = None
+    runtime_name: str = "runtime"
+
+    def run(self, x: npt.NDArray[np.float32]) -> dict[str, npt.NDArray[np.floating]]:
+        raise NotImplementedError
+
+    def preprocess(self, frame_rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+        """The model input [1, 3, H, W] in [0, 1] for a frame (see :meth:`prepare`)."""
+        return self.prepare(frame_rgb)[0]
+
+    def prepare(self, frame_rgb: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], float]:
+        """The model input and the letterbox scale (input px per frame px)."""
+        if frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3:
+            raise ValueError(f"a frame must be uint8 RGB [H, W, 3], got {frame_rgb.dtype} {frame_rgb.shape}")
+        canvas, s = letterbox(frame_rgb, self.input_hw)
+        return (canvas.astype(np.float32) * np.float32(1 / 255.0)).transpose(2, 0, 1)[None].copy(), s
+
+    def infer(self, frame_rgb: npt.NDArray[np.uint8]) -> InferenceResult:
+        t0 = time.perf_counter()
+        x, s = self.prepare(frame_rgb)
+        t1 = time.perf_counter()
+        out = self.run(x)
+        t2 = time.perf_counter()
+        fh, fw = frame_rgb.shape[:2]
+        boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4) / np.float32(s)
+        scores = np.asarray(out["scores"], np.float32).reshape(-1)
+        masks = np.asarray(out["mask_probs"], np.float32) if "mask_probs" in out else None
+        instances = []
+        for i in np.flatnonzero(scores >= self.score_threshold):
+            box = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))
+            if masks is not None:
+                roi = masks[i].reshape(masks.shape[-2], masks.shape[-1])
+                prob, offset = box_map_from_roi(roi, box, (fh, fw))
+                if prob.size == 0:
+                    continue
+            else:
+                prob, offset = np.zeros((0, 0), np.float32), (int(box[0]), int(box[1]))
+            instances.append(
+                Instance(box_xyxy_px=box, score=float(scores[i]), prob_box=prob, offset_uv_px=offset)
+            )
+        if masks is not None and self.mask_nms_iou is not None:
+            instances = mask_nms(instances, iou_thresh=self.mask_nms_iou, prob_thresh=self.mask_threshold)
+        t3 = time.perf_counter()
+        timings = {
+            "preprocess": (t1 - t0) * 1e3,
+            self.runtime_name: (t2 - t1) * 1e3,
+            "paste": (t3 - t2) * 1e3,
+        }
+        return InferenceResult(instances=tuple(instances), timings_ms=timings)
+
+
+class InferenceEngine(Detector):
+    """``InferenceEngine(model_path=..., threads=2).infer(frame_rgb)``: the ONNX model on the CPU."""
+
+    runtime_name = "onnxruntime"
 
     def __init__(self, *, model_path: str | Path, threads: int = 2, score_threshold: float | None = None):
         import onnxruntime as ort
@@ -57,6 +169,9 @@ class InferenceEngine:
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # Spinning worker threads steal the cores the rest of the loop (decoder, capture, link)
+        # needs: measured here, 2 threads went from ~127 to ~77 ms p50 with spinning off.
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self.session = ort.InferenceSession(
                 str(path), sess_options=opts, providers=["CPUExecutionProvider"]
@@ -81,49 +196,34 @@ class InferenceEngine:
         for name in ("boxes", "scores"):
             if name not in outputs:
                 raise ModelError(f"{path}: the graph has no output {name!r} (has {outputs})")
-        self.has_masks = "mask_probs" in outputs
         self.output_names = [n for n in ("boxes", "scores", "mask_probs") if n in outputs]
         self.path = path
+        self.input_hw = self.contract.input_hw
+        self.mask_threshold = self.contract.mask_threshold
+        self.mask_nms_iou = _postprocess_mask_nms(self.contract.extra, where=str(path))
         self.score_threshold = self.contract.score_threshold if score_threshold is None else score_threshold
 
-    def preprocess(self, frame_rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
-        if frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3:
-            raise ValueError(f"a frame must be uint8 RGB [H, W, 3], got {frame_rgb.dtype} {frame_rgb.shape}")
-        h, w = self.contract.input_hw
-        small = cv2.resize(frame_rgb, (w, h), interpolation=cv2.INTER_AREA)
-        return (small.astype(np.float32) * np.float32(1 / 255.0)).transpose(2, 0, 1)[None].copy()
+    @property
+    def has_masks(self) -> bool:
+        return "mask_probs" in self.output_names
 
-    def infer(self, frame_rgb: npt.NDArray[np.uint8]) -> InferenceResult:
-        t0 = time.perf_counter()
-        x = self.preprocess(frame_rgb)
-        t1 = time.perf_counter()
-        out = dict(zip(self.output_names, self.session.run(self.output_names, {INPUT_NAME: x}), strict=True))
-        t2 = time.perf_counter()
-        fh, fw = frame_rgb.shape[:2]
-        ih, iw = self.contract.input_hw
-        scale = np.array([fw / iw, fh / ih, fw / iw, fh / ih], np.float32)
-        boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4) * scale
-        scores = np.asarray(out["scores"], np.float32).reshape(-1)
-        keep = np.flatnonzero(scores >= self.score_threshold)
-        masks = np.asarray(out["mask_probs"], np.float32) if self.has_masks else None
-        instances = []
-        for i in keep:
-            box = tuple(float(v) for v in boxes[i])
-            if masks is not None:
-                roi = masks[i].reshape(masks.shape[-2], masks.shape[-1])
-                prob, offset = box_map_from_roi(roi, box, (fh, fw))
-            else:
-                prob, offset = np.zeros((0, 0), np.float32), (int(box[0]), int(box[1]))
-            if prob.size == 0 and masks is not None:
-                continue
-            instances.append(
-                Instance(
-                    box_xyxy_px=(box[0], box[1], box[2], box[3]),
-                    score=float(scores[i]),
-                    prob_box=prob,
-                    offset_uv_px=offset,
-                )
-            )
-        t3 = time.perf_counter()
-        timings = {"preprocess": (t1 - t0) * 1e3, "onnxruntime": (t2 - t1) * 1e3, "paste": (t3 - t2) * 1e3}
-        return InferenceResult(instances=tuple(instances), timings_ms=timings)
+    def run(self, x: npt.NDArray[np.float32]) -> dict[str, npt.NDArray[np.floating]]:
+        return dict(zip(self.output_names, self.session.run(self.output_names, {INPUT_NAME: x}), strict=True))
+
+
+def _postprocess_mask_nms(extra: dict[str, str], *, where: str) -> float | None:
+    """``nutsedge.postprocess`` = JSON {"mask_nms_iou": 0.5}: duplicate removal left to the edge."""
+    raw = extra.get("nutsedge.postprocess")
+    if raw is None:
+        return None
+    try:
+        value = json.loads(raw).get("mask_nms_iou")
+    except (ValueError, AttributeError) as exc:
+        raise ModelError(f"{where}: metadata nutsedge.postprocess is not a JSON object: {raw!r}") from exc
+    if value is None:
+        return None
+    if not isinstance(value, int | float) or not 0 < value <= 1:
+        raise ModelError(
+            f"{where}: metadata nutsedge.postprocess.mask_nms_iou must be in (0, 1], got {value!r}"
+        )
+    return float(value)

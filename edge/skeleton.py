@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
@@ -48,6 +48,10 @@ DEFAULT_NSPM_SIGMA_PX = 12.0
 @dataclass(frozen=True, kw_only=True)
 class DecoderParams:
     """Parameters of the skeleton decoder, each default with the reason for it.
+
+    Lengths (``*_px``, pixel counts, curvature per px²) are in frame px, i.e. px of the map at
+    box resolution; where ``max_map_side_px`` reduces a map by s (map px per frame px), the
+    decoder scales them to the reduced map (lengths × s, counts × s, curvature ÷ s²).
 
     close_kernel_px: 5 — side of the elliptic kernel of the dilation+erosion (a closing). A 28×28
         RoI map pasted over a 300 px box is ~11 px a cell, so bilinear up-sampling leaves
@@ -90,6 +94,12 @@ class DecoderParams:
         keeps in the Gaussian tail beyond a tip. The structure-tensor direction already stops
         the ridge at the tip: on 100 synthetic plants with tips 30 px inside the box the tip
         error was 0.7 px (p50) without trimming and 18.4 px with it, so it stays off.
+    max_map_side_px: 80 — a map whose longer side is longer is reduced (cv2.INTER_AREA, an
+        average over each reduced pixel's footprint) until it is this long, decoded, and mapped
+        back to frame px; None decodes at box resolution. The map carries no more detail than
+        its 28×28 RoI cells: at 80 px a 300 px box keeps ~2.9 px a cell and the NSPM's σ = 12 px
+        becomes >= 3.2 px, still a ridge NMS resolves, and decoding costs a fraction of the box
+        resolution's (benchmarks/bench_decoder.py compares both, accuracy and time).
     """
 
     close_kernel_px: int = 5
@@ -105,6 +115,7 @@ class DecoderParams:
     min_line_spread: float = 0.03
     centre_margin_px: float = 16.0
     nspm_sigma_px: float | None = None
+    max_map_side_px: int | None = 80
 
     def __post_init__(self) -> None:
         checks = {
@@ -121,6 +132,7 @@ class DecoderParams:
             "min_line_spread": 0.0 <= self.min_line_spread < 1.0,
             "centre_margin_px": self.centre_margin_px >= 0,
             "nspm_sigma_px": self.nspm_sigma_px is None or self.nspm_sigma_px > 0,
+            "max_map_side_px": self.max_map_side_px is None or self.max_map_side_px >= 16,
         }
         for name, ok in checks.items():
             if not ok:
@@ -163,6 +175,10 @@ class DecodedPlant:
 # --------------------------------------------------------------------------- thinning
 
 
+import os
+ZS_MIN_B = int(os.environ.get("ZSB", "2"))
+
+
 def _zhang_suen_luts() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Deletion tables of the two Zhang-Suen sub-iterations over the 8-neighbour code.
 
@@ -174,7 +190,7 @@ def _zhang_suen_luts() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
         p = [(code >> i) & 1 for i in range(8)]  # p[0]=P2 ... p[7]=P9
         b = sum(p)
         a = sum(1 for i in range(8) if p[i] == 0 and p[(i + 1) % 8] == 1)
-        if not (2 <= b <= 6 and a == 1):
+        if not (ZS_MIN_B <= b <= 6 and a == 1):
             continue
         p2, _p3, p4, _p5, p6, _p7, p8, _p9 = p
         lut1[code] = p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0
@@ -187,15 +203,39 @@ _ZS_LUT1, _ZS_LUT2 = _zhang_suen_luts()
 _NEIGHBOURS = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
 
 
-_CODE_KERNEL = np.zeros((3, 3), dtype=np.float32)
-for _bit, (_dr, _dc) in enumerate(_NEIGHBOURS):
-    _CODE_KERNEL[1 + _dr, 1 + _dc] = float(1 << _bit)
+_CODE_BITS = np.array([1 << bit for bit in range(len(_NEIGHBOURS))], dtype=np.intp)
 
 
-def _neighbour_code(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.intp]:
-    """8-neighbour code of every pixel (bit i set when neighbour P(i+2) is on), one cv2.filter2D."""
-    code = cv2.filter2D(img, cv2.CV_16S, _CODE_KERNEL, borderType=cv2.BORDER_CONSTANT)
-    return code.astype(np.intp)
+class _SparseMask:
+    """A bool mask held as a zero-padded uint8 image plus the flat indices of its on-pixels.
+
+    The thinning and staircase passes touch only the on-pixels (a ridge is ~1-3 % of its map):
+    the 8-neighbour code of each comes from one gather, not from a filter over the whole map.
+    """
+
+    def __init__(self, mask: BoolArray) -> None:
+        self.shape = mask.shape
+        self.padded = np.pad(np.asarray(mask, dtype=np.uint8), 1)
+        self.flat = self.padded.reshape(-1)  # a view: writes go to ``padded``
+        width = self.padded.shape[1]
+        self.offsets = np.array([dr * width + dc for dr, dc in _NEIGHBOURS], dtype=np.intp)
+        self.on = np.flatnonzero(self.flat)
+
+    def codes(self) -> npt.NDArray[np.intp]:
+        """8-neighbour code (bit i set when neighbour P(i+2) is on) of every on-pixel, [N]."""
+        result: npt.NDArray[np.intp] = self.flat[self.on[:, None] + self.offsets[None, :]] @ _CODE_BITS
+        return result
+
+    def delete(self, where: BoolArray) -> bool:
+        """Switch off the on-pixels selected by ``where`` (bool [N]) at once; True if any."""
+        if not where.any():
+            return False
+        self.flat[self.on[where]] = 0
+        self.on = self.on[~where]
+        return True
+
+    def mask(self) -> BoolArray:
+        return self.padded[1:-1, 1:-1].astype(bool)
 
 
 # Staircase corners left by Zhang-Suen: (bits that must be on, bits that must be off) per corner.
@@ -214,34 +254,29 @@ _CORNER_LUTS = tuple(
 def remove_staircases(mask: BoolArray) -> BoolArray:
     """Delete the corner pixels of 8-connected staircases (4 passes, one per corner), so that a
     line has one pixel per step, as cv2.line draws it; 8-connectivity and end points are kept."""
-    img = np.ascontiguousarray(mask, dtype=np.uint8)
-    if img.size == 0 or not img.any():
-        return img.astype(bool)
+    sparse = _SparseMask(np.asarray(mask, dtype=bool))
+    if sparse.on.size == 0:
+        return sparse.mask()
     for lut in _CORNER_LUTS:
-        img[lut[_neighbour_code(img)] & (img == 1)] = 0
-    return img.astype(bool)
+        sparse.delete(lut[sparse.codes()])
+    return sparse.mask()
 
 
 def thin(mask: BoolArray, *, max_iterations: int = 100) -> BoolArray:
-    """Zhang-Suen thinning of a bool [h, w] mask to 8-connected one-pixel lines (vectorised)."""
-    img = np.ascontiguousarray(mask, dtype=np.uint8)
-    if img.size == 0 or not img.any():
-        return img.astype(bool)
-    rows, cols = np.nonzero(img)
-    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-    sub = img[r0:r1, c0:c1].copy()  # work on the occupied rectangle only
+    """Zhang-Suen thinning of a bool [h, w] mask to 8-connected one-pixel lines (vectorised).
+
+    Each sub-iteration deletes, all at once, the on-pixels its table marks, from the codes of
+    the state before it (Zhang & Suen 1984); only the on-pixels are visited.
+    """
+    sparse = _SparseMask(np.asarray(mask, dtype=bool))
     for _ in range(max_iterations):
-        changed = False
-        for lut in (_ZS_LUT1, _ZS_LUT2):
-            delete = lut[_neighbour_code(sub)] & (sub == 1)
-            if delete.any():
-                sub[delete] = 0
-                changed = True
+        if sparse.on.size == 0:
+            break
+        changed = sparse.delete(_ZS_LUT1[sparse.codes()])
+        changed = sparse.delete(_ZS_LUT2[sparse.codes()]) or changed
         if not changed:
             break
-    out = np.zeros(img.shape, dtype=bool)
-    out[r0:r1, c0:c1] = sub.astype(bool)
-    return out
+    return sparse.mask()
 
 
 # --------------------------------------------------------------------------- NMS
@@ -261,22 +296,51 @@ def smooth_map(prob: FloatArray, params: DecoderParams) -> FloatArray:
     return p
 
 
+def _structure_tensor(s: FloatArray, window_sigma_px: float) -> npt.NDArray[np.float32]:
+    """G_ρ * (∇s ∇sᵀ) as float32 [h, w, 3] (J_xx, J_yy, J_xy); gradients by cv2.Sobel, one blur."""
+    gx = cv2.Sobel(s, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Sobel(s, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    products = cv2.merge([gx * gx, gy * gy, gx * gy])
+    blurred = cv2.GaussianBlur(products, (0, 0), window_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return np.asarray(blurred, dtype=np.float32).reshape(*s.shape, 3)
+
+
+def _across_angle(j: npt.NDArray[np.float32]) -> FloatArray:
+    """Dominant eigenvector angle of structure tensors [..., 3] (J_xx, J_yy, J_xy), rad, float32."""
+    return np.asarray(0.5 * np.arctan2(2.0 * j[..., 2], j[..., 0] - j[..., 1]), dtype=np.float32)
+
+
 def ridge_orientation(s: FloatArray, window_sigma_px: float) -> FloatArray:
     """Angle (rad, image x right / y down) across the ridge at every pixel, float32 [h, w].
 
     The dominant eigenvector of the structure tensor G_ρ * (∇s ∇sᵀ) (gradients by cv2.Sobel),
     i.e. the mean direction of the gradients around the pixel, which point across a ridge.
     """
-    gx = cv2.Sobel(s, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
-    gy = cv2.Sobel(s, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
-    jxx = cv2.GaussianBlur(gx * gx, (0, 0), window_sigma_px, borderType=cv2.BORDER_REPLICATE)
-    jyy = cv2.GaussianBlur(gy * gy, (0, 0), window_sigma_px, borderType=cv2.BORDER_REPLICATE)
-    jxy = cv2.GaussianBlur(gx * gy, (0, 0), window_sigma_px, borderType=cv2.BORDER_REPLICATE)
-    return np.asarray(0.5 * np.arctan2(2.0 * jxy, jxx - jyy), dtype=np.float32)
+    return _across_angle(_structure_tensor(s, window_sigma_px))
 
 
 # Across-ridge direction bins of 45°: (d_row, d_col) of the "+" neighbour, and the squared step.
 _ACROSS = (((0, 1), 1.0), ((1, 1), 2.0), ((1, 0), 1.0), ((1, -1), 2.0))
+_ACROSS_STEP2 = np.array([sq for _, sq in _ACROSS], dtype=np.float32)
+
+
+def _nms_at(
+    s: FloatArray, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.intp], across_rad: FloatArray, params: DecoderParams
+) -> BoolArray:
+    """The NMS test of ridge_nms at the pixels (rows, cols) with their across angles, bool [N]."""
+    h, w = s.shape
+    padded = np.pad(s, 1, mode="edge").reshape(-1)
+    centre = (rows + 1) * (w + 2) + (cols + 1)
+    bins = np.round(across_rad / np.float32(math.pi / 4)).astype(np.intp) % 4
+    step = np.array([dr * (w + 2) + dc for (dr, dc), _ in _ACROSS], dtype=np.intp)[bins]
+    v = padded[centre]
+    n_plus = padded[centre + step]
+    n_minus = padded[centre - step]
+    eps = np.float32(1e-4)
+    is_max = (v >= n_plus) & (v >= n_minus) & ((v > n_plus + eps) | (v > n_minus + eps))
+    curvature = (n_plus + n_minus - 2.0 * v) / _ACROSS_STEP2[bins]
+    result: BoolArray = is_max & (curvature <= -params.min_curvature)
+    return result
 
 
 def ridge_nms(s: FloatArray, across_rad: FloatArray, params: DecoderParams) -> BoolArray:
@@ -286,20 +350,13 @@ def ridge_nms(s: FloatArray, across_rad: FloatArray, params: DecoderParams) -> B
     A pixel is kept when it is >= both neighbours across the ridge and > at least one of them by
     1e-4 (a flat plateau, equal to its neighbours, is not a ridge), lies above
     ``params.threshold``, and the map curves down across it by at least ``params.min_curvature``
-    (second difference of the two neighbours, divided by the squared step).
+    (second difference of the two neighbours, divided by the squared step). Only the pixels
+    above the threshold are tested.
     """
-    h, w = s.shape
-    bins = np.round(across_rad / np.float32(math.pi / 4)).astype(np.intp) % 4
-    padded = np.pad(s, 1, mode="edge")
-    plus = np.stack([padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w] for (dr, dc), _ in _ACROSS])
-    minus = np.stack([padded[1 - dr : 1 - dr + h, 1 - dc : 1 - dc + w] for (dr, dc), _ in _ACROSS])
-    n_plus = np.take_along_axis(plus, bins[None], axis=0)[0]
-    n_minus = np.take_along_axis(minus, bins[None], axis=0)[0]
-    step2 = np.array([sq for _, sq in _ACROSS], dtype=np.float32)[bins]
-    eps = np.float32(1e-4)
-    is_max = (s >= n_plus) & (s >= n_minus) & ((s > n_plus + eps) | (s > n_minus + eps))
-    curvature = (n_plus + n_minus - 2.0 * s) / step2
-    return is_max & (s > params.threshold) & (curvature <= -params.min_curvature)
+    rows, cols = np.nonzero(s > params.threshold)
+    out = np.zeros(s.shape, dtype=bool)
+    out[rows, cols] = _nms_at(s, rows, cols, across_rad[rows, cols], params)
+    return out
 
 
 def _drop_small_components(mask: BoolArray, min_px: int) -> BoolArray:
@@ -318,8 +375,11 @@ def skeleton_pixels(
     s = smooth_map(prob, params)
     if s.size == 0 or float(s.max()) <= params.threshold:
         return np.zeros(s.shape, dtype=bool), s
-    across = ridge_orientation(s, params.orientation_sigma_px)
-    ridge = thin(ridge_nms(s, across, params))
+    rows, cols = np.nonzero(s > params.threshold)
+    tensor = _structure_tensor(s, params.orientation_sigma_px)
+    nms = np.zeros(s.shape, dtype=bool)
+    nms[rows, cols] = _nms_at(s, rows, cols, _across_angle(tensor[rows, cols]), params)
+    ridge = thin(nms)
     return _drop_small_components(ridge, params.min_component_px), s
 
 
@@ -401,7 +461,7 @@ class _Leaf:
     t_out: float
     pix_xy: npt.NDArray[np.float64]  # [N, 2] pixel centres, map px
     pix_t: npt.NDArray[np.float64]  # their projection on the line
-    p_leaf: float  # median smoothed probability on the leaf
+    p_leaf: float  # median smoothed probability on the leaf (nan unless tips are trimmed)
 
 
 def _core_point(s: FloatArray) -> npt.NDArray[np.float64]:
@@ -463,7 +523,10 @@ def _fit_leaves(
     w: npt.NDArray[np.float64],
     groups: list[npt.NDArray[np.int64]],
     c: npt.NDArray[np.float64],
+    *,
+    need_p_leaf: bool,
 ) -> list[_Leaf]:
+    """One line per group (cv2.fitLine, Huber), directed away from c; p_leaf only if need_p_leaf."""
     leaves = []
     for idx in groups:
         pts = xy[idx]
@@ -473,26 +536,36 @@ def _fit_leaves(
         if float(((pts.mean(0) - c) * direction).sum()) < 0:
             direction = -direction
         t = ((pts - point) * direction).sum(1)
-        leaves.append(
-            _Leaf(point, direction, float(t.min()), float(t.max()), pts, t, float(np.median(w[idx])))
-        )
+        p_leaf = float(np.median(w[idx])) if need_p_leaf else math.nan
+        leaves.append(_Leaf(point, direction, float(t.min()), float(t.max()), pts, t, p_leaf))
     return leaves
 
 
+_CAUCHY_SCALE_PX = 5.0
+"""Residual scale (frame px) of the Cauchy re-weighting of the leaf lines: half a leaf's width."""
+
+
 def _leaf_centre(
-    leaves: list[_Leaf], core_xy: npt.NDArray[np.float64], shape_hw: tuple[int, int], params: DecoderParams
+    leaves: list[_Leaf],
+    core_xy: npt.NDArray[np.float64],
+    shape_hw: tuple[int, int],
+    params: DecoderParams,
+    map_per_frame_px: float,
 ) -> npt.NDArray[np.float64] | None:
     """Weighted LS meeting point of the leaf lines (weight: leaf length in px), or None.
 
     The core point enters as a weak prior (``core_prior_weight``) that only matters along a
-    direction the lines leave open (near-parallel leaves).
+    direction the lines leave open (near-parallel leaves). map_per_frame_px: the map's scale
+    (map px per frame px), which scales the Cauchy residual scale.
     """
     if len(leaves) < 2:
         return None
     pts = np.stack([lf.point for lf in leaves])
     dirs = np.stack([lf.direction for lf in leaves])
     wts = np.array([max(lf.t_out - lf.t_in, 1.0) for lf in leaves], dtype=np.float64)
-    c, spread = _robust_meeting_point(pts, dirs, wts, 5.0, core_xy, params.core_prior_weight)
+    c, spread = _robust_meeting_point(
+        pts, dirs, wts, _CAUCHY_SCALE_PX * map_per_frame_px, core_xy, params.core_prior_weight
+    )
     if spread < params.min_line_spread:
         return None
     h, w = shape_hw
@@ -502,7 +575,8 @@ def _leaf_centre(
 
 
 _BORDER_PX = 2.0
-"""A leaf end closer than this to the map's edge (px) is taken as cut by the box or frame."""
+"""A leaf end closer than this to the map's edge (frame px; at least 1 map px on a reduced map)
+is taken as cut by the box or frame."""
 
 
 def _tip_overshoot_px(p_leaf: float, params: DecoderParams) -> float:
@@ -524,56 +598,50 @@ def _empty(shape: tuple[int, ...], offset: tuple[int, int], score: float | None)
     )
 
 
-def decode_instance(
-    prob: FloatArray,
-    *,
-    params: DecoderParams = DecoderParams(),
-    offset_uv_px: tuple[int, int] = (0, 0),
-    score: float | None = None,
-) -> DecodedPlant:
-    """Decode one plant's probability map P_o (float [h, w] in [0, 1], box resolution), III-B.4.
+@dataclass(frozen=True)
+class _MapDecode:
+    """What _decode_map finds, in the coordinates of the map it was given (continuous px)."""
 
-    offset_uv_px: the frame pixel of the map's top-left pixel (the pasted box's integer origin).
-    An empty or all-below-threshold map gives an empty skeleton, no segments and centre None.
-    NaN probabilities count as 0.
-    """
-    arr = np.asarray(prob)
-    if arr.ndim != 2:
-        raise ValueError(f"decode_instance: prob must be a 2-D [h, w] map, got shape {arr.shape}")
-    offset = (int(offset_uv_px[0]), int(offset_uv_px[1]))
-    if arr.size == 0:
-        return _empty(arr.shape, offset, score)
-    ridge, s = skeleton_pixels(arr.astype(np.float32, copy=False), params)
+    skeleton: BoolArray  # [h, w] of that map
+    segments_xy: npt.NDArray[np.float64]  # [K, 4] (x1, y1, x2, y2), inner end first
+    centre_xy: tuple[float, float]
+    method: CentreMethod
+
+
+def _decode_map(
+    prob: FloatArray, params: DecoderParams, map_per_frame_px: float
+) -> _MapDecode | None:
+    """Steps 1-5 on one map whose pixel-valued params are already in its own px; None if empty."""
+    ridge, s = skeleton_pixels(prob, params)
     centroid = _weighted_centroid(s, params.threshold)
     if centroid is None:
-        return _empty(arr.shape, offset, score)
+        return None
     h, w = s.shape
     leaves: list[_Leaf] = []
     centre: tuple[float, float] = centroid
     method: CentreMethod = "centroid"
+    need_p_leaf = params.nspm_sigma_px is not None
     if ridge.any():
         rows, cols = np.nonzero(ridge)
         xy = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
         wts = s[rows, cols].astype(np.float64)
         core = _core_point(s)
-        c = core
         # Split around the guess, fit, and split once more around the leaves' meeting point.
-        for _ in range(1):
-            leaves = _fit_leaves(xy, wts, _angular_groups(xy, wts, c, params), c)
-            c_new = _leaf_centre(leaves, core, (h, w), params)
-            if c_new is None:
-                break
-            c = c_new
-            centre, method = (float(c[0]), float(c[1])), "segments"
-        if method == "segments":
-            leaves = _fit_leaves(xy, wts, _angular_groups(xy, wts, c, params), c)
+        leaves = _fit_leaves(xy, wts, _angular_groups(xy, wts, core, params), core, need_p_leaf=need_p_leaf)
+        c_new = _leaf_centre(leaves, core, (h, w), params, map_per_frame_px)
+        if c_new is not None:
+            centre, method = (float(c_new[0]), float(c_new[1])), "segments"
+            leaves = _fit_leaves(
+                xy, wts, _angular_groups(xy, wts, c_new, params), c_new, need_p_leaf=need_p_leaf
+            )
 
     mask = np.zeros((h, w), dtype=np.uint8)
     segments = []
     cxy = np.array(centre, dtype=np.float64)
-    for lf in leaves:
+    border_px = max(_BORDER_PX * map_per_frame_px, 1.0) if map_per_frame_px < 1.0 else _BORDER_PX
+    for lf in leaves:  # one iteration per leaf (3-8), the pixels of each handled as arrays
         tip = lf.point + lf.t_out * lf.direction
-        at_border = min(tip[0], tip[1], w - tip[0], h - tip[1]) < _BORDER_PX
+        at_border = min(tip[0], tip[1], w - tip[0], h - tip[1]) < border_px
         # A ridge that runs into the map's border was cut by the box (eq. (3) is 0 outside B_h)
         # or by the frame, not by the Gaussian tail: nothing to trim there.
         overshoot = 0.0 if at_border else _tip_overshoot_px(lf.p_leaf, params)
@@ -586,25 +654,150 @@ def decode_instance(
         if method == "segments":
             t_c = float(((cxy - lf.point) * lf.direction).sum())
             if t_c < t_in:
-                a = lf.point + t_c * lf.direction
-                b = lf.point + t_in * lf.direction
-                _draw_line(mask, a, b)
+                _draw_line(mask, lf.point + t_c * lf.direction, lf.point + t_in * lf.direction)
                 t_in = t_c
         p_in = lf.point + t_in * lf.direction
         p_out = lf.point + t_out * lf.direction
-        segments.append(
-            [p_in[0] + offset[0], p_in[1] + offset[1], p_out[0] + offset[0], p_out[1] + offset[1]]
-        )
+        segments.append([p_in[0], p_in[1], p_out[0], p_out[1]])
+    return _MapDecode(
+        skeleton=remove_staircases(mask.astype(bool)),
+        segments_xy=np.asarray(segments, dtype=np.float64).reshape(-1, 4),
+        centre_xy=centre,
+        method=method,
+    )
 
-    skel = remove_staircases(mask.astype(bool))
+
+def reduced_map_shape(shape_hw: tuple[int, int], max_side_px: int | None) -> tuple[int, int]:
+    """(h, w) a map of shape_hw is decoded at: its longer side at most max_side_px (None: as is).
+
+    Each side is shape × max_side_px / longer side, rounded, at least 1 px.
+    """
+    h, w = int(shape_hw[0]), int(shape_hw[1])
+    if max_side_px is None or max(h, w) <= max_side_px:
+        return h, w
+    s = max_side_px / max(h, w)
+    return max(1, round(h * s)), max(1, round(w * s))
+
+
+def _params_at_scale(params: DecoderParams, s: float) -> DecoderParams:
+    """params for a map reduced by s (map px per frame px): lengths × s, curvature ÷ s².
+
+    The closing kernel stays odd (centred) and is dropped (1) below 2 map px; pixel counts stay
+    >= 1 (components) and >= 2 (leaves, a line needs two points). Angles and probabilities keep.
+    """
+    return replace(
+        params,
+        max_map_side_px=None,
+        close_kernel_px=max(1, 2 * round((params.close_kernel_px * s - 1.0) / 2.0) + 1),
+        blur_sigma_px=params.blur_sigma_px * s,
+        orientation_sigma_px=params.orientation_sigma_px * s,
+        min_curvature=params.min_curvature / (s * s),
+        min_component_px=max(1, round(params.min_component_px * s)),
+        centre_disk_px=params.centre_disk_px * s,
+        min_leaf_px=max(2, round(params.min_leaf_px * s)),
+        centre_margin_px=params.centre_margin_px * s,
+        nspm_sigma_px=None if params.nspm_sigma_px is None else params.nspm_sigma_px * s,
+    )
+
+
+# m-adjacency of skeleton pixels: (d_row, d_col) of the 4 "forward" neighbours; a diagonal pair
+# counts only when neither pixel of the 4-path between them is on (no little triangles).
+_FORWARD = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+def _upsample_skeleton(
+    skeleton: BoolArray, shape_hw: tuple[int, int], scale_xy: tuple[float, float]
+) -> BoolArray:
+    """A skeleton of a reduced map drawn at the original map's resolution, bool [h, w].
+
+    Every pair of adjacent skeleton pixels becomes a 1 px line between their centres, mapped
+    back exactly (x_full = x_map / s_x, continuous px); staircase corners are removed after.
+    """
+    out = np.zeros(shape_hw, dtype=np.uint8)
+    if not skeleton.any():
+        return out.astype(bool)
+    hs, ws = skeleton.shape
+    on = np.pad(skeleton, 1)
+    core = on[1:-1, 1:-1]
+    ends_a, ends_b = [], []
+    for dr, dc in _FORWARD:
+        pair = core & on[1 + dr : 1 + dr + hs, 1 + dc : 1 + dc + ws]
+        if dr and dc:
+            pair &= ~on[1 : 1 + hs, 1 + dc : 1 + dc + ws] & ~on[1 + dr : 1 + dr + hs, 1 : 1 + ws]
+        rows, cols = np.nonzero(pair)
+        ends_a.append(np.stack([cols, rows], axis=1))
+        ends_b.append(np.stack([cols + dc, rows + dr], axis=1))
+    shift = 4
+    inv = np.array([(1 << shift) / scale_xy[0], (1 << shift) / scale_xy[1]])
+    half = np.float64(0.5 * (1 << shift))
+
+    def to_full(ij: npt.NDArray[np.intp]) -> npt.NDArray[np.int32]:
+        """Map pixel (col, row) -> fixed-point index coordinates of its centre in the full map."""
+        return np.round((ij + 0.5) * inv - half).astype(np.int32)
+
+    rows, cols = np.nonzero(skeleton)
+    dots = to_full(np.stack([cols, rows], axis=1)) >> shift  # lone pixels too
+    out[np.clip(dots[:, 1], 0, shape_hw[0] - 1), np.clip(dots[:, 0], 0, shape_hw[1] - 1)] = 1
+    a, b = np.concatenate(ends_a), np.concatenate(ends_b)
+    if len(a):
+        lines = np.stack([to_full(a), to_full(b)], axis=1)  # [N, 2, 2]
+        cv2.polylines(out, list(lines), False, 1, thickness=1, lineType=cv2.LINE_8, shift=shift)
+    return remove_staircases(out.astype(bool))
+
+
+def decode_instance(
+    prob: FloatArray,
+    *,
+    params: DecoderParams = DecoderParams(),
+    offset_uv_px: tuple[int, int] = (0, 0),
+    score: float | None = None,
+) -> DecodedPlant:
+    """Decode one plant's probability map P_o (float [h, w] in [0, 1], box resolution), III-B.4.
+
+    offset_uv_px: the frame pixel of the map's top-left pixel (the pasted box's integer origin).
+    A map longer than ``params.max_map_side_px`` is first reduced with cv2.INTER_AREA to
+    ``reduced_map_shape`` and decoded with the pixel-valued params scaled to it
+    (``_params_at_scale``); segments and centre map back exactly (x / s_x, y / s_y, continuous
+    px, then the offset) and the skeleton is redrawn at the input's resolution, so the result
+    has the input's shape and frame coordinates either way.
+    An empty or all-below-threshold map gives an empty skeleton, no segments and centre None.
+    NaN probabilities count as 0.
+    """
+    arr = np.asarray(prob)
+    if arr.ndim != 2:
+        raise ValueError(f"decode_instance: prob must be a 2-D [h, w] map, got shape {arr.shape}")
+    offset = (int(offset_uv_px[0]), int(offset_uv_px[1]))
+    if arr.size == 0:
+        return _empty(arr.shape, offset, score)
+    h, w = arr.shape
+    work = arr.astype(np.float32, copy=False)
+    hs, ws = reduced_map_shape((h, w), params.max_map_side_px)
+    scale_xy = (ws / w, hs / h)
+    if (hs, ws) == (h, w):
+        found = _decode_map(work, params, 1.0)
+    else:
+        work = np.nan_to_num(work, nan=0.0, posinf=1.0, neginf=0.0)  # INTER_AREA spreads a NaN
+        small = np.asarray(cv2.resize(work, (ws, hs), interpolation=cv2.INTER_AREA), dtype=np.float32)
+        s = max(hs, ws) / max(h, w)
+        found = _decode_map(small, _params_at_scale(params, s), s)
+    if found is None:
+        return _empty(arr.shape, offset, score)
+    if (hs, ws) == (h, w):
+        skel = found.skeleton
+        seg, (cx, cy) = found.segments_xy, found.centre_xy
+    else:
+        skel = _upsample_skeleton(found.skeleton, (h, w), scale_xy)
+        seg = found.segments_xy / np.array([scale_xy[0], scale_xy[1], scale_xy[0], scale_xy[1]])
+        cx, cy = found.centre_xy[0] / scale_xy[0], found.centre_xy[1] / scale_xy[1]
+    seg = seg + np.array([offset[0], offset[1], offset[0], offset[1]], dtype=np.float64)
     mean_prob = (
         float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
     )
     return DecodedPlant(
         skeleton_mask=skel,
-        segments_px=np.asarray(segments, dtype=np.float32).reshape(-1, 4),
-        centre_px=(centre[0] + offset[0], centre[1] + offset[1]),
-        centre_method=method,
+        segments_px=seg.astype(np.float32).reshape(-1, 4),
+        centre_px=(cx + offset[0], cy + offset[1]),
+        centre_method=found.method,
         offset_uv_px=offset,
         mean_prob=mean_prob,
         score=score,

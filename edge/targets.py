@@ -105,6 +105,11 @@ class Associator:
         self.tracks: list[Track] = []
         self._next_id = 1
 
+    @property
+    def plants_seen(self) -> int:
+        """How many distinct plants (target ids) have been seen."""
+        return self._next_id - 1
+
     def update(self, sightings: list[Sighting], odometer_at_capture_m: float) -> list[Update]:
         """Match one frame's sightings to tracks; returns every track the frame touched."""
         self.tracks = [t for t in self.tracks if t.x_odom_m - odometer_at_capture_m > -self.forget_behind_m]

@@ -39,6 +39,11 @@ def _parser() -> argparse.ArgumentParser:
         help="width of the dataset frames train.sigma_px is given in (default 1200)",
     )
     p.add_argument(
+        "--fp16-weights",
+        action="store_true",
+        help="store weights as fp16 (half the file; same speed and parity measured here)",
+    )
+    p.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -93,6 +98,7 @@ def main(argv: list[str]) -> int:
             frame_width_px=args.frame_width_px,
             code_version=loaded.code_version,
             parity_threads=max(args.threads, 1),
+            fp16_weights=args.fp16_weights,
         )
     except (CheckpointReadError, ConfigError, ExportError, ParityError, WrapError, ValueError) as exc:
         print(f"nutsedge export: {exc}", file=sys.stderr)

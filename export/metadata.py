@@ -74,9 +74,9 @@ def build_contract(
     }
     return ModelContract(
         input_hw=(m.input_height_px, m.input_width_px),
-        class_names=CLASS_NAMES[: m.num_classes]
+        class_names=CLASS_NAMES
         if m.num_classes == 2
-        else tuple(["background", *(f"class_{i}" for i in range(1, m.num_classes))]),
+        else ("background", *(f"class_{i}" for i in range(1, m.num_classes))),
         score_threshold=float(score_threshold),
         mask_threshold=float(mask_threshold),
         sigma_px=sigma_at_input_px(

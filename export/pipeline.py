@@ -76,8 +76,13 @@ def export_model(
     frames: Sequence[Frame] | None = None,
     opset: int = OPSET,
     parity_threads: int = 1,
+    fp16_weights: bool = False,
 ) -> ExportResult:
-    """Export ``model`` (trained with ``config``) to ``out`` and check it; see the module docstring."""
+    """Export ``model`` (trained with ``config``) to ``out`` and check it; see the module docstring.
+
+    fp16_weights: store the large weights as fp16 (half the file, same fp32 compute,
+    export.speedups.fp16_weights); the parity check then runs on that file.
+    """
     import onnx
 
     hw = (config.model.input_height_px, config.model.input_width_px)
@@ -101,9 +106,17 @@ def export_model(
             evaluation=evaluation or {},
             score_threshold=score_threshold,
             frame_width_px=frame_width_px,
-            extra={"nutsedge.code_version": code_version, "nutsedge.torch_version": torch.__version__},
+            extra={
+                "nutsedge.code_version": code_version,
+                "nutsedge.torch_version": torch.__version__,
+                "nutsedge.weights_storage": "fp16" if fp16_weights else "fp32",
+            },
         )
         write_metadata(partial, contract.to_metadata())
+        if fp16_weights:
+            from export.speedups import fp16_weights as to_fp16
+
+            to_fp16(partial, partial)
     except BaseException:
         partial.unlink(missing_ok=True)
         raise

@@ -24,8 +24,19 @@ from export.scenes import Frame, to_input
 LEVELS = ("basic", "extended", "all")
 
 
-def make_session(path: Path, *, threads: int = 2, level: str = "all", profile_prefix: str | None = None) -> Any:
-    """An onnxruntime CPU session with explicit threads and optimisation level."""
+def make_session(
+    path: Path,
+    *,
+    threads: int = 2,
+    level: str = "all",
+    spinning: bool = True,
+    profile_prefix: str | None = None,
+) -> Any:
+    """An onnxruntime CPU session with explicit threads and optimisation level.
+
+    spinning=False sets ``session.intra_op.allow_spinning`` to 0: on a loaded 2-core machine the
+    spinning worker threads steal the core the other one needs (measured: 127 -> 77 ms p50).
+    """
     import onnxruntime as ort
 
     names = {
@@ -38,6 +49,8 @@ def make_session(path: Path, *, threads: int = 2, level: str = "all", profile_pr
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.graph_optimization_level = names[level]
+    if not spinning:
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     if profile_prefix is not None:
         opts.enable_profiling = True
         opts.profile_file_prefix = profile_prefix
@@ -81,7 +94,7 @@ def quantize_static_qdq(src: Path, dst: Path, *, frames: Sequence[Frame]) -> Pat
     """
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
-    class Reader(_FrameReader, CalibrationDataReader):  # type: ignore[misc]  # ort is untyped
+    class Reader(_FrameReader, CalibrationDataReader):  # onnxruntime is untyped: the base is Any
         pass
 
     quantize_static(
@@ -98,22 +111,42 @@ def quantize_static_qdq(src: Path, dst: Path, *, frames: Sequence[Frame]) -> Pat
     return dst
 
 
-def fp16_weights(src: Path, dst: Path) -> Path:
-    """fp16 storage of weights and activations with float32 inputs/outputs kept (onnxruntime's
-    converter); ops without fp16 kernels on the CPU get Cast nodes around them."""
+def fp16_weights(src: Path, dst: Path, *, min_elements: int = 1024) -> Path:
+    """fp16 storage of the large float32 weights, each cast back to float32 by a Cast node in the
+    graph (onnxruntime folds those at load): about half the file, the same float32 compute.
+
+    (onnxruntime.transformers.float16.convert_float_to_float16 produced an invalid graph for this
+    model: it does not follow names into the If subgraphs of the detection post-processing.)
+    """
     import onnx
-    from onnxruntime.transformers.float16 import convert_float_to_float16
+    from onnx import TensorProto, helper, numpy_helper
 
     model = onnx.load(str(src))
-    half = convert_float_to_float16(
-        model, keep_io_types=True, op_block_list=["RoiAlign", "NonMaxSuppression", "TopK", "Resize"]
-    )
-    onnx.save(half, str(dst))
+    graph = model.graph
+    casts = []
+    keep = []
+    for init in graph.initializer:
+        if init.data_type == TensorProto.FLOAT and int(np.prod(init.dims)) >= min_elements:
+            half = numpy_helper.from_array(
+                numpy_helper.to_array(init).astype(np.float16), init.name + "_fp16"
+            )
+            keep.append(half)
+            casts.append(helper.make_node("Cast", [half.name], [init.name], to=TensorProto.FLOAT))
+        else:
+            keep.append(init)
+    del graph.initializer[:]
+    graph.initializer.extend(keep)
+    nodes = list(graph.node)
+    del graph.node[:]
+    graph.node.extend(casts + nodes)
+    onnx.save(model, str(dst))
     write_metadata(dst, read_metadata(src))
     return dst
 
 
-def profile_by_op_type(path: Path, x: np.ndarray, *, threads: int = 2, runs: int = 5, prefix: str) -> dict[str, float]:
+def profile_by_op_type(
+    path: Path, x: np.ndarray, *, threads: int = 2, runs: int = 5, prefix: str
+) -> dict[str, float]:
     """onnxruntime's profiler: mean milliseconds per run spent in each op type, largest first."""
     import json
 

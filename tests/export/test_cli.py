@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import onnx
 import pytest
 import torch
 
@@ -45,13 +46,17 @@ def test_export_a_run_folder(
     evaluation = tmp_path / "eval.json"
     evaluation.write_text(json.dumps({"R_a": 0.81, "score_threshold": 0.35}))
     out = tmp_path / "m.onnx"
-    rc = main([str(run_dir), "--out", str(out), "--eval-json", str(evaluation), "--score-threshold", "0.6"])
+    argv = [str(run_dir), "--out", str(out), "--eval-json", str(evaluation), "--score-threshold", "0.6"]
+    rc = main([*argv, "--fp16-weights"])
     assert rc == 0, capsys.readouterr().err
     assert "wrote" in capsys.readouterr().out
     engine = InferenceEngine(model_path=out, threads=1)
     assert engine.contract.evaluation == {"R_a": 0.81, "score_threshold": 0.35}
     assert engine.contract.score_threshold == 0.6  # the flag wins over the evaluation's
     assert engine.contract.config_digest != ""
+    assert engine.contract.extra["nutsedge.weights_storage"] == "fp16"
+    fp16_init = [t for t in onnx.load(str(out)).graph.initializer if t.data_type == onnx.TensorProto.FLOAT16]
+    assert fp16_init, "the weights should be stored as fp16"
     loaded = load_trained(run_dir)
     assert loaded.config.model == tiny_cfg.model
 

@@ -1,0 +1,175 @@
+"""End-to-end edge loop on this machine: simulated camera (10 fps, real time) over the demo field
+-> model -> decoder -> ground -> association -> MAVLink to the simulated autopilot -> journal
+and Rerun. Every case runs the same ``edge.daemon.Daemon`` in its own process (so peak memory
+is its own); only the detector differs.
+
+    .venv/bin/python benchmarks/bench_edge.py [--frames 60] [--model edge/models/nutsedge_edge.onnx]
+        [--checkpoint RUN_OR_PT] [--r50-frames 6]
+
+Cases: the shipped ONNX model with Rerun off and with the default rotating recording; the same
+light model in torch eager (when --checkpoint is given); torchvision Mask R-CNN R50-FPN eager at
+1200×800 (the paper's stack; random weights, always 10 detections, so the mask head does the
+same work as a trained model's). Writes benchmarks/results/edge.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import report
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def torch_detector(kind: str, checkpoint: str | None) -> Any:
+    import torch
+    import torchvision
+
+    from edge.inference import Detector
+    from export.wrapper import EdgeExportModule
+
+    torch.set_num_threads(2)
+    if kind == "r50":
+        model = torchvision.models.detection.maskrcnn_resnet50_fpn(
+            weights=None, weights_backbone=None, box_score_thresh=0.0, box_detections_per_img=10
+        ).eval()
+        input_hw = (800, 1200)
+    else:
+        from export.checkpoint_io import load_trained
+
+        loaded = load_trained(Path(str(checkpoint)))
+        model = loaded.model.eval()
+        input_hw = (loaded.config.model.input_height_px, loaded.config.model.input_width_px)
+    module = EdgeExportModule(model=model, input_hw=input_hw).eval()
+
+    class TorchDetector(Detector):
+        runtime_name = "torch_eager"
+
+        def __init__(self) -> None:
+            self.input_hw = input_hw
+            self.score_threshold = 0.0
+            self.mask_nms_iou = None
+
+        def run(self, x: np.ndarray) -> dict[str, np.ndarray]:
+            with torch.inference_mode():
+                out = module(torch.from_numpy(x))
+            return dict(zip(module.output_names, (t.numpy() for t in out), strict=True))
+
+    return TorchDetector()
+
+
+def run_case(args: argparse.Namespace) -> dict[str, Any]:
+    from edge.config import load_config
+    from edge.daemon import Daemon
+
+    sets = [
+        "camera.fps=10",
+        "sim.realtime=true",
+        f"run.max_frames={args.frames}",
+        f"rerun.spec={json.dumps(args.rerun)}",
+        "run.log_json=true",
+    ]
+    if args.model:
+        sets.append(f"model.path={json.dumps(args.model)}")
+    engine = None if args.case == "onnx" else torch_detector(args.case, args.checkpoint)
+    cfg = load_config(None, sets)
+    with tempfile.TemporaryDirectory() as tmp:
+        cpu0 = time.process_time()
+        wall0 = time.perf_counter()
+        summary = Daemon(config=cfg, run_dir=Path(tmp) / "run", engine=engine).run()
+        cpu = time.process_time() - cpu0
+        wall = time.perf_counter() - wall0
+        rec_bytes = sum(Path(p).stat().st_size for p in summary.get("recording", []) if Path(p).exists())
+    return {
+        **{
+            k: summary[k]
+            for k in ("frames", "fps", "latency_ms_p50", "latency_ms_p95", "targets_sent", "detections")
+        },
+        "stage_ms_p50": summary.get("stage_ms_p50", {}),
+        "cpu_share": round(cpu / wall / (os.cpu_count() or 1), 3),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "recording_mb": round(rec_bytes / 1e6, 2),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--r50-frames", type=int, default=6)
+    ap.add_argument("--model", default="")
+    ap.add_argument("--checkpoint", help="training run or .pt of the shipped model, for the torch-eager case")
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    ap.add_argument("--rerun", default="off", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args)))
+        return 0
+    cases = [("onnx", "off", args.frames), ("onnx", "default", args.frames)]
+    if args.checkpoint:
+        cases.append(("light_torch", "off", max(args.frames // 3, 5)))
+    if args.r50_frames:
+        cases.append(("r50", "off", args.r50_frames))
+    rows = []
+    for case, rerun, frames in cases:
+        cmd = [
+            sys.executable,
+            __file__,
+            "--case",
+            case,
+            "--rerun",
+            rerun,
+            "--frames",
+            str(frames),
+            "--model",
+            args.model,
+        ]
+        if args.checkpoint:
+            cmd += ["--checkpoint", args.checkpoint]
+        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
+        if proc.returncode != 0:
+            print(proc.stderr[-3000:], file=sys.stderr)
+            raise SystemExit(f"case {case} failed")
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        rows.append(
+            {
+                "detector": {
+                    "onnx": "shipped model, onnxruntime",
+                    "light_torch": "shipped model, torch eager",
+                    "r50": "torchvision R50-FPN 1200x800, torch eager",
+                }[case],
+                "rerun": rerun,
+                **r,
+            }
+        )
+    base = rows[0]
+    for r in rows:
+        r["latency_vs_shipped"] = round(r["latency_ms_p50"] / max(base["latency_ms_p50"], 1e-9), 2)
+        r["fps_vs_shipped"] = round(r["fps"] / max(base["fps"], 1e-9), 3)
+    flat = [{k: v for k, v in r.items() if k != "stage_ms_p50"} for r in rows]
+    report(
+        "edge",
+        flat,
+        {
+            "stage_ms_p50": [r["stage_ms_p50"] for r in rows],
+            "targets": {"fps": 10, "latency_ms_p50": 100, "rss_mb": 500},
+        },
+    )
+    for r in rows:
+        print(f"{r['detector']} / rerun {r['rerun']}: stages p50 ms {r['stage_ms_p50']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
