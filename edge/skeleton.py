@@ -176,7 +176,9 @@ class DecodedPlant:
 
 
 import os
-ZS_MIN_B = int(os.environ.get("ZSB", "2"))
+ZS_MIN_B = int(os.environ.get("ZSB", "3"))
+SUBPIX = os.environ.get("SUB", "1") == "1"
+GAP = int(os.environ.get("GAP", "1"))
 
 
 def _zhang_suen_luts() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
@@ -322,25 +324,43 @@ def ridge_orientation(s: FloatArray, window_sigma_px: float) -> FloatArray:
 # Across-ridge direction bins of 45°: (d_row, d_col) of the "+" neighbour, and the squared step.
 _ACROSS = (((0, 1), 1.0), ((1, 1), 2.0), ((1, 0), 1.0), ((1, -1), 2.0))
 _ACROSS_STEP2 = np.array([sq for _, sq in _ACROSS], dtype=np.float32)
+_ACROSS_DXDY = np.array([(dc, dr) for (dr, dc), _ in _ACROSS], dtype=np.float32)
+
+
+def _ACROSS_FLAT_STEP(width: int) -> npt.NDArray[np.intp]:
+    """Flat-index steps of the 4 across directions in a map padded by 1 px (width + 2 a row)."""
+    return np.array([dr * (width + 2) + dc for (dr, dc), _ in _ACROSS], dtype=np.intp)
 
 
 def _nms_at(
-    s: FloatArray, rows: npt.NDArray[np.intp], cols: npt.NDArray[np.intp], across_rad: FloatArray, params: DecoderParams
-) -> BoolArray:
-    """The NMS test of ridge_nms at the pixels (rows, cols) with their across angles, bool [N]."""
+    s: FloatArray,
+    rows: npt.NDArray[np.intp],
+    cols: npt.NDArray[np.intp],
+    across_rad: FloatArray,
+    params: DecoderParams,
+) -> tuple[BoolArray, npt.NDArray[np.float32]]:
+    """The NMS test of ridge_nms at the pixels (rows, cols) with their across angles.
+
+    Returns (kept bool [N], sub-pixel offset float32 [N, 2] (dx, dy) of the ridge from the pixel
+    centre: the vertex of the parabola through the pixel and its two neighbours across the ridge).
+    """
     h, w = s.shape
     padded = np.pad(s, 1, mode="edge").reshape(-1)
     centre = (rows + 1) * (w + 2) + (cols + 1)
     bins = np.round(across_rad / np.float32(math.pi / 4)).astype(np.intp) % 4
-    step = np.array([dr * (w + 2) + dc for (dr, dc), _ in _ACROSS], dtype=np.intp)[bins]
+    step = _ACROSS_FLAT_STEP(w)[bins]
     v = padded[centre]
     n_plus = padded[centre + step]
     n_minus = padded[centre - step]
     eps = np.float32(1e-4)
     is_max = (v >= n_plus) & (v >= n_minus) & ((v > n_plus + eps) | (v > n_minus + eps))
-    curvature = (n_plus + n_minus - 2.0 * v) / _ACROSS_STEP2[bins]
-    result: BoolArray = is_max & (curvature <= -params.min_curvature)
-    return result
+    second = n_plus + n_minus - 2.0 * v
+    curvature = second / _ACROSS_STEP2[bins]
+    kept: BoolArray = is_max & (curvature <= -params.min_curvature)
+    frac = np.where(second < 0, 0.5 * (n_minus - n_plus) / np.where(second < 0, second, -1.0), 0.0)
+    frac = np.clip(frac, -0.5, 0.5).astype(np.float32)
+    offset = frac[:, None] * _ACROSS_DXDY[bins]
+    return kept, offset
 
 
 def ridge_nms(s: FloatArray, across_rad: FloatArray, params: DecoderParams) -> BoolArray:
@@ -355,7 +375,7 @@ def ridge_nms(s: FloatArray, across_rad: FloatArray, params: DecoderParams) -> B
     """
     rows, cols = np.nonzero(s > params.threshold)
     out = np.zeros(s.shape, dtype=bool)
-    out[rows, cols] = _nms_at(s, rows, cols, across_rad[rows, cols], params)
+    out[rows, cols] = _nms_at(s, rows, cols, across_rad[rows, cols], params)[0]
     return out
 
 
@@ -368,19 +388,29 @@ def _drop_small_components(mask: BoolArray, min_px: int) -> BoolArray:
     return np.asarray(keep[labels], dtype=bool)
 
 
+def _ridge(prob: FloatArray, params: DecoderParams) -> tuple[BoolArray, FloatArray, npt.NDArray[np.float32]]:
+    """Steps 1-3: (thin ridge bool [h, w], smoothed map float32 [h, w], sub-pixel offsets
+    float32 [h, w, 2] of the ridge from each NMS pixel's centre, 0 elsewhere)."""
+    s = smooth_map(prob, params)
+    offsets = np.zeros((*s.shape, 2), dtype=np.float32)
+    if s.size == 0 or float(s.max()) <= params.threshold:
+        return np.zeros(s.shape, dtype=bool), s, offsets
+    rows, cols = np.nonzero(s > params.threshold)
+    tensor = _structure_tensor(s, params.orientation_sigma_px)
+    kept, sub = _nms_at(s, rows, cols, _across_angle(tensor[rows, cols]), params)
+    nms = np.zeros(s.shape, dtype=bool)
+    nms[rows[kept], cols[kept]] = True
+    offsets[rows[kept], cols[kept]] = sub[kept]
+    return _drop_small_components(thin(nms), params.min_component_px), s, offsets
+
+
 def skeleton_pixels(
     prob: FloatArray, params: DecoderParams = DecoderParams()
 ) -> tuple[BoolArray, FloatArray]:
-    """Steps 1-3: bool [h, w] thin ridge pixels of P_o and the smoothed map (float32 [h, w])."""
-    s = smooth_map(prob, params)
-    if s.size == 0 or float(s.max()) <= params.threshold:
-        return np.zeros(s.shape, dtype=bool), s
-    rows, cols = np.nonzero(s > params.threshold)
-    tensor = _structure_tensor(s, params.orientation_sigma_px)
-    nms = np.zeros(s.shape, dtype=bool)
-    nms[rows, cols] = _nms_at(s, rows, cols, _across_angle(tensor[rows, cols]), params)
-    ridge = thin(nms)
-    return _drop_small_components(ridge, params.min_component_px), s
+    """Steps 1-3 at the map's own resolution: bool [h, w] thin ridge pixels of P_o and the
+    smoothed map (float32 [h, w])."""
+    ridge, s, _ = _ridge(prob, params)
+    return ridge, s
 
 
 # --------------------------------------------------------------------------- centre and leaves
@@ -599,20 +629,27 @@ def _empty(shape: tuple[int, ...], offset: tuple[int, int], score: float | None)
 
 
 @dataclass(frozen=True)
+class _LeafTrace:
+    """One decoded leaf in the coordinates of the map it was found on (continuous px)."""
+
+    pix_xy: npt.NDArray[np.float64]  # [N, 2] its ridge pixels' centres, tip trimmed
+    pix_t: npt.NDArray[np.float64]  # [N] their position along the leaf's line
+    bridge_xy: npt.NDArray[np.float64] | None  # [2, 2] centre -> inner end along the line, or None
+
+
+@dataclass(frozen=True)
 class _MapDecode:
     """What _decode_map finds, in the coordinates of the map it was given (continuous px)."""
 
-    skeleton: BoolArray  # [h, w] of that map
+    leaves: list[_LeafTrace]
     segments_xy: npt.NDArray[np.float64]  # [K, 4] (x1, y1, x2, y2), inner end first
     centre_xy: tuple[float, float]
     method: CentreMethod
 
 
-def _decode_map(
-    prob: FloatArray, params: DecoderParams, map_per_frame_px: float
-) -> _MapDecode | None:
+def _decode_map(prob: FloatArray, params: DecoderParams, map_per_frame_px: float) -> _MapDecode | None:
     """Steps 1-5 on one map whose pixel-valued params are already in its own px; None if empty."""
-    ridge, s = skeleton_pixels(prob, params)
+    ridge, s, sub_xy = _ridge(prob, params)
     centroid = _weighted_centroid(s, params.threshold)
     if centroid is None:
         return None
@@ -624,6 +661,8 @@ def _decode_map(
     if ridge.any():
         rows, cols = np.nonzero(ridge)
         xy = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
+        if SUBPIX:
+            xy += sub_xy[rows, cols]
         wts = s[rows, cols].astype(np.float64)
         core = _core_point(s)
         # Split around the guess, fit, and split once more around the leaves' meeting point.
@@ -635,8 +674,7 @@ def _decode_map(
                 xy, wts, _angular_groups(xy, wts, c_new, params), c_new, need_p_leaf=need_p_leaf
             )
 
-    mask = np.zeros((h, w), dtype=np.uint8)
-    segments = []
+    traces, segments = [], []
     cxy = np.array(centre, dtype=np.float64)
     border_px = max(_BORDER_PX * map_per_frame_px, 1.0) if map_per_frame_px < 1.0 else _BORDER_PX
     for lf in leaves:  # one iteration per leaf (3-8), the pixels of each handled as arrays
@@ -648,23 +686,72 @@ def _decode_map(
         overshoot = min(overshoot, 0.5 * (lf.t_out - lf.t_in))
         t_out = lf.t_out - overshoot
         keep = lf.pix_t <= t_out + 1e-6
-        kept = lf.pix_xy[keep]
-        mask[(kept[:, 1] - 0.5).astype(np.int64), (kept[:, 0] - 0.5).astype(np.int64)] = 1
         t_in = lf.t_in
+        bridge = None
         if method == "segments":
             t_c = float(((cxy - lf.point) * lf.direction).sum())
             if t_c < t_in:
-                _draw_line(mask, lf.point + t_c * lf.direction, lf.point + t_in * lf.direction)
+                bridge = np.stack([lf.point + t_c * lf.direction, lf.point + t_in * lf.direction])
                 t_in = t_c
+        traces.append(_LeafTrace(pix_xy=lf.pix_xy[keep], pix_t=lf.pix_t[keep], bridge_xy=bridge))
         p_in = lf.point + t_in * lf.direction
         p_out = lf.point + t_out * lf.direction
         segments.append([p_in[0], p_in[1], p_out[0], p_out[1]])
     return _MapDecode(
-        skeleton=remove_staircases(mask.astype(bool)),
+        leaves=traces,
         segments_xy=np.asarray(segments, dtype=np.float64).reshape(-1, 4),
         centre_xy=centre,
         method=method,
     )
+
+
+def _draw_skeleton(found: _MapDecode, shape_hw: tuple[int, int]) -> BoolArray:
+    """S_o on the map the leaves were found on: their ridge pixels plus the bridges to the centre."""
+    mask = np.zeros(shape_hw, dtype=np.uint8)
+    for lf in found.leaves:
+        mask[(lf.pix_xy[:, 1] - 0.5).astype(np.int64), (lf.pix_xy[:, 0] - 0.5).astype(np.int64)] = 1
+        if lf.bridge_xy is not None:
+            _draw_line(mask, lf.bridge_xy[0], lf.bridge_xy[1])
+    return remove_staircases(mask.astype(bool))
+
+
+_TRACE_STEP_PX = float(os.environ.get("TS", "2.0"))
+"""Step (reduced-map px) of the polyline that redraws a leaf's ridge at the input's resolution."""
+
+
+def _draw_skeleton_scaled(
+    found: _MapDecode, shape_hw: tuple[int, int], scale_xy: tuple[float, float]
+) -> BoolArray:
+    """S_o of a reduced map redrawn on the input map (shape_hw), bool; x_in = x_map / s_x, y likewise.
+
+    Each leaf's ridge becomes a 1 px polyline through the mean of its pixels in each step of
+    ``_TRACE_STEP_PX`` along the leaf (so it follows a curved leaf, not the pixel staircase of
+    the reduced map), broken where the ridge has a gap of more than two steps; the bridge runs
+    from the centre to the polyline's first point.
+    """
+    mask = np.zeros(shape_hw, dtype=np.uint8)
+    shift = 4
+    to_fixed = np.array([(1 << shift) / scale_xy[0], (1 << shift) / scale_xy[1]])
+    half = 0.5 * (1 << shift)
+    polylines = []
+    for lf in found.leaves:  # per leaf (3-8), its pixels as arrays
+        if len(lf.pix_t) == 0:
+            continue
+        step = np.floor((lf.pix_t - lf.pix_t.min()) / _TRACE_STEP_PX).astype(np.int64)
+        count = np.bincount(step)
+        used = np.flatnonzero(count)
+        mean_xy = np.stack(
+            [np.bincount(step, weights=lf.pix_xy[:, k])[used] / count[used] for k in (0, 1)], axis=1
+        )
+        if lf.bridge_xy is not None:
+            used = np.concatenate([[used[0] - 1], used])
+            mean_xy = np.concatenate([lf.bridge_xy[:1], mean_xy])
+        fixed = np.round(mean_xy * to_fixed - half).astype(np.int32)
+        breaks = np.flatnonzero(np.diff(used) > GAP) + 1
+        polylines.extend(np.split(fixed, breaks))
+    if polylines:
+        cv2.polylines(mask, polylines, False, 1, thickness=1, lineType=cv2.LINE_8, shift=shift)
+    return remove_staircases(mask.astype(bool))
 
 
 def reduced_map_shape(shape_hw: tuple[int, int], max_side_px: int | None) -> tuple[int, int]:
@@ -698,51 +785,6 @@ def _params_at_scale(params: DecoderParams, s: float) -> DecoderParams:
         centre_margin_px=params.centre_margin_px * s,
         nspm_sigma_px=None if params.nspm_sigma_px is None else params.nspm_sigma_px * s,
     )
-
-
-# m-adjacency of skeleton pixels: (d_row, d_col) of the 4 "forward" neighbours; a diagonal pair
-# counts only when neither pixel of the 4-path between them is on (no little triangles).
-_FORWARD = ((0, 1), (1, 0), (1, 1), (1, -1))
-
-
-def _upsample_skeleton(
-    skeleton: BoolArray, shape_hw: tuple[int, int], scale_xy: tuple[float, float]
-) -> BoolArray:
-    """A skeleton of a reduced map drawn at the original map's resolution, bool [h, w].
-
-    Every pair of adjacent skeleton pixels becomes a 1 px line between their centres, mapped
-    back exactly (x_full = x_map / s_x, continuous px); staircase corners are removed after.
-    """
-    out = np.zeros(shape_hw, dtype=np.uint8)
-    if not skeleton.any():
-        return out.astype(bool)
-    hs, ws = skeleton.shape
-    on = np.pad(skeleton, 1)
-    core = on[1:-1, 1:-1]
-    ends_a, ends_b = [], []
-    for dr, dc in _FORWARD:
-        pair = core & on[1 + dr : 1 + dr + hs, 1 + dc : 1 + dc + ws]
-        if dr and dc:
-            pair &= ~on[1 : 1 + hs, 1 + dc : 1 + dc + ws] & ~on[1 + dr : 1 + dr + hs, 1 : 1 + ws]
-        rows, cols = np.nonzero(pair)
-        ends_a.append(np.stack([cols, rows], axis=1))
-        ends_b.append(np.stack([cols + dc, rows + dr], axis=1))
-    shift = 4
-    inv = np.array([(1 << shift) / scale_xy[0], (1 << shift) / scale_xy[1]])
-    half = np.float64(0.5 * (1 << shift))
-
-    def to_full(ij: npt.NDArray[np.intp]) -> npt.NDArray[np.int32]:
-        """Map pixel (col, row) -> fixed-point index coordinates of its centre in the full map."""
-        return np.round((ij + 0.5) * inv - half).astype(np.int32)
-
-    rows, cols = np.nonzero(skeleton)
-    dots = to_full(np.stack([cols, rows], axis=1)) >> shift  # lone pixels too
-    out[np.clip(dots[:, 1], 0, shape_hw[0] - 1), np.clip(dots[:, 0], 0, shape_hw[1] - 1)] = 1
-    a, b = np.concatenate(ends_a), np.concatenate(ends_b)
-    if len(a):
-        lines = np.stack([to_full(a), to_full(b)], axis=1)  # [N, 2, 2]
-        cv2.polylines(out, list(lines), False, 1, thickness=1, lineType=cv2.LINE_8, shift=shift)
-    return remove_staircases(out.astype(bool))
 
 
 def decode_instance(
@@ -783,10 +825,10 @@ def decode_instance(
     if found is None:
         return _empty(arr.shape, offset, score)
     if (hs, ws) == (h, w):
-        skel = found.skeleton
+        skel = _draw_skeleton(found, (h, w))
         seg, (cx, cy) = found.segments_xy, found.centre_xy
     else:
-        skel = _upsample_skeleton(found.skeleton, (h, w), scale_xy)
+        skel = _draw_skeleton_scaled(found, (h, w), scale_xy)
         seg = found.segments_xy / np.array([scale_xy[0], scale_xy[1], scale_xy[0], scale_xy[1]])
         cx, cy = found.centre_xy[0] / scale_xy[0], found.centre_xy[1] / scale_xy[1]
     seg = seg + np.array([offset[0], offset[1], offset[0], offset[1]], dtype=np.float64)

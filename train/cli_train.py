@@ -11,6 +11,7 @@ written first), 2 for a bad config / dataset / checkpoint, 1 for a failure durin
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import sys
 from pathlib import Path
@@ -28,6 +29,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    # OpenMP's spin-waiting threads made torch up to 30x slower on a shared 2-core machine
+    # (measured here); it only takes effect if set before torch loads its OpenMP runtime.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         import torch  # noqa: F401  # checked here so a cart without the extra gets a clear message
     except ImportError:

@@ -90,6 +90,14 @@ class RunResult:
     """The total loss of every step this call ran (rank 0's view, averaged over ranks)."""
 
 
+def _ignore_stop_signals(_worker_id: int) -> None:
+    """DataLoader workers leave SIGINT/SIGTERM to the main process, which checkpoints and stops;
+    systemd (KillMode=control-group) and Ctrl-C send them to the workers too, and a worker that
+    dies of them makes the main process raise instead of checkpointing."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
@@ -361,6 +369,7 @@ def train_run(
                     collate_fn=collate,
                     num_workers=cfg.train.num_workers,
                     generator=torch.Generator().manual_seed(cfg.seed + epoch),
+                    worker_init_fn=_ignore_stop_signals if cfg.train.num_workers else None,
                 )
                 b_in_epoch = pos.batch_in_epoch
                 for images, targets in loader:
