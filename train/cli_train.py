@@ -11,8 +11,8 @@ written first), 2 for a bad config / dataset / checkpoint, 1 for a failure durin
 from __future__ import annotations
 
 import argparse
-import os
 import json
+import os
 import sys
 from pathlib import Path
 
