@@ -158,17 +158,17 @@ def test_losing_the_heartbeat_stops_targets(edge_model: Path, tmp_path: Path) ->
 
 
 def test_startup_failures_spray_nothing(edge_model: Path, tmp_path: Path) -> None:
-    with pytest.raises(StartupError, match="model: .*no such model file"):
+    with pytest.raises(StartupError, match=r"model: .*no such model file"):
         cfg = load_config(None, overrides(tmp_path / "missing.onnx", tmp_path))
         Daemon(config=cfg, run_dir=tmp_path / "a").run()
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not an onnx file at all")
     with pytest.raises(StartupError, match="not a loadable ONNX model"):
         Daemon(config=load_config(None, overrides(bad, tmp_path)), run_dir=tmp_path / "b").run()
-    with pytest.raises(StartupError, match="camera: .*no such file, folder or device"):
+    with pytest.raises(StartupError, match=r"camera: .*no such file, folder or device"):
         cfg = load_config(None, overrides(edge_model, tmp_path, f'camera.source="{tmp_path / "nocam.mp4"}"'))
         Daemon(config=cfg, run_dir=tmp_path / "c").run()
-    with pytest.raises(ConfigError, match="camera.fps"):
+    with pytest.raises(ConfigError, match=r"camera\.fps"):
         load_config(None, overrides(edge_model, tmp_path, "camera.fps=0"))
     for name in ("a", "b", "c"):
         journal = read_journal(tmp_path / name / "targets.jsonl")
