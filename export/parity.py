@@ -30,6 +30,22 @@ MASK_ATOL = 1e-3
 """Largest per-pixel difference of the per-RoI mask probabilities."""
 MATCH_IOU = 0.9
 
+
+@dataclass(frozen=True)
+class Tolerances:
+    """How far two runs of one model may differ on matched detections."""
+
+    box_px: float = BOX_ATOL_PX
+    score: float = SCORE_ATOL
+    mask: float = MASK_ATOL
+
+
+EXACT = Tolerances()
+"""torch vs onnxruntime, both float32: only rounding may differ."""
+FP16_STORAGE = Tolerances(box_px=0.25, score=5e-3, mask=2e-2)
+"""float32 file vs the same file with fp16 weights: the rounding of the weights (~1e-3 relative)
+moves boxes by a few hundredths of a pixel and probabilities by a few thousandths."""
+
 Outputs = dict[str, npt.NDArray[np.generic]]
 Runner = Callable[[npt.NDArray[np.float32]], Outputs]
 
@@ -134,7 +150,9 @@ def match_greedy(
     return pairs
 
 
-def compare_outputs(name: str, ref: Outputs, got: Outputs, *, score_thresh: float) -> FrameParity:
+def compare_outputs(
+    name: str, ref: Outputs, got: Outputs, *, score_thresh: float, tol: Tolerances = EXACT
+) -> FrameParity:
     """Compare one frame's torch outputs (``ref``) with onnxruntime's (``got``)."""
     rb = np.asarray(ref["boxes"], np.float32).reshape(-1, 4)
     gb = np.asarray(got["boxes"], np.float32).reshape(-1, 4)
@@ -151,12 +169,12 @@ def compare_outputs(name: str, ref: Outputs, got: Outputs, *, score_thresh: floa
     mask_d = 0.0
     if "mask_probs" in ref and len(pairs):
         mask_d = float(np.abs(np.asarray(ref["mask_probs"])[ii] - np.asarray(got["mask_probs"])[jj]).max())
-    if box_d > BOX_ATOL_PX:
-        failures.append(f"box differs by {box_d:.3g} px > {BOX_ATOL_PX}")
-    if score_d > SCORE_ATOL:
-        failures.append(f"score differs by {score_d:.3g} > {SCORE_ATOL}")
-    if mask_d > MASK_ATOL:
-        failures.append(f"mask probability differs by {mask_d:.3g} > {MASK_ATOL}")
+    if box_d > tol.box_px:
+        failures.append(f"box differs by {box_d:.3g} px > {tol.box_px}")
+    if score_d > tol.score:
+        failures.append(f"score differs by {score_d:.3g} > {tol.score}")
+    if mask_d > tol.mask:
+        failures.append(f"mask probability differs by {mask_d:.3g} > {tol.mask}")
     swaps = 0
     for side, scores, other, used in (
         ("torch", rs, gs, set(ii.tolist())),
@@ -167,7 +185,7 @@ def compare_outputs(name: str, ref: Outputs, got: Outputs, *, score_thresh: floa
             if k in used:
                 continue
             s = float(scores[k])
-            if abs(s - floor) <= SCORE_ATOL or abs(s - score_thresh) <= SCORE_ATOL:
+            if abs(s - floor) <= tol.score or abs(s - score_thresh) <= tol.score:
                 swaps += 1
             else:
                 failures.append(f"{side} detection {k} (score {s:.4f}) has no match at IoU >= {MATCH_IOU}")
@@ -185,11 +203,16 @@ def compare_outputs(name: str, ref: Outputs, got: Outputs, *, score_thresh: floa
 
 
 def check_parity(
-    frames: Sequence[Frame], *, torch_run: Runner, onnx_run: Runner, score_thresh: float
+    frames: Sequence[Frame],
+    *,
+    torch_run: Runner,
+    onnx_run: Runner,
+    score_thresh: float,
+    tol: Tolerances = EXACT,
 ) -> ParityReport:
     """Run both on every frame (same float32 input) and compare; never raises, see ``.ok``."""
     results = []
     for f in frames:
         x = to_input(f.rgb)
-        results.append(compare_outputs(f.name, torch_run(x), onnx_run(x), score_thresh=score_thresh))
+        results.append(compare_outputs(f.name, torch_run(x), onnx_run(x), score_thresh=score_thresh, tol=tol))
     return ParityReport(frames=tuple(results))

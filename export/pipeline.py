@@ -23,7 +23,7 @@ from edge.inference import InferenceEngine
 from edge.model_contract import INPUT_NAME, ModelContract
 from export.metadata import DEFAULT_FRAME_WIDTH_PX, build_contract, write_metadata
 from export.onnx_export import OPSET, ExportError, export_onnx, resize_nodes_on_input_path
-from export.parity import Outputs, ParityError, ParityReport, check_parity
+from export.parity import FP16_STORAGE, Outputs, ParityError, ParityReport, check_parity
 from export.scenes import Frame, parity_frames
 from export.wrapper import EdgeExportModule
 from train.training.config import RunConfig
@@ -113,10 +113,6 @@ def export_model(
             },
         )
         write_metadata(partial, contract.to_metadata())
-        if fp16_weights:
-            from export.speedups import fp16_weights as to_fp16
-
-            to_fp16(partial, partial)
     except BaseException:
         partial.unlink(missing_ok=True)
         raise
@@ -128,8 +124,6 @@ def export_model(
         onnx_run=onnx_runner(engine, module.output_names),
         score_thresh=float(module.roi_heads.score_thresh),
     )
-    t2 = time.perf_counter()
-    del engine
     if not report.ok:
         failed = _failed_path(out)
         os.replace(partial, failed)
@@ -139,6 +133,33 @@ def export_model(
         )
     meta = contract.to_metadata()
     meta["nutsedge.parity"] = json.dumps(report.to_dict())
+    if fp16_weights:
+        # Two steps: torch == the float32 file (exact, above), then the float32 file ~ the same
+        # file with fp16 weights, within the looser tolerances the weight rounding needs.
+        from export.speedups import fp16_weights as to_fp16
+
+        half = out.with_name(out.name.removesuffix(".onnx") + ".fp16.partial.onnx")
+        to_fp16(partial, half)
+        engine16 = InferenceEngine(model_path=half, threads=parity_threads)
+        report16 = check_parity(
+            frames if frames is not None else parity_frames(hw),
+            torch_run=onnx_runner(engine, module.output_names),
+            onnx_run=onnx_runner(engine16, module.output_names),
+            score_thresh=float(module.roi_heads.score_thresh),
+            tol=FP16_STORAGE,
+        )
+        del engine16
+        if not report16.ok:
+            failed = _failed_path(out)
+            os.replace(half, failed)
+            partial.unlink(missing_ok=True)
+            raise ParityError(
+                f"fp16 weight storage drifts too far from float32; kept as {failed}:\n" + report16.summary()
+            )
+        os.replace(half, partial)
+        meta["nutsedge.parity_fp16_storage"] = json.dumps(report16.to_dict())
+    t2 = time.perf_counter()
+    del engine
     write_metadata(partial, meta)
     os.replace(partial, out)
     return ExportResult(path=out, contract=contract, parity=report, export_s=t1 - t0, parity_s=t2 - t1)
