@@ -88,10 +88,12 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         cpu0 = time.process_time()
         wall0 = time.perf_counter()
-        summary = Daemon(config=cfg, run_dir=Path(tmp) / "run", engine=engine).run()
+        daemon = Daemon(config=cfg, run_dir=Path(tmp) / "run", engine=engine)
+        summary = daemon.run()
         cpu = time.process_time() - cpu0
         wall = time.perf_counter() - wall0
         rec_bytes = sum(Path(p).stat().st_size for p in summary.get("recording", []) if Path(p).exists())
+        score = _score(daemon, cfg, summary)
     return {
         **{
             k: summary[k]
@@ -101,6 +103,38 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
         "cpu_share": round(cpu / wall / (os.cpu_count() or 1), 3),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "recording_mb": round(rec_bytes / 1e6, 2),
+        **score,
+    }
+
+
+def _score(daemon: Any, cfg: Any, summary: dict[str, Any]) -> dict[str, Any]:
+    """Hit / missed / duplicated plants of the run against the demo field's ground truth."""
+    from edge.capture import DEFAULT_FIELD
+    from edge.field import load_field
+    from edge.journal import read_journal
+    from edge.scoring import score_targets
+
+    def cart_x(k: int) -> float:
+        return float(cfg.sim.start_x_m + cfg.sim.speed_mps * k / cfg.camera.fps)
+
+    fp = daemon.camera.footprint_cart_m()
+    last = max(int(summary["last_frame_index"]), 0)
+    sent = [e for e in read_journal(daemon.run_dir / "targets.jsonl").entries if e["event"] == "sent"]
+    s = score_targets(
+        sent,
+        load_field(DEFAULT_FIELD),
+        cart_x_of_frame=cart_x,
+        seen_x_range_m=(cart_x(0) + float(fp[:, 0].min()), cart_x(last) + float(fp[:, 0].max())),
+        footprint_y_m=(float(fp[:, 1].min()), float(fp[:, 1].max())),
+    )
+    return {
+        "plants_in_view": s.plants_seen,
+        "hit": s.hit,
+        "missed": s.missed,
+        "duplicated": s.duplicated,
+        "false_targets": s.false_targets,
+        "pos_err_cm_p50": None if s.position_error_m_p50 is None else round(100 * s.position_error_m_p50, 2),
+        "pos_err_cm_p95": None if s.position_error_m_p95 is None else round(100 * s.position_error_m_p95, 2),
     }
 
 

@@ -50,6 +50,7 @@ class StartupError(RuntimeError):
 @dataclass
 class RunStats:
     frames: int = 0
+    last_frame_index: int = -1
     detections: int = 0
     plants: int = 0
     sent: int = 0
@@ -63,6 +64,7 @@ class RunStats:
         lat = np.array(self.latency_ms) if self.latency_ms else np.zeros(1)
         return {
             "frames": self.frames,
+            "last_frame_index": self.last_frame_index,
             "fps": round(self.frames / dt, 2),
             "detections": self.detections,
             "plants": self.plants,
@@ -294,6 +296,7 @@ class Daemon:
         t3 = time.perf_counter()
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
         self.stats.frames += 1
+        self.stats.last_frame_index = frame.index
         self.stats.detections += len(result.instances)
         self.stats.plants = self.associator.plants_seen
         self.stats.latency_ms.append(latency_ms)
