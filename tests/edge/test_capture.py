@@ -1,3 +1,4 @@
+import itertools
 import json
 import time
 import warnings
@@ -185,3 +186,20 @@ def test_image_folder_source(tmp_path: Path) -> None:
     while (f := src.read()) is not None:
         shapes.append(f.image_rgb.shape)
     assert shapes == [(8, 8, 3)] * 3 + [(0, 0, 3)]
+
+
+def test_video_file_source_and_its_timestamps(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (600, 400))
+    assert writer.isOpened()
+    for i in range(5):
+        writer.write(np.full((400, 600, 3), 40 * i, np.uint8))
+    writer.release()
+    src = open_source(str(path), camera=camera, fps=10)
+    frames = []
+    while (f := src.read()) is not None:
+        frames.append(f)
+    src.close()
+    assert len(frames) == 5 and frames[0].image_rgb.shape == (400, 600, 3)
+    assert all(b.t_mono_ns >= a.t_mono_ns for a, b in itertools.pairwise(frames))
+    assert abs(int(frames[4].image_rgb.mean()) - 160) <= 3
