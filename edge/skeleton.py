@@ -2,28 +2,38 @@
 
 Steps (all array operations with OpenCV / numpy; no per-pixel Python loops):
 
+0. Resolution: a map whose longer side exceeds ``max_map_side_px`` is reduced (cv2.INTER_AREA)
+   and decoded with its pixel-valued parameters scaled to it; the model's map carries no more
+   detail than its 28×28 RoI cells, so decoding it at box resolution (150-300 px) only costs.
 1. Pre-processing: morphological dilation then erosion (a closing) and a Gaussian blur, which
    smooth the model's probability map P_o (III-B.4).
-2. Non-maximum-suppression skeleton selection as in Hi-Fi: the ridge direction comes from the
-   Hessian of the smoothed map (cv2.Sobel); a pixel survives when it is a maximum across the
-   ridge (direction quantised to 4, compared with its two neighbours by array shifts), lies
-   above ``threshold``, and the map really curves down across it (a plateau is no ridge).
-3. Thinning to one-pixel 8-connected lines (vectorised Zhang-Suen with a 256-entry look-up
-   table; ``cv2.ximgproc`` is not in opencv-python-headless), removal of tiny components, and
-   of staircase corners (so a line has one pixel per step, like the labels drawn by cv2.line).
-4. Leaves: a first centre guess is the least-squares meeting point of the ridge tangents; the
-   skeleton is cut by a disk around it and every remaining component is one leaf, fitted with
-   ``cv2.fitLine`` and clipped to its pixels' extent. The plant centre (the spray target) is the
-   weighted least-squares meeting point of the leaf lines, refined with Cauchy weights; with
-   fewer than two leaves, near-parallel leaves, or a point far outside the map, it falls back to
-   the probability-weighted centroid of the map (``centre_method`` says which).
-5. Tips: the ridge stops at a leaf's tip (optionally trimmed, see ``nspm_sigma_px``). Inner ends: near the centre the leaves' Gaussians add up to a plateau (clipped at 1)
-   that has no ridge, so each leaf is extended along its line to the centre, and those bridges
-   are drawn into the skeleton mask, which is then connected through the centre.
+2. Non-maximum-suppression skeleton selection as in Hi-Fi: the direction across the ridge
+   comes from the structure tensor of the smoothed map (cv2.Sobel, one cv2.GaussianBlur); a
+   pixel above ``threshold`` survives when it is a maximum across the ridge (direction
+   quantised to 4, compared with its two neighbours by gathers) and the map really curves down
+   across it (a plateau is no ridge). The parabola through the three gives the ridge's sub-pixel
+   position across it.
+3. Thinning to one-pixel 8-connected lines (vectorised Zhang-Suen over the on-pixels only, with
+   a 256-entry look-up table; ``cv2.ximgproc`` is not in opencv-python-headless), removal of
+   tiny components, and of staircase corners (so a line has one pixel per step, like the
+   labels drawn by cv2.line).
+4. Leaves: a first centre guess is the deepest point of the map's star-shaped core; the ridge
+   pixels outside a disk around it are split into leaves by their angle around it, and every
+   leaf gets a line (Huber-weighted least squares, all leaves at once) clipped to its pixels'
+   extent. The plant centre (the spray target) is the weighted least-squares meeting point of
+   the leaf lines, refined with Cauchy weights; the leaves are then split and fitted once more
+   around it. With fewer than two leaves, near-parallel leaves, or a point far outside the map,
+   the centre falls back to the probability-weighted centroid of the map (``centre_method``).
+5. Tips: the ridge stops at a leaf's tip (optionally trimmed, see ``nspm_sigma_px``). Inner
+   ends: near the centre the leaves' Gaussians add up to a plateau (clipped at 1) that has no
+   ridge, so each leaf is extended along its line to the centre, and those bridges are drawn
+   into the skeleton mask, which is then connected through the centre.
 
 Coordinates: pixel (col, row) of a map is the point (col + 0.5, row + 0.5) of that map, the
 convention of the labels' segments (train/synth/nspm.py); ``offset_uv_px`` (the map's top-left
-pixel in the frame) turns map coordinates into frame coordinates (u, v) px.
+pixel in the frame) turns map coordinates into frame coordinates (u, v) px. A reduced map's
+continuous coordinates are the input's times (s_x, s_y) = (reduced w / w, reduced h / h)
+exactly, which is how cv2.resize places pixel centres.
 """
 
 from __future__ import annotations
@@ -39,10 +49,15 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
+F64Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
 CentreMethod = Literal["segments", "centroid", "none"]
 
 DEFAULT_NSPM_SIGMA_PX = 12.0
 """σ of the NSPM the model was trained on (eq. (3), paper IV-A.2); the model file carries it."""
+
+DEFAULT_MAX_MAP_SIDE_PX = 80
+"""Default of DecoderParams.max_map_side_px (see there)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -57,6 +72,8 @@ class DecoderParams:
         RoI map pasted over a 300 px box is ~11 px a cell, so bilinear up-sampling leaves
         shallow dents and cell seams along a leaf; a 5 px closing bridges them without merging
         leaves, which the NSPM (σ = 12 px) keeps > 20 px apart beyond the plateau at the centre.
+        On a map reduced below 0.4× (see max_map_side_px) it is < 2 px and dropped: the
+        INTER_AREA reduction has averaged the seams away already.
     blur_sigma_px: 2.0 — Gaussian blur after the closing. The second derivatives of the NMS
         step amplify pixel noise; 2 px removes it while moving a 12 px-wide ridge by < 1 px.
     threshold: 0.3 — minimum smoothed probability of a skeleton pixel. The NSPM is 1 on a midrib
@@ -94,12 +111,16 @@ class DecoderParams:
         keeps in the Gaussian tail beyond a tip. The structure-tensor direction already stops
         the ridge at the tip: on 100 synthetic plants with tips 30 px inside the box the tip
         error was 0.7 px (p50) without trimming and 18.4 px with it, so it stays off.
-    max_map_side_px: 80 — a map whose longer side is longer is reduced (cv2.INTER_AREA, an
-        average over each reduced pixel's footprint) until it is this long, decoded, and mapped
-        back to frame px; None decodes at box resolution. The map carries no more detail than
-        its 28×28 RoI cells: at 80 px a 300 px box keeps ~2.9 px a cell and the NSPM's σ = 12 px
-        becomes >= 3.2 px, still a ridge NMS resolves, and decoding costs a fraction of the box
-        resolution's (benchmarks/bench_decoder.py compares both, accuracy and time).
+    max_map_side_px: 80 — a map whose longer side is longer is reduced (cv2.INTER_AREA, the mean
+        over each reduced pixel's footprint, so no aliasing) to this longer side, decoded with
+        the parameters above scaled to it, and mapped back to frame px; None decodes at box
+        resolution. The map holds no more detail than its 28×28 RoI cells: at 80 px a 300 px
+        box keeps 2.9 px a cell and the NSPM's σ = 12 px stays >= 3.2 px, a ridge that NMS and
+        the sub-pixel fit still resolve. In benchmarks/bench_decoder.py (200 plants a set, this
+        2-core CPU) caps of 64-128 px all kept the centre error within ~0.2 px (p50) of box
+        resolution; 80 px decoded a 10-plant frame in ~23 ms against ~55-65 ms at box
+        resolution, and is the smallest cap that keeps σ >= 3 px for 300 px boxes; 64 px was
+        ~10 % faster but failed tests/edge/test_skeleton*.py's known skeletons (C_s < 0.95).
     """
 
     close_kernel_px: int = 5
@@ -115,7 +136,7 @@ class DecoderParams:
     min_line_spread: float = 0.03
     centre_margin_px: float = 16.0
     nspm_sigma_px: float | None = None
-    max_map_side_px: int | None = 80
+    max_map_side_px: int | None = DEFAULT_MAX_MAP_SIDE_PX
 
     def __post_init__(self) -> None:
         checks = {
@@ -175,16 +196,13 @@ class DecodedPlant:
 # --------------------------------------------------------------------------- thinning
 
 
-import os
-ZS_MIN_B = int(os.environ.get("ZSB", "3"))
-SUBPIX = os.environ.get("SUB", "1") == "1"
-GAP = int(os.environ.get("GAP", "1"))
-
-
-def _zhang_suen_luts() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+def _zhang_suen_luts() -> tuple[BoolArray, BoolArray]:
     """Deletion tables of the two Zhang-Suen sub-iterations over the 8-neighbour code.
 
     Bit i of the code is neighbour P(i+2) of Zhang & Suen (1984): P2 = north, then clockwise.
+    A pixel needs B >= 3 on neighbours to go (Lü & Wang 1986), not Zhang-Suen's B >= 2: with
+    B >= 2 a 2 px thick diagonal line, which NMS with 4 direction bins leaves where a ridge runs
+    between two bins, loses its two end pixels every iteration until nothing is left of it.
     """
     lut1 = np.zeros(256, dtype=bool)
     lut2 = np.zeros(256, dtype=bool)
@@ -192,7 +210,7 @@ def _zhang_suen_luts() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
         p = [(code >> i) & 1 for i in range(8)]  # p[0]=P2 ... p[7]=P9
         b = sum(p)
         a = sum(1 for i in range(8) if p[i] == 0 and p[(i + 1) % 8] == 1)
-        if not (ZS_MIN_B <= b <= 6 and a == 1):
+        if not (3 <= b <= 6 and a == 1):
             continue
         p2, _p3, p4, _p5, p6, _p7, p8, _p9 = p
         lut1[code] = p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0
@@ -203,8 +221,6 @@ def _zhang_suen_luts() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
 _ZS_LUT1, _ZS_LUT2 = _zhang_suen_luts()
 # (d_row, d_col) of P2..P9, the bit order of the tables.
 _NEIGHBOURS = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
-
-
 _CODE_BITS = np.array([1 << bit for bit in range(len(_NEIGHBOURS))], dtype=np.intp)
 
 
@@ -216,16 +232,15 @@ class _SparseMask:
     """
 
     def __init__(self, mask: BoolArray) -> None:
-        self.shape = mask.shape
         self.padded = np.pad(np.asarray(mask, dtype=np.uint8), 1)
         self.flat = self.padded.reshape(-1)  # a view: writes go to ``padded``
         width = self.padded.shape[1]
         self.offsets = np.array([dr * width + dc for dr, dc in _NEIGHBOURS], dtype=np.intp)
         self.on = np.flatnonzero(self.flat)
 
-    def codes(self) -> npt.NDArray[np.intp]:
+    def codes(self) -> IntArray:
         """8-neighbour code (bit i set when neighbour P(i+2) is on) of every on-pixel, [N]."""
-        result: npt.NDArray[np.intp] = self.flat[self.on[:, None] + self.offsets[None, :]] @ _CODE_BITS
+        result: IntArray = self.flat[self.on[:, None] + self.offsets[None, :]] @ _CODE_BITS
         return result
 
     def delete(self, where: BoolArray) -> bool:
@@ -265,10 +280,13 @@ def remove_staircases(mask: BoolArray) -> BoolArray:
 
 
 def thin(mask: BoolArray, *, max_iterations: int = 100) -> BoolArray:
-    """Zhang-Suen thinning of a bool [h, w] mask to 8-connected one-pixel lines (vectorised).
+    """Zhang-Suen thinning (B >= 3, see _zhang_suen_luts) of a bool [h, w] mask to 8-connected
+    lines, vectorised: each sub-iteration deletes at once the on-pixels its table marks, from
+    the codes of the state before it; only the on-pixels are visited.
 
-    Each sub-iteration deletes, all at once, the on-pixels its table marks, from the codes of
-    the state before it (Zhang & Suen 1984); only the on-pixels are visited.
+    Lines are one pixel wide except a 2 px thick diagonal, which B >= 3 keeps whole (its corner
+    pixels go in remove_staircases, applied to the decoder's final mask; removing them here
+    instead moved the benchmark's clean-map centres by +0.1 px p50).
     """
     sparse = _SparseMask(np.asarray(mask, dtype=bool))
     for _ in range(max_iterations):
@@ -298,7 +316,7 @@ def smooth_map(prob: FloatArray, params: DecoderParams) -> FloatArray:
     return p
 
 
-def _structure_tensor(s: FloatArray, window_sigma_px: float) -> npt.NDArray[np.float32]:
+def _structure_tensor(s: FloatArray, window_sigma_px: float) -> FloatArray:
     """G_ρ * (∇s ∇sᵀ) as float32 [h, w, 3] (J_xx, J_yy, J_xy); gradients by cv2.Sobel, one blur."""
     gx = cv2.Sobel(s, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
     gy = cv2.Sobel(s, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
@@ -307,7 +325,7 @@ def _structure_tensor(s: FloatArray, window_sigma_px: float) -> npt.NDArray[np.f
     return np.asarray(blurred, dtype=np.float32).reshape(*s.shape, 3)
 
 
-def _across_angle(j: npt.NDArray[np.float32]) -> FloatArray:
+def _across_angle(j: FloatArray) -> FloatArray:
     """Dominant eigenvector angle of structure tensors [..., 3] (J_xx, J_yy, J_xy), rad, float32."""
     return np.asarray(0.5 * np.arctan2(2.0 * j[..., 2], j[..., 0] - j[..., 1]), dtype=np.float32)
 
@@ -317,6 +335,8 @@ def ridge_orientation(s: FloatArray, window_sigma_px: float) -> FloatArray:
 
     The dominant eigenvector of the structure tensor G_ρ * (∇s ∇sᵀ) (gradients by cv2.Sobel),
     i.e. the mean direction of the gradients around the pixel, which point across a ridge.
+    Unlike the Hessian, this direction is right at a leaf's tip and at the end of the NSPM's
+    flat midrib (there the map falls off along the leaf, so NMS along the leaf drops it).
     """
     return _across_angle(_structure_tensor(s, window_sigma_px))
 
@@ -327,39 +347,29 @@ _ACROSS_STEP2 = np.array([sq for _, sq in _ACROSS], dtype=np.float32)
 _ACROSS_DXDY = np.array([(dc, dr) for (dr, dc), _ in _ACROSS], dtype=np.float32)
 
 
-def _ACROSS_FLAT_STEP(width: int) -> npt.NDArray[np.intp]:
-    """Flat-index steps of the 4 across directions in a map padded by 1 px (width + 2 a row)."""
-    return np.array([dr * (width + 2) + dc for (dr, dc), _ in _ACROSS], dtype=np.intp)
-
-
 def _nms_at(
-    s: FloatArray,
-    rows: npt.NDArray[np.intp],
-    cols: npt.NDArray[np.intp],
-    across_rad: FloatArray,
-    params: DecoderParams,
-) -> tuple[BoolArray, npt.NDArray[np.float32]]:
-    """The NMS test of ridge_nms at the pixels (rows, cols) with their across angles.
+    s: FloatArray, rows: IntArray, cols: IntArray, across_rad: FloatArray, params: DecoderParams
+) -> tuple[BoolArray, FloatArray]:
+    """The NMS test of ridge_nms at the pixels (rows, cols), given their across angles.
 
-    Returns (kept bool [N], sub-pixel offset float32 [N, 2] (dx, dy) of the ridge from the pixel
-    centre: the vertex of the parabola through the pixel and its two neighbours across the ridge).
+    Returns (kept bool [N], offset float32 [N, 2]): offset is (dx, dy) px from the pixel centre
+    to the vertex of the parabola through the pixel and its two neighbours across the ridge, the
+    ridge's sub-pixel position (|offset| <= half a step).
     """
-    h, w = s.shape
+    w = s.shape[1]
     padded = np.pad(s, 1, mode="edge").reshape(-1)
     centre = (rows + 1) * (w + 2) + (cols + 1)
     bins = np.round(across_rad / np.float32(math.pi / 4)).astype(np.intp) % 4
-    step = _ACROSS_FLAT_STEP(w)[bins]
+    step = np.array([dr * (w + 2) + dc for (dr, dc), _ in _ACROSS], dtype=np.intp)[bins]
     v = padded[centre]
     n_plus = padded[centre + step]
     n_minus = padded[centre - step]
     eps = np.float32(1e-4)
     is_max = (v >= n_plus) & (v >= n_minus) & ((v > n_plus + eps) | (v > n_minus + eps))
-    second = n_plus + n_minus - 2.0 * v
-    curvature = second / _ACROSS_STEP2[bins]
-    kept: BoolArray = is_max & (curvature <= -params.min_curvature)
-    frac = np.where(second < 0, 0.5 * (n_minus - n_plus) / np.where(second < 0, second, -1.0), 0.0)
-    frac = np.clip(frac, -0.5, 0.5).astype(np.float32)
-    offset = frac[:, None] * _ACROSS_DXDY[bins]
+    second = n_plus + n_minus - 2.0 * v  # < 0 across a ridge
+    kept: BoolArray = is_max & (second / _ACROSS_STEP2[bins] <= -params.min_curvature)
+    frac = 0.5 * (n_minus - n_plus) / np.where(second < 0, second, np.float32(-np.inf))
+    offset = (np.clip(frac, -0.5, 0.5)[:, None] * _ACROSS_DXDY[bins]).astype(np.float32)
     return kept, offset
 
 
@@ -388,9 +398,9 @@ def _drop_small_components(mask: BoolArray, min_px: int) -> BoolArray:
     return np.asarray(keep[labels], dtype=bool)
 
 
-def _ridge(prob: FloatArray, params: DecoderParams) -> tuple[BoolArray, FloatArray, npt.NDArray[np.float32]]:
+def _ridge(prob: FloatArray, params: DecoderParams) -> tuple[BoolArray, FloatArray, FloatArray]:
     """Steps 1-3: (thin ridge bool [h, w], smoothed map float32 [h, w], sub-pixel offsets
-    float32 [h, w, 2] of the ridge from each NMS pixel's centre, 0 elsewhere)."""
+    float32 [h, w, 2] (dx, dy) of the ridge from each NMS pixel's centre, 0 elsewhere)."""
     s = smooth_map(prob, params)
     offsets = np.zeros((*s.shape, 2), dtype=np.float32)
     if s.size == 0 or float(s.max()) <= params.threshold:
@@ -407,8 +417,8 @@ def _ridge(prob: FloatArray, params: DecoderParams) -> tuple[BoolArray, FloatArr
 def skeleton_pixels(
     prob: FloatArray, params: DecoderParams = DecoderParams()
 ) -> tuple[BoolArray, FloatArray]:
-    """Steps 1-3 at the map's own resolution: bool [h, w] thin ridge pixels of P_o and the
-    smoothed map (float32 [h, w])."""
+    """Steps 1-3 at the map's own resolution (no max_map_side_px): bool [h, w] thin ridge
+    pixels of P_o and the smoothed map (float32 [h, w])."""
     ridge, s, _ = _ridge(prob, params)
     return ridge, s
 
@@ -423,48 +433,59 @@ def lines_meeting_point(
     *,
     prior_xy: npt.NDArray[np.floating] | None = None,
     prior_weight: float = 0.0,
-) -> tuple[npt.NDArray[np.float64], float]:
+) -> tuple[F64Array, float]:
     """Weighted least-squares point closest to lines (point, direction): (xy [2], spread).
 
     Minimises Σ w_k ‖(I - d_k d_kᵀ)(c - p_k)‖² + prior_weight·Σw·‖c - prior‖². spread is
     λ_min/λ_max of the lines' normal matrix (0: parallel lines; 1: evenly spread directions);
     the prior decides the direction the lines leave open (e.g. two collinear leaves).
-    Empty input -> (nan, 0).
+    The 2×2 normal equations are solved in closed form. Empty input -> (nan, 0).
     """
     p = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     d = np.asarray(directions_xy, dtype=np.float64).reshape(-1, 2)
     wt = np.asarray(weights, dtype=np.float64).reshape(-1)
-    if len(p) == 0 or float(wt.sum()) <= 0:
+    total = float(wt.sum()) if len(p) else 0.0
+    if total <= 0:
         return np.full(2, np.nan), 0.0
-    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    proj = np.eye(2)[None] - d[:, :, None] * d[:, None, :]  # [N, 2, 2]
-    a = (wt[:, None, None] * proj).sum(0)
-    b = (wt[:, None, None] * proj @ p[:, :, None]).sum(0)[:, 0]
-    eig = np.linalg.eigvalsh(a)
-    spread = float(eig[0] / eig[1]) if eig[1] > 0 else 0.0
+    d = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    dx, dy = d[:, 0], d[:, 1]
+    along = dx * p[:, 0] + dy * p[:, 1]
+    a11 = float(wt @ (1.0 - dx * dx))
+    a22 = float(wt @ (1.0 - dy * dy))
+    a12 = -float(wt @ (dx * dy))
+    b1 = float(wt @ (p[:, 0] - dx * along))
+    b2 = float(wt @ (p[:, 1] - dy * along))
+    half_trace = 0.5 * (a11 + a22)
+    radius = math.sqrt(max(0.25 * (a11 - a22) ** 2 + a12 * a12, 0.0))
+    lam_max, lam_min = half_trace + radius, half_trace - radius
+    spread = max(lam_min, 0.0) / lam_max if lam_max > 0 else 0.0
     if prior_xy is not None and prior_weight > 0:
-        lam = prior_weight * float(wt.sum())
-        a = a + lam * np.eye(2)
-        b = b + lam * np.asarray(prior_xy, dtype=np.float64).reshape(2)
+        lam = prior_weight * total
+        prior = np.asarray(prior_xy, dtype=np.float64).reshape(2)
+        a11, a22 = a11 + lam, a22 + lam
+        b1, b2 = b1 + lam * float(prior[0]), b2 + lam * float(prior[1])
     elif spread <= 1e-9:
         return np.full(2, np.nan), spread
-    return np.linalg.solve(a, b), spread
+    det = a11 * a22 - a12 * a12
+    if det <= 0:
+        return np.full(2, np.nan), spread
+    return np.array([(a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det]), spread
 
 
 def _robust_meeting_point(
-    p: npt.NDArray[np.float64],
-    d: npt.NDArray[np.float64],
-    w: npt.NDArray[np.float64],
+    p: F64Array,
+    d: F64Array,
+    w: F64Array,
     scale_px: float,
-    prior_xy: npt.NDArray[np.float64] | None = None,
+    prior_xy: F64Array | None = None,
     prior_weight: float = 0.0,
-) -> tuple[npt.NDArray[np.float64], float]:
+) -> tuple[F64Array, float]:
     """lines_meeting_point refined by 4 rounds of Cauchy re-weighting (scale_px) against outliers."""
     c, spread = lines_meeting_point(p, d, w, prior_xy=prior_xy, prior_weight=prior_weight)
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1)
     for _ in range(4):
         if not np.all(np.isfinite(c)):
             break
-        normal = np.stack([-d[:, 1], d[:, 0]], axis=1)
         resid = np.abs(((c[None] - p) * normal).sum(1))
         wr = w / (1.0 + (resid / scale_px) ** 2)
         c_new, spread = lines_meeting_point(p, d, wr, prior_xy=prior_xy, prior_weight=prior_weight)
@@ -475,26 +496,19 @@ def _robust_meeting_point(
 
 
 def _weighted_centroid(s: FloatArray, threshold: float) -> tuple[float, float] | None:
+    """Probability-weighted centroid of the pixels above threshold (map px), or None."""
     weights = np.where(s > threshold, s, 0.0).astype(np.float64)
     total = float(weights.sum())
     if total <= 0:
         return None
-    rows, cols = np.indices(s.shape)
-    return (float((weights * (cols + 0.5)).sum() / total), float((weights * (rows + 0.5)).sum() / total))
+    h, w = s.shape
+    return (
+        float(weights.sum(0) @ (np.arange(w) + 0.5)) / total,
+        float(weights.sum(1) @ (np.arange(h) + 0.5)) / total,
+    )
 
 
-@dataclass(frozen=True)
-class _Leaf:
-    point: npt.NDArray[np.float64]  # a point on the fitted line, map px
-    direction: npt.NDArray[np.float64]  # unit, pointing away from the first centre guess
-    t_in: float
-    t_out: float
-    pix_xy: npt.NDArray[np.float64]  # [N, 2] pixel centres, map px
-    pix_t: npt.NDArray[np.float64]  # their projection on the line
-    p_leaf: float  # median smoothed probability on the leaf (nan unless tips are trimmed)
-
-
-def _core_point(s: FloatArray) -> npt.NDArray[np.float64]:
+def _core_point(s: FloatArray) -> F64Array:
     """First centre guess: the deepest point of the region above half the map's peak.
 
     Leaves overlap at the centre, so the star-shaped region is widest there: the maximum of its
@@ -506,24 +520,23 @@ def _core_point(s: FloatArray) -> npt.NDArray[np.float64]:
     return np.array([cols.mean() + 0.5, rows.mean() + 0.5], dtype=np.float64)
 
 
-def _angular_groups(
-    xy: npt.NDArray[np.float64], w: npt.NDArray[np.float64], c: npt.NDArray[np.float64], params: DecoderParams
-) -> list[npt.NDArray[np.int64]]:
-    """Split ridge pixels into leaves by their angle around c (indices into xy, one per leaf).
+def _angular_labels(xy: F64Array, w: F64Array, c: F64Array, params: DecoderParams) -> tuple[IntArray, int]:
+    """Split ridge pixels into leaves by their angle around c: (leaf of each pixel [N], -1 for
+    none; number of leaves K).
 
     Pixels within ``centre_disk_px`` of c are left out. A weighted 1° histogram of the angles,
     smoothed circularly (σ 3°), has one peak per leaf; peaks closer than
-    ``leaf_separation_deg`` are one leaf; each pixel joins the nearest peak in angle. Fragments of
-    one leaf broken by a noisy map so stay one leaf.
+    ``leaf_separation_deg`` are one leaf; each pixel joins the nearest peak in angle (if within
+    ``leaf_separation_deg``), and leaves of fewer than ``min_leaf_px`` pixels are dropped.
+    Fragments of one leaf broken by a noisy map so stay one leaf.
     """
+    labels = np.full(len(xy), -1, dtype=np.intp)
     d = xy - c[None]
-    r = np.hypot(d[:, 0], d[:, 1])
-    out = r > params.centre_disk_px
-    idx_out = np.flatnonzero(out)
+    idx_out = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) > params.centre_disk_px)
     if len(idx_out) < params.min_leaf_px:
-        return []
-    ang_deg = np.degrees(np.arctan2(d[out, 1], d[out, 0])) % 360.0
-    hist = np.bincount(np.minimum(ang_deg.astype(np.int64), 359), weights=w[out], minlength=360)
+        return labels, 0
+    ang_deg = np.degrees(np.arctan2(d[idx_out, 1], d[idx_out, 0])) % 360.0
+    hist = np.bincount(np.minimum(ang_deg.astype(np.int64), 359), weights=w[idx_out], minlength=360)
     kern = np.exp(-0.5 * (np.arange(-9, 10) / 3.0) ** 2)
     smooth = np.convolve(np.concatenate([hist[-9:], hist, hist[:9]]), kern, mode="valid")
     half = max(int(params.leaf_separation_deg // 2), 1)
@@ -532,43 +545,62 @@ def _angular_groups(
     peaks = np.flatnonzero((smooth >= window_max) & (smooth > 0))
     if len(peaks) > 1:  # a flat top gives neighbouring equal maxima: keep the first of a run
         keep = np.concatenate([[True], np.diff(peaks) > 1])
-        if (peaks[0] == 0 and peaks[-1] == 359) and len(peaks) > 1:
+        if peaks[0] == 0 and peaks[-1] == 359:
             keep[0] = False
         peaks = peaks[keep] if keep.any() else peaks[:1]
     if len(peaks) == 0:
-        return []
+        return labels, 0
     diff = np.abs(((ang_deg[:, None] - (peaks[None, :] + 0.5)) + 180.0) % 360.0 - 180.0)
     nearest = np.argmin(diff, axis=1)
     near_enough = diff[np.arange(len(diff)), nearest] <= params.leaf_separation_deg
-    groups = []
-    for k in range(len(peaks)):
-        members = idx_out[(nearest == k) & near_enough]
-        if len(members) >= params.min_leaf_px:
-            groups.append(members)
-    return groups
+    members = idx_out[near_enough]
+    peak_of = nearest[near_enough]
+    big = np.bincount(peak_of, minlength=len(peaks)) >= params.min_leaf_px
+    renumber = np.where(big, np.cumsum(big) - 1, -1)
+    labels[members] = renumber[peak_of]
+    return labels, int(big.sum())
 
 
-def _fit_leaves(
-    xy: npt.NDArray[np.float64],
-    w: npt.NDArray[np.float64],
-    groups: list[npt.NDArray[np.int64]],
-    c: npt.NDArray[np.float64],
-    *,
-    need_p_leaf: bool,
-) -> list[_Leaf]:
-    """One line per group (cv2.fitLine, Huber), directed away from c; p_leaf only if need_p_leaf."""
-    leaves = []
-    for idx in groups:
-        pts = xy[idx]
-        vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
-        direction = np.array([vx, vy], dtype=np.float64)
-        point = np.array([x0, y0], dtype=np.float64)
-        if float(((pts.mean(0) - c) * direction).sum()) < 0:
-            direction = -direction
-        t = ((pts - point) * direction).sum(1)
-        p_leaf = float(np.median(w[idx])) if need_p_leaf else math.nan
-        leaves.append(_Leaf(point, direction, float(t.min()), float(t.max()), pts, t, p_leaf))
-    return leaves
+@dataclass(frozen=True)
+class _Leaves:
+    """K leaves fitted to the ridge pixels, map px (arrays over leaves, and over ridge pixels)."""
+
+    point: F64Array  # [K, 2] a point on each fitted line
+    direction: F64Array  # [K, 2] unit, pointing away from the centre it was split around
+    t_in: F64Array  # [K] extent of its pixels along the line
+    t_out: F64Array  # [K]
+    labels: IntArray  # [N] leaf of each ridge pixel, -1 for none
+    pix_t: F64Array  # [N] position of each ridge pixel along its leaf's line (0 for none)
+
+    @property
+    def n(self) -> int:
+        return len(self.point)
+
+
+def _fit_leaves(xy: F64Array, w: F64Array, c: F64Array, params: DecoderParams) -> _Leaves:
+    """Split the ridge pixels around c (_angular_labels) and fit one line to each leaf.
+
+    cv2.fitLine (DIST_HUBER) per leaf, 3-8 calls: on the benchmark's clean maps it put the
+    centre 0.6 px (p50) from the truth where a plain least-squares principal axis, vectorised
+    over the leaves, gave 0.9 px. Projections and extents are computed for all leaves at once.
+    """
+    labels, k = _angular_labels(xy, w, c, params)
+    sel = np.flatnonzero(labels >= 0)
+    lab, pts = labels[sel], xy[sel]
+    line = np.zeros((k, 4))
+    for j in range(k):  # per leaf, not per pixel
+        line[j] = cv2.fitLine(pts[lab == j].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+    direction, point = line[:, :2], line[:, 2:]
+    count = np.maximum(np.bincount(lab, minlength=k), 1)[:, None]
+    centroid = np.stack([np.bincount(lab, pts[:, 0], k), np.bincount(lab, pts[:, 1], k)], axis=1) / count
+    direction = direction * np.where(((centroid - c[None]) * direction).sum(1) < 0, -1.0, 1.0)[:, None]
+    t = ((pts - point[lab]) * direction[lab]).sum(1)
+    t_in, t_out = np.full(k, np.inf), np.full(k, -np.inf)
+    np.minimum.at(t_in, lab, t)
+    np.maximum.at(t_out, lab, t)
+    pix_t = np.zeros(len(xy))
+    pix_t[sel] = t
+    return _Leaves(point=point, direction=direction, t_in=t_in, t_out=t_out, labels=labels, pix_t=pix_t)
 
 
 _CAUCHY_SCALE_PX = 5.0
@@ -576,25 +608,28 @@ _CAUCHY_SCALE_PX = 5.0
 
 
 def _leaf_centre(
-    leaves: list[_Leaf],
-    core_xy: npt.NDArray[np.float64],
+    leaves: _Leaves,
+    core_xy: F64Array,
     shape_hw: tuple[int, int],
     params: DecoderParams,
     map_per_frame_px: float,
-) -> npt.NDArray[np.float64] | None:
+) -> F64Array | None:
     """Weighted LS meeting point of the leaf lines (weight: leaf length in px), or None.
 
     The core point enters as a weak prior (``core_prior_weight``) that only matters along a
     direction the lines leave open (near-parallel leaves). map_per_frame_px: the map's scale
     (map px per frame px), which scales the Cauchy residual scale.
     """
-    if len(leaves) < 2:
+    if leaves.n < 2:
         return None
-    pts = np.stack([lf.point for lf in leaves])
-    dirs = np.stack([lf.direction for lf in leaves])
-    wts = np.array([max(lf.t_out - lf.t_in, 1.0) for lf in leaves], dtype=np.float64)
+    wts = np.maximum(leaves.t_out - leaves.t_in, 1.0)
     c, spread = _robust_meeting_point(
-        pts, dirs, wts, _CAUCHY_SCALE_PX * map_per_frame_px, core_xy, params.core_prior_weight
+        leaves.point,
+        leaves.direction,
+        wts,
+        _CAUCHY_SCALE_PX * map_per_frame_px,
+        core_xy,
+        params.core_prior_weight,
     )
     if spread < params.min_line_spread:
         return None
@@ -605,16 +640,18 @@ def _leaf_centre(
 
 
 _BORDER_PX = 2.0
-"""A leaf end closer than this to the map's edge (frame px; at least 1 map px on a reduced map)
-is taken as cut by the box or frame."""
+"""A leaf end closer than this to the map's edge (frame px; at least 1 px of a reduced map) is
+taken as cut by the box or frame."""
 
 
-def _tip_overshoot_px(p_leaf: float, params: DecoderParams) -> float:
-    """Length of ridge an NSPM-shaped map keeps beyond a tip: σ_eff·sqrt(2 ln(p_leaf / t))."""
-    if params.nspm_sigma_px is None or p_leaf <= params.threshold:
-        return 0.0
+def _tip_overshoot_px(p_leaf: F64Array, params: DecoderParams) -> F64Array:
+    """Length of ridge an NSPM-shaped map keeps beyond a tip: σ_eff·sqrt(2 ln(p_leaf / t)), [K]."""
+    if params.nspm_sigma_px is None:
+        return np.zeros(len(p_leaf))
     sigma_eff = math.hypot(params.nspm_sigma_px, params.blur_sigma_px)
-    return sigma_eff * math.sqrt(2.0 * math.log(p_leaf / params.threshold))
+    ratio = np.maximum(p_leaf / params.threshold, 1.0)
+    result: F64Array = sigma_eff * np.sqrt(2.0 * np.log(ratio))
+    return result
 
 
 def _empty(shape: tuple[int, ...], offset: tuple[int, int], score: float | None) -> DecodedPlant:
@@ -629,135 +666,161 @@ def _empty(shape: tuple[int, ...], offset: tuple[int, int], score: float | None)
 
 
 @dataclass(frozen=True)
-class _LeafTrace:
-    """One decoded leaf in the coordinates of the map it was found on (continuous px)."""
-
-    pix_xy: npt.NDArray[np.float64]  # [N, 2] its ridge pixels' centres, tip trimmed
-    pix_t: npt.NDArray[np.float64]  # [N] their position along the leaf's line
-    bridge_xy: npt.NDArray[np.float64] | None  # [2, 2] centre -> inner end along the line, or None
-
-
-@dataclass(frozen=True)
 class _MapDecode:
     """What _decode_map finds, in the coordinates of the map it was given (continuous px)."""
 
-    leaves: list[_LeafTrace]
-    segments_xy: npt.NDArray[np.float64]  # [K, 4] (x1, y1, x2, y2), inner end first
+    pix_rc: IntArray  # [N, 2] (row, col) of the ridge pixels
+    pix_xy: F64Array  # [N, 2] their sub-pixel ridge positions
+    pix_leaf: IntArray  # [N] leaf of each, -1 for none or trimmed off the tip
+    pix_t: F64Array  # [N] position along its leaf (from the leaf's t_in)
+    bridges_xy: F64Array  # [B, 2, 2] centre -> inner end of the leaves that do not reach it
+    bridge_leaf: IntArray  # [B] the leaf of each bridge
+    segments_xy: F64Array  # [K, 4] (x1, y1, x2, y2), inner end first
     centre_xy: tuple[float, float]
     method: CentreMethod
 
 
 def _decode_map(prob: FloatArray, params: DecoderParams, map_per_frame_px: float) -> _MapDecode | None:
-    """Steps 1-5 on one map whose pixel-valued params are already in its own px; None if empty."""
+    """Steps 1-5 on one map whose pixel-valued params are in its own px; None if empty.
+
+    map_per_frame_px: the map's scale (1 at box resolution), for the internal px constants.
+    """
     ridge, s, sub_xy = _ridge(prob, params)
     centroid = _weighted_centroid(s, params.threshold)
     if centroid is None:
         return None
     h, w = s.shape
-    leaves: list[_Leaf] = []
+    rows, cols = np.nonzero(ridge)
+    xy = (np.stack([cols + 0.5, rows + 0.5], axis=1) + sub_xy[rows, cols]).astype(np.float64)
+    wts = s[rows, cols].astype(np.float64)
     centre: tuple[float, float] = centroid
     method: CentreMethod = "centroid"
-    need_p_leaf = params.nspm_sigma_px is not None
-    if ridge.any():
-        rows, cols = np.nonzero(ridge)
-        xy = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
-        if SUBPIX:
-            xy += sub_xy[rows, cols]
-        wts = s[rows, cols].astype(np.float64)
+    leaves = None
+    if len(rows):
         core = _core_point(s)
         # Split around the guess, fit, and split once more around the leaves' meeting point.
-        leaves = _fit_leaves(xy, wts, _angular_groups(xy, wts, core, params), core, need_p_leaf=need_p_leaf)
+        leaves = _fit_leaves(xy, wts, core, params)
         c_new = _leaf_centre(leaves, core, (h, w), params, map_per_frame_px)
         if c_new is not None:
             centre, method = (float(c_new[0]), float(c_new[1])), "segments"
-            leaves = _fit_leaves(
-                xy, wts, _angular_groups(xy, wts, c_new, params), c_new, need_p_leaf=need_p_leaf
-            )
-
-    traces, segments = [], []
-    cxy = np.array(centre, dtype=np.float64)
-    border_px = max(_BORDER_PX * map_per_frame_px, 1.0) if map_per_frame_px < 1.0 else _BORDER_PX
-    for lf in leaves:  # one iteration per leaf (3-8), the pixels of each handled as arrays
-        tip = lf.point + lf.t_out * lf.direction
-        at_border = min(tip[0], tip[1], w - tip[0], h - tip[1]) < border_px
-        # A ridge that runs into the map's border was cut by the box (eq. (3) is 0 outside B_h)
-        # or by the frame, not by the Gaussian tail: nothing to trim there.
-        overshoot = 0.0 if at_border else _tip_overshoot_px(lf.p_leaf, params)
-        overshoot = min(overshoot, 0.5 * (lf.t_out - lf.t_in))
-        t_out = lf.t_out - overshoot
-        keep = lf.pix_t <= t_out + 1e-6
-        t_in = lf.t_in
-        bridge = None
-        if method == "segments":
-            t_c = float(((cxy - lf.point) * lf.direction).sum())
-            if t_c < t_in:
-                bridge = np.stack([lf.point + t_c * lf.direction, lf.point + t_in * lf.direction])
-                t_in = t_c
-        traces.append(_LeafTrace(pix_xy=lf.pix_xy[keep], pix_t=lf.pix_t[keep], bridge_xy=bridge))
-        p_in = lf.point + t_in * lf.direction
-        p_out = lf.point + t_out * lf.direction
-        segments.append([p_in[0], p_in[1], p_out[0], p_out[1]])
+            leaves = _fit_leaves(xy, wts, c_new, params)
+    empty_bridges = np.zeros((0, 2, 2))
+    pix_rc = np.stack([rows, cols], axis=1)
+    if leaves is None or leaves.n == 0:
+        return _MapDecode(
+            pix_rc=pix_rc,
+            pix_xy=xy,
+            pix_leaf=np.full(len(rows), -1, dtype=np.intp),
+            pix_t=np.zeros(len(rows)),
+            bridges_xy=empty_bridges,
+            bridge_leaf=np.zeros(0, dtype=np.intp),
+            segments_xy=np.zeros((0, 4)),
+            centre_xy=centre,
+            method=method,
+        )
+    pt, dr = leaves.point, leaves.direction
+    tip = pt + leaves.t_out[:, None] * dr
+    border_px = _BORDER_PX if map_per_frame_px >= 1.0 else max(_BORDER_PX * map_per_frame_px, 1.0)
+    at_border = (
+        np.minimum(np.minimum(tip[:, 0], tip[:, 1]), np.minimum(w - tip[:, 0], h - tip[:, 1])) < border_px
+    )
+    # A ridge that runs into the map's border was cut by the box (eq. (3) is 0 outside B_h)
+    # or by the frame, not by the Gaussian tail: nothing to trim there.
+    overshoot = np.zeros(leaves.n)
+    if params.nspm_sigma_px is not None:
+        p_leaf = np.array([np.median(wts[leaves.labels == k]) for k in range(leaves.n)])  # per leaf
+        overshoot = np.where(at_border, 0.0, _tip_overshoot_px(p_leaf, params))
+    t_out = leaves.t_out - np.minimum(overshoot, 0.5 * (leaves.t_out - leaves.t_in))
+    lab = leaves.labels
+    kept = (lab >= 0) & (leaves.pix_t <= t_out[np.maximum(lab, 0)] + 1e-6)
+    t_in = leaves.t_in
+    bridged = np.zeros(leaves.n, dtype=bool)
+    if method == "segments":
+        t_c = ((np.asarray(centre)[None] - pt) * dr).sum(1)
+        bridged = t_c < t_in
+        t_in = np.where(bridged, t_c, t_in)
+    p_in = pt + t_in[:, None] * dr
+    p_out = pt + t_out[:, None] * dr
+    bridge_end = pt[bridged] + leaves.t_in[bridged, None] * dr[bridged]
     return _MapDecode(
-        leaves=traces,
-        segments_xy=np.asarray(segments, dtype=np.float64).reshape(-1, 4),
+        pix_rc=pix_rc,
+        pix_xy=xy,
+        pix_leaf=np.where(kept, lab, -1),
+        pix_t=leaves.pix_t - leaves.t_in[np.maximum(lab, 0)],
+        bridges_xy=np.stack([p_in[bridged], bridge_end], axis=1),
+        bridge_leaf=np.flatnonzero(bridged),
+        segments_xy=np.concatenate([p_in, p_out], axis=1),
         centre_xy=centre,
         method=method,
     )
 
 
+_SHIFT = 4
+"""Fixed-point bits of the cv2 drawing calls (1/16 px)."""
+
+
 def _draw_skeleton(found: _MapDecode, shape_hw: tuple[int, int]) -> BoolArray:
     """S_o on the map the leaves were found on: their ridge pixels plus the bridges to the centre."""
     mask = np.zeros(shape_hw, dtype=np.uint8)
-    for lf in found.leaves:
-        mask[(lf.pix_xy[:, 1] - 0.5).astype(np.int64), (lf.pix_xy[:, 0] - 0.5).astype(np.int64)] = 1
-        if lf.bridge_xy is not None:
-            _draw_line(mask, lf.bridge_xy[0], lf.bridge_xy[1])
+    rc = found.pix_rc[found.pix_leaf >= 0]
+    mask[rc[:, 0], rc[:, 1]] = 1
+    if len(found.bridges_xy):
+        fixed = np.round((found.bridges_xy - 0.5) * (1 << _SHIFT)).astype(np.int32)
+        cv2.polylines(mask, list(fixed), False, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
     return remove_staircases(mask.astype(bool))
 
 
-_TRACE_STEP_PX = float(os.environ.get("TS", "2.0"))
-"""Step (reduced-map px) of the polyline that redraws a leaf's ridge at the input's resolution."""
+_TRACE_STEP_PX = 3.0
+"""Step (reduced-map px) of the polyline that redraws a leaf's ridge at the input's resolution:
+3 px (~9 frame px at 80 px for 240) averages the reduced map's pixel staircase away and still
+follows a curved leaf; 2 px, or the sub-pixel ridge positions, drew wigglier lines with more
+pixels than the truth (C_s the other way 0.94 instead of 0.96 on test_skeleton's plant)."""
 
 
 def _draw_skeleton_scaled(
     found: _MapDecode, shape_hw: tuple[int, int], scale_xy: tuple[float, float]
 ) -> BoolArray:
-    """S_o of a reduced map redrawn on the input map (shape_hw), bool; x_in = x_map / s_x, y likewise.
+    """S_o of a reduced map redrawn on the input map (bool shape_hw); x_in = x_map / s_x, y alike.
 
-    Each leaf's ridge becomes a 1 px polyline through the mean of its pixels in each step of
-    ``_TRACE_STEP_PX`` along the leaf (so it follows a curved leaf, not the pixel staircase of
-    the reduced map), broken where the ridge has a gap of more than two steps; the bridge runs
-    from the centre to the polyline's first point.
+    Each leaf's ridge becomes a 1 px polyline through the mean centre of its ridge pixels in
+    each step of ``_TRACE_STEP_PX`` along the leaf (so it follows a curved leaf, not
+    the reduced map's pixel staircase), broken where a step has no ridge pixel (a gap in the
+    ridge stays a gap); a bridge runs from the centre to its leaf's first point. One
+    cv2.polylines call for all leaves.
     """
     mask = np.zeros(shape_hw, dtype=np.uint8)
-    shift = 4
-    to_fixed = np.array([(1 << shift) / scale_xy[0], (1 << shift) / scale_xy[1]])
-    half = 0.5 * (1 << shift)
-    polylines = []
-    for lf in found.leaves:  # per leaf (3-8), its pixels as arrays
-        if len(lf.pix_t) == 0:
-            continue
-        step = np.floor((lf.pix_t - lf.pix_t.min()) / _TRACE_STEP_PX).astype(np.int64)
-        count = np.bincount(step)
-        used = np.flatnonzero(count)
-        mean_xy = np.stack(
-            [np.bincount(step, weights=lf.pix_xy[:, k])[used] / count[used] for k in (0, 1)], axis=1
-        )
-        if lf.bridge_xy is not None:
-            used = np.concatenate([[used[0] - 1], used])
-            mean_xy = np.concatenate([lf.bridge_xy[:1], mean_xy])
-        fixed = np.round(mean_xy * to_fixed - half).astype(np.int32)
-        breaks = np.flatnonzero(np.diff(used) > GAP) + 1
-        polylines.extend(np.split(fixed, breaks))
-    if polylines:
-        cv2.polylines(mask, polylines, False, 1, thickness=1, lineType=cv2.LINE_8, shift=shift)
+    on = found.pix_leaf >= 0
+    if not on.any():
+        return mask.astype(bool)
+    leaf = found.pix_leaf[on]
+    step = np.floor(found.pix_t[on] / _TRACE_STEP_PX).astype(np.intp) + 1  # 0: the bridge's start
+    xy = found.pix_rc[on][:, ::-1] + 0.5  # pixel centres: steadier than the sub-pixel positions here
+    if len(found.bridge_leaf):  # a bridge's start point is step 0 of its leaf
+        leaf = np.concatenate([found.bridge_leaf, leaf])
+        step = np.concatenate([np.zeros(len(found.bridge_leaf), dtype=np.intp), step])
+        xy = np.concatenate([found.bridges_xy[:, 0], xy])
+    n_steps = int(step.max()) + 1
+    key = leaf * n_steps + step
+    count = np.bincount(key)
+    used = np.flatnonzero(count)
+    sums = np.stack([np.bincount(key, xy[:, 0])[used], np.bincount(key, xy[:, 1])[used]], axis=1)
+    mean_xy = sums / count[used, None]
+    scale = np.array([scale_xy[0], scale_xy[1]])
+    fixed = np.round((mean_xy / scale - 0.5) * (1 << _SHIFT)).astype(np.int32)
+    dots = np.clip(fixed >> _SHIFT, 0, [shape_hw[1] - 1, shape_hw[0] - 1])
+    mask[dots[:, 1], dots[:, 0]] = 1  # one-point runs too, which cv2.polylines leaves out
+    used_leaf, used_step = used // n_steps, used % n_steps
+    breaks = np.flatnonzero((np.diff(used_leaf) != 0) | (np.diff(used_step) > 1)) + 1
+    runs = [run for run in np.split(fixed, breaks) if len(run) > 1]
+    if runs:
+        cv2.polylines(mask, runs, False, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
     return remove_staircases(mask.astype(bool))
 
 
 def reduced_map_shape(shape_hw: tuple[int, int], max_side_px: int | None) -> tuple[int, int]:
     """(h, w) a map of shape_hw is decoded at: its longer side at most max_side_px (None: as is).
 
-    Each side is shape × max_side_px / longer side, rounded, at least 1 px.
+    Each side is multiplied by max_side_px / longer side and rounded, at least 1 px.
     """
     h, w = int(shape_hw[0]), int(shape_hw[1])
     if max_side_px is None or max(h, w) <= max_side_px:
@@ -766,11 +829,12 @@ def reduced_map_shape(shape_hw: tuple[int, int], max_side_px: int | None) -> tup
     return max(1, round(h * s)), max(1, round(w * s))
 
 
-def _params_at_scale(params: DecoderParams, s: float) -> DecoderParams:
+def params_at_scale(params: DecoderParams, s: float) -> DecoderParams:
     """params for a map reduced by s (map px per frame px): lengths × s, curvature ÷ s².
 
-    The closing kernel stays odd (centred) and is dropped (1) below 2 map px; pixel counts stay
-    >= 1 (components) and >= 2 (leaves, a line needs two points). Angles and probabilities keep.
+    The closing kernel stays odd (centred) and is 1 (no closing) below 2 map px; pixel counts
+    stay >= 1 (components) and >= 2 (leaves: a line needs two points). Angles, probabilities
+    and weights are kept; max_map_side_px becomes None (the result decodes as it is).
     """
     return replace(
         params,
@@ -797,11 +861,11 @@ def decode_instance(
     """Decode one plant's probability map P_o (float [h, w] in [0, 1], box resolution), III-B.4.
 
     offset_uv_px: the frame pixel of the map's top-left pixel (the pasted box's integer origin).
-    A map longer than ``params.max_map_side_px`` is first reduced with cv2.INTER_AREA to
-    ``reduced_map_shape`` and decoded with the pixel-valued params scaled to it
-    (``_params_at_scale``); segments and centre map back exactly (x / s_x, y / s_y, continuous
-    px, then the offset) and the skeleton is redrawn at the input's resolution, so the result
-    has the input's shape and frame coordinates either way.
+    A map longer than ``params.max_map_side_px`` is reduced with cv2.INTER_AREA to
+    ``reduced_map_shape`` and decoded with ``params_at_scale``; its segments and centre map
+    back exactly (x / s_x, y / s_y in continuous px, then the offset) and its skeleton is redrawn
+    at the input's resolution (_draw_skeleton_scaled), so the result has the input's shape and
+    frame coordinates either way.
     An empty or all-below-threshold map gives an empty skeleton, no segments and centre None.
     NaN probabilities count as 0.
     """
@@ -812,49 +876,36 @@ def decode_instance(
     if arr.size == 0:
         return _empty(arr.shape, offset, score)
     h, w = arr.shape
-    work = arr.astype(np.float32, copy=False)
     hs, ws = reduced_map_shape((h, w), params.max_map_side_px)
-    scale_xy = (ws / w, hs / h)
-    if (hs, ws) == (h, w):
-        found = _decode_map(work, params, 1.0)
+    native = (hs, ws) == (h, w)
+    if native:
+        found = _decode_map(arr.astype(np.float32, copy=False), params, 1.0)
     else:
-        work = np.nan_to_num(work, nan=0.0, posinf=1.0, neginf=0.0)  # INTER_AREA spreads a NaN
-        small = np.asarray(cv2.resize(work, (ws, hs), interpolation=cv2.INTER_AREA), dtype=np.float32)
+        clean = arr.astype(np.float32)  # a copy: NaN -> 0 and clipping to [0, 1] as smooth_map does,
+        cv2.patchNaNs(clean, 0.0)  # before INTER_AREA could spread a NaN over a reduced pixel
+        np.clip(clean, 0.0, 1.0, out=clean)
+        small = np.asarray(cv2.resize(clean, (ws, hs), interpolation=cv2.INTER_AREA), dtype=np.float32)
         s = max(hs, ws) / max(h, w)
-        found = _decode_map(small, _params_at_scale(params, s), s)
+        found = _decode_map(small, params_at_scale(params, s), s)
     if found is None:
         return _empty(arr.shape, offset, score)
-    if (hs, ws) == (h, w):
-        skel = _draw_skeleton(found, (h, w))
-        seg, (cx, cy) = found.segments_xy, found.centre_xy
-    else:
-        skel = _draw_skeleton_scaled(found, (h, w), scale_xy)
-        seg = found.segments_xy / np.array([scale_xy[0], scale_xy[1], scale_xy[0], scale_xy[1]])
-        cx, cy = found.centre_xy[0] / scale_xy[0], found.centre_xy[1] / scale_xy[1]
-    seg = seg + np.array([offset[0], offset[1], offset[0], offset[1]], dtype=np.float64)
+    scale_xy = (ws / w, hs / h)
+    skel = _draw_skeleton(found, (h, w)) if native else _draw_skeleton_scaled(found, (h, w), scale_xy)
+    to_frame = np.array([1 / scale_xy[0], 1 / scale_xy[1], 1 / scale_xy[0], 1 / scale_xy[1]])
+    seg = found.segments_xy * to_frame + np.array([offset[0], offset[1], offset[0], offset[1]])
+    centre = (found.centre_xy[0] / scale_xy[0] + offset[0], found.centre_xy[1] / scale_xy[1] + offset[1])
     mean_prob = (
         float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
     )
     return DecodedPlant(
         skeleton_mask=skel,
         segments_px=seg.astype(np.float32).reshape(-1, 4),
-        centre_px=(cx + offset[0], cy + offset[1]),
+        centre_px=centre,
         centre_method=found.method,
         offset_uv_px=offset,
         mean_prob=mean_prob,
         score=score,
     )
-
-
-def _draw_line(
-    mask: npt.NDArray[np.uint8], a_xy: npt.NDArray[np.float64], b_xy: npt.NDArray[np.float64]
-) -> None:
-    """1 px 8-connected line between two map points (pixel centres at +0.5), sub-pixel exact."""
-    shift = 4
-    scale = float(1 << shift)
-    pa = (round((a_xy[0] - 0.5) * scale), round((a_xy[1] - 0.5) * scale))
-    pb = (round((b_xy[0] - 0.5) * scale), round((b_xy[1] - 0.5) * scale))
-    cv2.line(mask, pa, pb, 1, thickness=1, lineType=cv2.LINE_8, shift=shift)
 
 
 def decode_frame(
