@@ -200,3 +200,23 @@ def test_stratified_sampling_is_proportional_and_seeded() -> None:
     assert picked != stratified_sample(values, fraction=0.1, n_strata=4, seed=2)
     assert stratified_sample([], fraction=0.05) == []
     assert len(stratified_sample(values[:5], fraction=0.05)) == 1
+
+
+def test_derived_skeletons_of_blobs_stay_inside_them() -> None:
+    ellipse = np.zeros((120, 200), np.uint8)
+    cv2.ellipse(ellipse, (100, 60), (70, 25), 20, 0, 360, 1, -1)
+    arc = np.zeros((160, 160), np.uint8)  # a C: segments from its centre to its tips cross the gap
+    cv2.ellipse(arc, (80, 80), (60, 60), 0, 40, 320, 1, 14)
+    for m in (ellipse, arc):
+        seg, _ = derive_skeleton(m.astype(bool))
+        assert len(seg) >= 1
+        t = np.linspace(0, 1, 50)[:, None]
+        for s_ in seg:
+            pts = s_[:2] + t * (s_[2:] - s_[:2])
+            inside = m[
+                np.clip(pts[:, 1].astype(int), 0, m.shape[0] - 1),
+                np.clip(pts[:, 0].astype(int), 0, m.shape[1] - 1),
+            ]
+            assert inside.mean() >= 0.8
+    seg, _ = derive_skeleton(ellipse.astype(bool))
+    assert sum(np.hypot(*(s_[2:] - s_[:2])) for s_ in seg) > 110  # spans most of the 140 px axis

@@ -40,7 +40,8 @@ def derive_skeleton(
     Centre: the maximum of the (smoothed) distance transform, the widest point, where leaves
     meet. Leaf tips: local maxima of the contour's distance from the centre; each tip gives a
     segment centre→tip, kept if ≥ 80 % of its length lies inside the mask. With no such tip the
-    principal axis through the centre stands in. Segments are in pixel-centre coordinates.
+    principal axis through the centre stands in, cut where it leaves the mask. Segments are in
+    pixel-centre coordinates.
     """
     m = np.ascontiguousarray(mask, dtype=np.uint8)
     if not m.any():
@@ -68,12 +69,22 @@ def derive_skeleton(
             if m[iv, iu].mean() >= 0.8:
                 segs.append([centre[0], centre[1], tip[0], tip[1]])
     if not segs:
+        # No tip qualifies: the principal axis through the centre, as far as it stays inside.
         vs, us = np.nonzero(m)
         xy = np.stack([us + 0.5, vs + 0.5], 1)
         cov = np.cov((xy - xy.mean(0)).T) if len(xy) > 2 else np.eye(2)
-        evals, evecs = np.linalg.eigh(cov)
-        axis = evecs[:, -1] * 2.0 * np.sqrt(max(evals[-1], 0.0))
-        segs.append([*(centre - axis), *(centre + axis)])
+        axis = np.linalg.eigh(cov)[1][:, -1]
+        ends = []
+        for sign in (-1.0, 1.0):
+            steps = np.arange(0.0, float(max(m.shape)), 1.0)
+            pts = centre + sign * steps[:, None] * axis
+            iu = np.clip(pts[:, 0].astype(int), 0, m.shape[1] - 1)
+            iv = np.clip(pts[:, 1].astype(int), 0, m.shape[0] - 1)
+            inside = (pts[:, 0] >= 0) & (pts[:, 1] >= 0) & (pts[:, 0] < m.shape[1]) & (pts[:, 1] < m.shape[0])
+            inside &= m[iv, iu] > 0
+            stop = int(np.argmin(inside)) if not inside.all() else len(inside)
+            ends.append(centre + sign * max(stop - 1, 0) * axis)
+        segs.append([*ends[0], *ends[1]])
     return np.asarray(segs, np.float32), (float(centre[0]), float(centre[1]))
 
 
