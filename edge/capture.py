@@ -19,7 +19,7 @@ import logging
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -82,7 +82,12 @@ class SimCamera:
         exposure_noise: float = 0.03,
         realtime: bool = True,
         seed: int = 0,
+        cart_x_at_mono_ns: Callable[[int], float] | None = None,
     ):
+        """``cart_x_at_mono_ns``: the cart's field x at a monotonic instant (a shared clock, e.g. the
+        scoring sprayer's ``CartMotion.position_m``); frames then show the cart where it is at
+        their capture instant, paced or not, and ``speed_mps`` / ``start_x_m`` are unused.
+        Default (None): frame k at ``start_x_m + speed_mps * k / fps``."""
         self.name = f"sim:{field_map.path}"
         self.field = field_map
         self.camera = camera
@@ -92,6 +97,7 @@ class SimCamera:
         self.exposure_s = exposure_ms / 1000.0
         self.exposure_noise = exposure_noise
         self.realtime = realtime
+        self._cart_x_at_mono_ns = cart_x_at_mono_ns
         self._rng = np.random.default_rng(seed)
         self._image = field_map.load_image()
         w, h = camera.image_size_wh
@@ -112,7 +118,8 @@ class SimCamera:
 
     def read(self) -> Frame | None:
         k = self._index
-        x = self.cart_x_at(k)
+        shared = self._cart_x_at_mono_ns
+        x = self.cart_x_at(k) if shared is None else shared(time.monotonic_ns())
         if x + self._max_ahead_m > self.field.length_m:
             return None
         if self.realtime:
@@ -120,12 +127,18 @@ class SimCamera:
             if delay > 0:
                 time.sleep(delay)
         t_mono, t_wall = time.monotonic_ns(), time.time_ns()
+        speed_mps = self.speed_mps
+        if shared is not None:  # the shared clock: where the cart is at this capture instant
+            x = shared(t_mono)
+            speed_mps = abs(shared(t_mono + int(self.exposure_s * 1e9)) - x) / max(self.exposure_s, 1e-9)
+            if x + self._max_ahead_m > self.field.length_m:
+                return None
         map_row = self._map_row0 + np.float32(x * self.field.px_per_m)
         img = np.asarray(
             cv2.remap(self._image, self._map_col, map_row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
             np.uint8,
         )
-        blur_px = int(round(self.speed_mps * self.exposure_s / self._m_per_px))
+        blur_px = int(round(speed_mps * self.exposure_s / self._m_per_px))
         if blur_px >= 2:
             img = np.asarray(cv2.blur(img, (1, blur_px)), np.uint8)
         if self.exposure_noise > 0:
@@ -233,6 +246,7 @@ def open_source(
     sim_exposure_ms: float = 2.0,
     sim_exposure_noise: float = 0.03,
     realtime: bool = True,
+    sim_cart_x_at_mono_ns: Callable[[int], float] | None = None,
 ) -> FrameSource:
     """Open the source a ``camera.source`` string names; CameraError says what is wrong."""
     w, h = camera.image_size_wh
@@ -252,6 +266,7 @@ def open_source(
             exposure_ms=sim_exposure_ms,
             exposure_noise=sim_exposure_noise,
             realtime=realtime,
+            cart_x_at_mono_ns=sim_cart_x_at_mono_ns,
         )
     p = Path(spec)
     if p.is_dir():
@@ -395,7 +410,9 @@ class FrameGrabber:
         )
 
     def close(self) -> None:
+        """Stop the thread (if it was started) and close the source; safe before ``start``."""
         self._stop.set()
-        self._thread.join(timeout=5.0)
+        if self._thread.ident is not None:
+            self._thread.join(timeout=5.0)
         if self._source is not None:
             self._source.close()

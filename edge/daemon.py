@@ -36,6 +36,9 @@ from edge.mavlink.link import MavLink, SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
 from edge.recording import Recorder, parse_rerun_spec
 from edge.sdnotify import Notifier
+from edge.sim.motion import CartMotion, SpeedProfile
+from edge.sim.nozzles import NozzleBar
+from edge.sim.sprayer import ScoringSprayer
 from edge.skeleton import decode_instance
 from edge.targets import Associator, Odometer, Sighting, Update
 
@@ -99,13 +102,20 @@ class Daemon:
         run_dir: Path,
         realtime: bool | None = None,
         engine: InferenceEngine | None = None,
+        cart_motion: CartMotion | None = None,
     ):
-        """``engine`` replaces the configured model (benchmarks drive the same loop with others)."""
+        """``engine`` replaces the configured model (benchmarks drive the same loop with others).
+
+        ``cart_motion``: the simulated cart's speed profile (default: constant ``sim.speed_mps``
+        from ``sim.start_x_m``); used when the camera is ``sim:`` and the link ``"sim"``, where the
+        simulated camera and the scoring sprayer share it (one clock, one cart: issue 8)."""
         self.cfg = config
         self.run_dir = run_dir
         self.realtime = config.sim.realtime if realtime is None else realtime
         self.stats = RunStats()
         self._engine_override = engine
+        self._cart_motion_override = cart_motion
+        self.cart_motion: CartMotion | None = None
         self._stop = threading.Event()
         self.stop_reason = ""
         self.sim: SimAutopilot | None = None
@@ -139,6 +149,10 @@ class Daemon:
                 )
             except ModelError as exc:
                 raise StartupError(f"model: {exc}") from exc
+        if cfg.camera.source.startswith("sim:") and cfg.link.url == "sim":  # shared sim clock (issue 8)
+            self.cart_motion = self._cart_motion_override or CartMotion(
+                profile=SpeedProfile.constant(cfg.sim.speed_mps), start_x_m=cfg.sim.start_x_m
+            )
         try:
             source = open_source(
                 cfg.camera.source,
@@ -149,6 +163,7 @@ class Daemon:
                 sim_exposure_ms=cfg.sim.exposure_ms,
                 sim_exposure_noise=cfg.sim.exposure_noise,
                 realtime=self.realtime,
+                sim_cart_x_at_mono_ns=self.cart_motion.position_m if self.cart_motion else None,
             )
         except CameraError as exc:
             raise StartupError(f"camera: {exc}") from exc
@@ -171,9 +186,18 @@ class Daemon:
             from edge.mavlink.signing import load_signing_key
 
             key = load_signing_key(key_path) if key_path else None
-            self.sim = SimAutopilot(
-                url="udpin:127.0.0.1:0", ground_speed_mps=cfg.sim.speed_mps, signing_key=key
-            ).start()
+            if self.cart_motion is not None:
+                lo, hi = cfg.targets.reach_y_m
+                self.sim = ScoringSprayer(
+                    url="udpin:127.0.0.1:0",
+                    motion=self.cart_motion,
+                    bar=NozzleBar.evenly(count=8, width_m=hi - lo, centre_y_m=(lo + hi) / 2),
+                    signing_key=key,
+                ).start()
+            else:
+                self.sim = SimAutopilot(
+                    url="udpin:127.0.0.1:0", ground_speed_mps=cfg.sim.speed_mps, signing_key=key
+                ).start()
             url = self.sim.peer_url
         try:
             self.link = MavLink(
@@ -201,6 +225,8 @@ class Daemon:
             self.link.set_pipeline_healthy(True)
         if not self.link.healthy:
             LOG.warning("link not healthy yet: %s; targets wait", "; ".join(self.link.health().reasons))
+        if self.cart_motion is not None:
+            self.cart_motion.start()  # the cart starts to move as the camera starts
         self.grabber.start()
         self.notifier.ready("processing frames")
         LOG.info(

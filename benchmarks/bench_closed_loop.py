@@ -1,0 +1,245 @@
+"""Closed loop on this machine: the daemon over the demo field (realtime, 10 fps camera,
+1200x800) -> MAVLink -> the scoring sprayer, scored against the field's ground truth.
+
+    .venv/bin/python benchmarks/bench_closed_loop.py [--speeds 0.5,1,2]
+        [--detectors shipped,green,oracle] [--start-x-m 1.0] [--length-m 3.0]
+        [--r50-length-m 1.0] [--model edge/models/nutsedge_edge.onnx]
+
+Detectors: ``shipped`` (the ONNX model, onnxruntime), ``green`` (the green-pixel threshold
+baseline, edge.sim.green), ``oracle`` (the field's true skeletons through the decoder: the cost
+of geometry, timing and the decoder alone), ``r50`` (torchvision Mask R-CNN R50-FPN, 1200x800,
+eager, *random weights*: its latency and fps are real, its hit rate is meaningless; run only at
+0.5 m/s over ``--r50-length-m``). Each case runs in its own process; the cart drives
+``--length-m`` from ``--start-x-m`` (the strip length is the option that bounds the run time).
+Writes benchmarks/results/closed_loop.json and a strip picture per case into
+benchmarks/results/closed_loop/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, cast
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import RESULTS, report
+
+REPO = Path(__file__).resolve().parents[1]
+GOALS_1MPS = {"hit_rate_min": 0.99, "herbicide_pct_max": 10.0, "pos_err_cm_p95_max": 2.0}
+
+
+def run_case(
+    detector: str,
+    speed_mps: float,
+    *,
+    start_x_m: float,
+    length_m: float,
+    model: str,
+    sets: list[str],
+    name: str,
+) -> dict[str, Any]:
+    from edge.capture import DEFAULT_FIELD
+    from edge.config import load_config
+    from edge.daemon import Daemon, build_camera
+    from edge.field import load_field
+    from edge.inference import InferenceEngine
+    from edge.sim.green import GreenParams, GreenThresholdDetector
+    from edge.sim.motion import CartMotion, SpeedProfile
+    from edge.sim.oracle import OracleDetector
+    from edge.sim.score import seen_region, write_score
+    from edge.sim.sprayer import ScoringSprayer, score_sprayer
+
+    base = ["camera.fps=10", "sim.realtime=true", 'rerun.spec="off"', "run.log_json=true"]
+    if model:
+        base.append(f"model.path={json.dumps(model)}")
+    cfg = load_config(None, [*base, *sets])
+    field_map = load_field(DEFAULT_FIELD)
+    motion = CartMotion(profile=SpeedProfile.constant(speed_mps), start_x_m=start_x_m)
+    camera = build_camera(cfg)
+    engine: Any = None
+    if detector == "green":
+        engine = GreenThresholdDetector(params=GreenParams(m_per_px=camera.m_per_px_at_centre()))
+    elif detector == "oracle":
+        engine = OracleDetector(field_map=field_map, camera=camera, motion=motion)
+    elif detector == "r50":
+        from bench_edge import torch_detector
+
+        engine = torch_detector("r50", None)
+    end_x_m = start_x_m + length_m
+    daemon = Daemon(
+        config=cfg,
+        run_dir=Path(os.environ.get("TMPDIR", "/tmp")) / f"closed-loop-{os.getpid()}",
+        engine=cast(InferenceEngine, engine),
+        cart_motion=motion,
+    )
+    done = threading.Event()
+
+    def stop_at_end() -> None:
+        while not done.wait(0.02):
+            if motion.t0_mono_ns is not None and motion.position_m(time.monotonic_ns()) >= end_x_m:
+                daemon.request_stop("strip length")
+                return
+
+    threading.Thread(target=stop_at_end, daemon=True).start()
+    try:
+        summary = daemon.run()
+    finally:
+        done.set()
+    t0 = motion.t0_mono_ns
+    drive_s = (time.monotonic_ns() - t0) / 1e9 if t0 is not None else float("nan")
+    sprayer = daemon.sim
+    assert isinstance(sprayer, ScoringSprayer)
+    region = seen_region(
+        cart_x_first_m=start_x_m,
+        cart_x_last_m=end_x_m,
+        footprint_cart_m=camera.footprint_cart_m(),
+        bar_y_range_m=sprayer.bar.y_range_m,
+        field_length_m=field_map.length_m,
+        margin_m=0.05,
+    )
+    score, sprays = score_sprayer(sprayer, field_map=field_map, region=region, until_s=math.inf)
+    paths = write_score(
+        RESULTS / name,
+        score=score,
+        sprays=sprays,
+        targets=sprayer.targets(),
+        field_map=field_map,
+        extra={"detector": detector, "speed_mps": speed_mps, "summary": summary, "overrides": sets},
+        name=f"{detector}_{speed_mps:g}mps",
+    )
+    h = score.headline()
+    return {
+        "detector": detector,
+        "speed_mps": speed_mps,
+        "strip_m": round(region.length_m, 2),
+        "frames": summary["frames"],
+        "fps": round(summary["frames"] / drive_s, 2),
+        "plants": h["plants"],
+        "hit": h["hit"],
+        "hit_rate": h["hit_rate"],
+        "false_sprays": h["false_sprays"],
+        "herbicide_pct": h["herbicide_pct"],
+        "pos_err_cm_p50": h["pos_err_cm_p50"],
+        "pos_err_cm_p95": h["pos_err_cm_p95"],
+        "targets": h["targets"],
+        "false_targets": h["false_targets"],
+        "late_targets": h["late_targets"],
+        "capture_to_spray_ms_p50": h["capture_to_spray_ms_p50"],
+        "capture_to_receipt_ms_p50": h["capture_to_receipt_ms_p50"],
+        "capture_to_targets_ms_p50": summary["latency_ms_p50"],
+        "dropped": summary["targets_dropped"],
+        "picture": str(paths["png"].relative_to(REPO)),
+    }
+
+
+def _model_info(model: str) -> dict[str, Any]:
+    import hashlib
+
+    from edge.inference import SHIPPED_MODEL
+
+    path = Path(model) if model else SHIPPED_MODEL
+    data = path.read_bytes()
+    return {
+        "path": str(path),
+        "sha256_12": hashlib.sha256(data).hexdigest()[:12],
+        "mtime": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(path.stat().st_mtime)),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--speeds", default="0.5,1,2")
+    ap.add_argument("--detectors", default="shipped,green,oracle", help="any of shipped,green,oracle,r50")
+    ap.add_argument("--start-x-m", type=float, default=1.0)
+    ap.add_argument("--length-m", type=float, default=3.0, help="strip length driven per case")
+    ap.add_argument("--r50-length-m", type=float, default=1.0)
+    ap.add_argument("--model", default="")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="daemon config override"
+    )
+    ap.add_argument("--name", default="closed_loop", help="results: benchmarks/results/NAME.json and NAME/")
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.case:
+        detector, speed = args.case.split(":")
+        row = run_case(
+            detector,
+            float(speed),
+            start_x_m=args.start_x_m,
+            length_m=args.length_m,
+            model=args.model,
+            sets=args.set,
+            name=args.name,
+        )
+        print(json.dumps(row))
+        return 0
+    speeds = [float(s) for s in args.speeds.split(",")]
+    cases = []
+    for det in args.detectors.split(","):
+        if det == "r50":
+            cases.append((det, 0.5, args.r50_length_m))
+        else:
+            cases += [(det, s, args.length_m) for s in speeds]
+    rows = []
+    load_start = os.getloadavg()
+    t0 = time.monotonic()
+    for det, speed, length in cases:
+        cmd = [
+            sys.executable,
+            __file__,
+            "--case",
+            f"{det}:{speed}",
+            "--start-x-m",
+            str(args.start_x_m),
+            "--length-m",
+            str(length),
+            "--model",
+            args.model,
+            "--name",
+            args.name,
+        ]
+        for o in args.set:
+            cmd += ["--set", o]
+        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
+        if proc.returncode != 0:
+            print(proc.stderr[-3000:], file=sys.stderr)
+            raise SystemExit(f"case {det} at {speed} m/s failed")
+        rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        print(f"  {det} {speed} m/s done ({time.monotonic() - t0:.0f} s)", file=sys.stderr)
+    shipped_1 = next((r for r in rows if r["detector"] == "shipped" and r["speed_mps"] == 1.0), None)
+    goals: dict[str, Any] = {"targets_shipped_1mps": GOALS_1MPS}
+    if shipped_1 is not None:
+        goals["met_shipped_1mps"] = {
+            "hit_rate": (shipped_1["hit_rate"] or 0) >= GOALS_1MPS["hit_rate_min"],
+            "herbicide_pct": (shipped_1["herbicide_pct"] or 0) <= GOALS_1MPS["herbicide_pct_max"],
+            "pos_err_cm_p95": shipped_1["pos_err_cm_p95"] is not None
+            and shipped_1["pos_err_cm_p95"] <= GOALS_1MPS["pos_err_cm_p95_max"],
+        }
+    flat = [{k: v for k, v in r.items() if k not in ("dropped", "picture")} for r in rows]
+    report(
+        args.name,
+        flat,
+        {
+            **goals,
+            "details": rows,
+            "notes": "r50: random weights (latency and fps only; its hit rate is meaningless). "
+            "oracle: true skeletons through the decoder (geometry, timing and decoder cost).",
+            "command": " ".join(sys.argv),
+            "model": _model_info(args.model),
+            "overrides": args.set,
+            "load_average_at_start": load_start,
+            "load_average_at_end": os.getloadavg(),
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

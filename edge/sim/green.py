@@ -1,0 +1,102 @@
+"""A green-pixel threshold detector: the kind of detector low-cost weed sprayers use today.
+
+Nutsedge is lighter and more yellow than bermudagrass, so a plant pixel has a high yellowness
+R - B and is green (excess green ExG = 2G - R - B > 0) and bright (G high). The frame is
+reduced by ``reduce`` (cv2.INTER_AREA, which also averages the sensor noise away), thresholded,
+cleaned with a morphological opening and closing, and every connected component of at least
+``min_area_m2`` (at the camera's ground sampling distance) becomes one plant: its box, and as
+its "probability map" the component's mask, blurred, at box resolution in the frame, so the
+daemon's decoder and the rest of the loop run unchanged. No learning, no skeleton: the
+comparison with the learned model shows what the model buys.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from edge.inference import InferenceResult, Instance
+
+
+@dataclass(frozen=True)
+class GreenParams:
+    min_yellow: float = 50.0
+    """Threshold on R - B (0-255 units); the demo field's turf is below ~45 at its 99th percentile."""
+    min_green: float = 95.0
+    """Threshold on G; nutsedge is lighter than the turf."""
+    reduce: int = 4
+    """Work on the frame reduced this many times in each direction."""
+    min_area_m2: float = 4e-4
+    """Smallest plant (mask area on the ground) kept; smaller blobs are noise or leaf tips."""
+    m_per_px: float = 5.4e-4
+    """Ground sampling distance of the full frame (the nominal camera's at its centre)."""
+
+    def __post_init__(self) -> None:
+        if self.reduce < 1 or not self.m_per_px > 0 or self.min_area_m2 < 0:
+            raise ValueError(
+                f"green detector: reduce >= 1, m_per_px > 0 and min_area_m2 >= 0 needed, got {self}"
+            )
+
+
+class GreenThresholdDetector:
+    """``infer(frame_rgb) -> InferenceResult`` like ``edge.inference.Detector`` (module docstring)."""
+
+    runtime_name = "green_threshold"
+
+    def __init__(self, *, params: GreenParams = GreenParams()) -> None:
+        self.params = params
+
+    def mask(self, frame_rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        """The cleaned plant mask (0/1) of the reduced frame."""
+        p = self.params
+        h, w = frame_rgb.shape[:2]
+        small = cv2.resize(
+            frame_rgb, (max(w // p.reduce, 1), max(h // p.reduce, 1)), interpolation=cv2.INTER_AREA
+        )
+        img = small.astype(np.int16)
+        r, g, b = img[..., 0], img[..., 1], img[..., 2]
+        on = ((r - b) > p.min_yellow) & (g > p.min_green) & ((2 * g - r - b) > 0)
+        m = on.astype(np.uint8)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+        m = np.asarray(cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel), np.uint8)
+        return np.asarray(
+            cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))),
+            np.uint8,
+        )
+
+    def infer(self, frame_rgb: npt.NDArray[np.uint8]) -> InferenceResult:
+        t0 = time.perf_counter()
+        p = self.params
+        if frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3:
+            raise ValueError(f"a frame must be uint8 RGB [H, W, 3], got {frame_rgb.dtype} {frame_rgb.shape}")
+        h, w = frame_rgb.shape[:2]
+        m = self.mask(frame_rgb)
+        sx, sy = w / m.shape[1], h / m.shape[0]
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        min_px = p.min_area_m2 / (p.m_per_px * p.m_per_px) / (sx * sy)
+        instances: list[Instance] = []
+        for k in range(1, n):
+            x, y, bw, bh, area = (int(v) for v in stats[k])
+            if area < min_px:
+                continue
+            crop = (labels[y : y + bh, x : x + bw] == k).astype(np.float32)
+            u0, v0 = int(np.floor(x * sx)), int(np.floor(y * sy))
+            u1, v1 = min(int(np.ceil((x + bw) * sx)), w), min(int(np.ceil((y + bh) * sy)), h)
+            prob = cv2.resize(crop, (max(u1 - u0, 1), max(v1 - v0, 1)), interpolation=cv2.INTER_LINEAR)
+            prob = np.clip(cv2.GaussianBlur(prob, (0, 0), 2.0), 0.0, 1.0).astype(np.float32)
+            score = float(min(1.0, 0.5 + area / (4 * max(min_px, 1.0))))
+            instances.append(
+                Instance(
+                    box_xyxy_px=(float(u0), float(v0), float(u1), float(v1)),
+                    score=score,
+                    prob_box=prob,
+                    offset_uv_px=(u0, v0),
+                )
+            )
+        return InferenceResult(
+            instances=tuple(instances), timings_ms={self.runtime_name: (time.perf_counter() - t0) * 1e3}
+        )
