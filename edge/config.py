@@ -9,6 +9,7 @@ Every error names the key path, the value and what is allowed
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,6 +70,8 @@ spray_radius_m = 0.03
 url = "sim"
 # "targets" (NUTSEDGE_SPRAY_TARGET messages) or "relay" (COMMAND_LONG per nozzle, ArduPilot).
 mode = "targets"
+# Relay mode: how many nozzles (relay instances 0..N-1) span targets.reach_y_m.
+relay_nozzles = 8
 signing_key = ""
 system_id = 1
 heartbeat_timeout_s = 3.0
@@ -137,6 +140,7 @@ class TargetsConfig:
 class LinkConfig:
     url: str = "sim"
     mode: str = "targets"
+    relay_nozzles: int = 8
     signing_key: str = ""
     system_id: int = 1
     heartbeat_timeout_s: float = 3.0
@@ -184,20 +188,24 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
         return value
     if isinstance(default, float):
         _check(isinstance(value, int | float) and not isinstance(value, bool), key, value, "a number")
+        _check(math.isfinite(value), key, value, "a finite number (not nan or inf)")
         return float(value)
     if isinstance(default, tuple):
         _check(
             isinstance(value, list)
             and len(value) == len(default)
-            and all(isinstance(v, int | float) for v in value),
+            and all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value
+            ),
             key,
             value,
-            f"a list of {len(default)} numbers",
+            f"a list of {len(default)} finite numbers",
         )
         return tuple(float(v) for v in value)
     if isinstance(default, str) and key == "model.score_threshold":
         _check(
-            value == "model" or (isinstance(value, int | float) and not isinstance(value, bool)),
+            value == "model"
+            or (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)),
             key,
             value,
             '"model" or a number in [0, 1]',
@@ -209,12 +217,8 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
 
 def _validate(cfg: Config) -> Config:
     c, s, m, t, lk, r, run = cfg.camera, cfg.sim, cfg.model, cfg.targets, cfg.link, cfg.rerun, cfg.run
-    _check(
-        c.width_px >= 16 and c.height_px >= 16,
-        "camera.width_px/height_px",
-        (c.width_px, c.height_px),
-        ">= 16",
-    )
+    _check(c.width_px >= 16, "camera.width_px", c.width_px, ">= 16")
+    _check(c.height_px >= 16, "camera.height_px", c.height_px, ">= 16")
     _check(c.fps > 0, "camera.fps", c.fps, "> 0")
     _check(c.source != "", "camera.source", c.source, "a source (see `nutsedge config --default`)")
     _check(
@@ -244,12 +248,19 @@ def _validate(cfg: Config) -> Config:
     _check(t.spray_radius_m > 0, "targets.spray_radius_m", t.spray_radius_m, "> 0")
     _check(lk.mode in ("targets", "relay"), "link.mode", lk.mode, '"targets" or "relay"')
     _check(1 <= lk.system_id <= 255, "link.system_id", lk.system_id, "in [1, 255]")
+    _check(1 <= lk.relay_nozzles <= 16, "link.relay_nozzles", lk.relay_nozzles, "in [1, 16]")
     _check(lk.heartbeat_timeout_s > 0, "link.heartbeat_timeout_s", lk.heartbeat_timeout_s, "> 0")
     _check(lk.url != "", "link.url", lk.url, 'a pymavlink connection string or "sim"')
     _check(1 <= r.jpeg_quality <= 100, "rerun.jpeg_quality", r.jpeg_quality, "in [1, 100]")
     _check(0 < r.image_scale <= 1, "rerun.image_scale", r.image_scale, "in (0, 1]")
     _check(r.rotate_mb > 0, "rerun.rotate_mb", r.rotate_mb, "> 0")
     _check(r.max_files >= 0, "rerun.max_files", r.max_files, ">= 0 (0 = keep all)")
+    from edge.recording import RerunSpecError, parse_rerun_spec  # cv2 and numpy: only when validating
+
+    try:
+        parse_rerun_spec(r.spec)
+    except RerunSpecError as exc:
+        raise ConfigError(f"rerun.spec: {exc}") from exc
     _check(run.max_frames >= 0, "run.max_frames", run.max_frames, ">= 0")
     return cfg
 

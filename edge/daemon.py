@@ -32,7 +32,8 @@ from edge.capture import CameraError, Frame, FrameGrabber, open_source
 from edge.config import Config
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
 from edge.journal import JournalEntry, TargetJournal
-from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.link import MavLink, SendResult, SprayTarget
+from edge.mavlink.relay import Nozzle, RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
 from edge.recording import Recorder, parse_rerun_spec
 from edge.sdnotify import Notifier
@@ -120,6 +121,7 @@ class Daemon:
         self.stop_reason = ""
         self.sim: SimAutopilot | None = None
         self.link: MavLink | None = None
+        self.relay: RelaySprayer | None = None
         self.grabber: FrameGrabber | None = None
         self.recorder: Recorder | None = None
         self.journal: TargetJournal | None = None
@@ -208,6 +210,17 @@ class Daemon:
             ).start()
         except Exception as exc:
             raise StartupError(f"link {url}: {exc}") from exc
+        if cfg.link.mode == "relay":
+            # ArduPilot sprayer: per-nozzle relay commands timed from ground speed instead of
+            # target messages; nozzles evenly across the sprayer's reach at the cart origin.
+            lo, hi = cfg.targets.reach_y_m
+            n = cfg.link.relay_nozzles
+            half = (hi - lo) / (2 * n)
+            nozzles = [
+                Nozzle(relay_instance=i, y_cart_m=lo + half * (2 * i + 1), half_width_m=half)
+                for i in range(n)
+            ]
+            self.relay = RelaySprayer(link=self.link, nozzles=nozzles, nozzle_x_cart_m=0.0).start()
         spec = parse_rerun_spec(cfg.rerun.spec, run_dir=self.run_dir)
         self.recorder = Recorder(
             spec=spec,
@@ -409,7 +422,11 @@ class Daemon:
         sent_ids: list[int] = []
         sent_xy: list[tuple[float, float]] = []
         for u, target, entry in to_send:
-            result = self.link.send_target(target)
+            if self.relay is not None:
+                plan = self.relay.submit(target)
+                result = SendResult(sent=plan.scheduled, reason=plan.reason)
+            else:
+                result = self.link.send_target(target)
             if result.sent:
                 outcomes.append(
                     dataclasses.replace(entry, event="sent", capture_time_usec=result.time_capture_usec)
@@ -432,6 +449,8 @@ class Daemon:
     def close(self) -> dict[str, Any]:
         """Stop spraying first (link closed: no heartbeat, no targets), then flush everything."""
         self.notifier.stopping()
+        if self.relay is not None:
+            self.relay.close()  # closes any open valve while the link is still up
         if self.link is not None:
             self.link.set_pipeline_healthy(False)
             self.link.close()

@@ -5,7 +5,6 @@ MAVLink peer, a real journal and a real Rerun recording."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -21,43 +20,6 @@ from edge.daemon import Daemon, StartupError
 from edge.journal import read_journal
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="session")
-def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    import torch
-
-    from export.pipeline import export_model
-    from train.model.builders import build_model
-    from train.training.config import load_config as load_train_config
-
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    cfg = load_train_config(REPO / "configs" / "tiny_test.toml")
-    model_cfg = dataclasses.replace(
-        cfg.model,
-        backbone="mobilenet_v3_large_fpn",
-        fpn_channels=32,
-        box_head_dim=64,
-        mask_head_channels=(16, 16),
-        mask_predictor_channels=16,
-        detections_per_img=5,
-        box_score_thresh=0.0,  # always emit detections_per_img, whatever the random weights say
-        input_width_px=192,
-        input_height_px=128,
-    )
-    cfg = dataclasses.replace(cfg, model=model_cfg)
-    out = tmp_path_factory.mktemp("edge-model") / "tiny.onnx"
-    export_model(
-        model=build_model(cfg.model).eval(),
-        config=cfg,
-        config_dict=cfg.to_dict(),
-        out=out,
-        evaluation={"note": "random weights, for tests"},
-        code_version="test",
-        score_threshold=0.0,
-    )
-    return out
 
 
 def overrides(model: Path, run_dir: Path, *extra: str) -> list[str]:
@@ -241,3 +203,22 @@ def test_targets_cross_mavproxy_to_the_autopilot(
     sent = [e for e in read_journal(tmp_path / "targets.jsonl").entries if e["event"] == "sent"]
     assert len(sent) == s["targets_sent"] > 0
     assert sorted(m["target_id"] for m in got) == sorted(e["target_id"] for e in sent)
+
+
+def test_relay_mode_drives_the_nozzles_with_commands(edge_model: Path, tmp_path: Path) -> None:
+    cfg = load_config(None, overrides(edge_model, tmp_path, "run.max_frames=4", 'link.mode="relay"'))
+    d = Daemon(config=cfg, run_dir=tmp_path)
+    try:
+        d.start()
+        while d.step():
+            pass
+        assert d.sim is not None
+        time.sleep(1.5)  # pulses are scheduled ahead of the bar; let them fire
+        commands = d.sim.received("COMMAND_LONG")
+        targets = d.sim.received("NUTSEDGE_SPRAY_TARGET")
+    finally:
+        summary = d.close()
+    assert targets == []  # relay mode sends no target messages
+    assert summary["targets_sent"] > 0
+    assert commands and {c["command"] for c in commands} <= {181, 182}  # DO_SET_RELAY / DO_REPEAT_RELAY
+    assert all(0 <= int(c["param1"]) < cfg.link.relay_nozzles for c in commands)
