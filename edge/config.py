@@ -194,13 +194,12 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
         _check(
             isinstance(value, list)
             and len(value) == len(default)
-            and all(
-                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value
-            ),
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value),
             key,
             value,
-            f"a list of {len(default)} finite numbers",
+            f"a list of {len(default)} numbers",
         )
+        _check(all(math.isfinite(v) for v in value), key, value, "finite numbers (not nan or inf)")
         return tuple(float(v) for v in value)
     if isinstance(default, str) and key == "model.score_threshold":
         _check(

@@ -18,7 +18,7 @@ import signal
 import threading
 import time
 import warnings
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -45,6 +45,8 @@ from edge.targets import Associator, Odometer, Sighting, Update
 
 LOG = logging.getLogger("nutsedge.daemon")
 TARGET_FLAG_UPDATE = 2
+STATS_WINDOW = 10_000
+"""Frames the latency percentiles of the summary are taken over."""
 
 
 class StartupError(RuntimeError):
@@ -59,8 +61,9 @@ class RunStats:
     plants: int = 0
     sent: int = 0
     dropped: Counter[str] = field(default_factory=Counter)
-    latency_ms: list[float] = field(default_factory=list)
-    stage_ms: dict[str, list[float]] = field(default_factory=dict)
+    latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=STATS_WINDOW))
+    """The last STATS_WINDOW frames (a daemon runs for days: bounded, so memory stays flat)."""
+    stage_ms: dict[str, deque[float]] = field(default_factory=dict)
     t_start: float = field(default_factory=time.monotonic)
 
     def summary(self) -> dict[str, Any]:
@@ -185,9 +188,13 @@ class Daemon:
         url = cfg.link.url
         key_path = Path(cfg.link.signing_key) if cfg.link.signing_key else None
         if url == "sim":
+            from edge.mavlink.errors import LinkError
             from edge.mavlink.signing import load_signing_key
 
-            key = load_signing_key(key_path) if key_path else None
+            try:
+                key = load_signing_key(key_path) if key_path else None
+            except LinkError as exc:
+                raise StartupError(f"link.signing_key: {exc}") from exc
             if self.cart_motion is not None:
                 lo, hi = cfg.targets.reach_y_m
                 self.sim = ScoringSprayer(
@@ -346,7 +353,7 @@ class Daemon:
             "capture_to_targets": latency_ms,
         }
         for k, v in timings.items():
-            self.stats.stage_ms.setdefault(k, []).append(v)
+            self.stats.stage_ms.setdefault(k, deque(maxlen=STATS_WINDOW)).append(v)
         self.recorder.log_frame(
             frame_index=frame.index,
             capture_wall_ns=frame.t_wall_ns,

@@ -12,7 +12,10 @@ again for 5 s, and once ~300 MB are queued ``log`` blocks its caller until a vie
 full queue drops the frame and counts it. For ``connect`` the worker probes the viewer's TCP port
 (at most every ``probe_interval_s``) and logs no frames while it is unreachable, so the SDK's
 buffer does not grow. Errors from the SDK are caught on the worker, counted and exposed
-(``Recorder.status()``), never raised into the loop.
+(``Recorder.status()``), never raised into the loop. A file sink that can no longer write (disk
+full: the SDK logs the error on its own thread and ``log`` keeps returning) is found by a flush
+on the worker at most every ``probe_interval_s``; it makes the recorder unhealthy until a later
+flush succeeds.
 
 Entity paths (stable, DESIGN.md):
 
@@ -400,6 +403,7 @@ class _Counters:
     last_error: str | None = None
     last_ok: bool = True
     viewer_ok: bool = True
+    sink_ok: bool = True
 
     def drop(self, reason: str) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
@@ -641,7 +645,7 @@ class Recorder:
             alive = self._thread is not None and self._thread.is_alive()
             return RecorderStatus(
                 mode=self.spec.mode,
-                healthy=self.spec.mode == "off" or (alive and c.last_ok and c.viewer_ok),
+                healthy=self.spec.mode == "off" or (alive and c.last_ok and c.viewer_ok and c.sink_ok),
                 frames_queued=c.queued,
                 frames_logged=c.logged,
                 frames_dropped=dict(c.dropped),
@@ -712,7 +716,7 @@ class Recorder:
 
         rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
         blueprint = self._blueprint_arg if self._blueprint_arg is not None else default_blueprint()
-        state = {"file_index": 0, "next_probe": 0.0, "open": False}
+        state = {"file_index": 0, "next_probe": 0.0, "next_sink_check": 0.0, "open": False}
         probe_host, probe_port = _url_host_port(self.spec.url)
 
         def open_sink() -> None:
@@ -750,6 +754,15 @@ class Recorder:
             with self._lock:
                 return bool(state["open"]) and self._counts.viewer_ok
 
+        def check_file_sink() -> None:
+            """The SDK's file sink reports a failed write only by a flush that times out."""
+            ok = self._guard(
+                "writing the file (disk full?)",
+                partial(rec.flush, timeout_sec=min(1.0, self.probe_interval_s)),
+            )
+            with self._lock:
+                self._counts.sink_ok = ok
+
         def handle(item: object) -> None:
             if isinstance(item, _Frame):
                 if not sink_ready():
@@ -758,6 +771,9 @@ class Recorder:
                 if self._guard("logging a frame", partial(self._log_frame, rec, item)):
                     with self._lock:
                         self._counts.logged += 1
+                if self.spec.mode == "save" and time.monotonic() >= float(state["next_sink_check"]):
+                    state["next_sink_check"] = time.monotonic() + self.probe_interval_s
+                    check_file_sink()
                 if self.spec.mode == "save" and self.rotate_bytes is not None:
                     try:
                         size = self._file_path(int(state["file_index"])).stat().st_size

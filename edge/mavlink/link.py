@@ -11,6 +11,8 @@ The link speaks as component 191 (MAV_COMP_ID_ONBOARD_COMPUTER) and:
   refuses every target and drops the time fix (the peer may come back with another time base);
 - keeps a TIMESYNC offset estimate (``timesync.py``) so every target carries its capture time
   in the autopilot's time base; without a fix targets are refused and the reason logged;
+- notices an autopilot that restarted faster than the heartbeat time-out (its ``time_boot_ms``
+  went backwards) and drops the time fix at once, re-syncing before the next target;
 - reads ground speed and heading from VFR_HUD, GLOBAL_POSITION_INT and LOCAL_POSITION_NED;
 - sends NUTSEDGE_SPRAY_TARGET (``send_target``) and COMMAND_LONG with COMMAND_ACK tracking
   (``send_command_long``, used by ``relay.RelaySprayer``);
@@ -58,6 +60,8 @@ TARGET_FLAG_UPDATE = 2
 TARGET_FLAG_CANCEL = 4
 _UINT32_MAX = 2**32 - 1
 _UINT64_MAX = 2**64 - 1
+_REBOOT_BACKSTEP_MS = 1000
+"""time_boot_ms going back by more than this (and not wrapping at 2**32) means the autopilot restarted."""
 
 
 @dataclass(frozen=True)
@@ -158,6 +162,8 @@ class _State:
     outcomes: dict[int, CommandOutcome] = field(default_factory=dict)
     unknown_message: int = 0
     bad_data: int = 0
+    last_boot_ms: int | None = None
+    reboots: int = 0
 
 
 class MavLink:
@@ -224,6 +230,7 @@ class MavLink:
         self._ack_cond = threading.Condition(self._state_lock)
         self._state = _State()
         self._timesync_sent: deque[int] = deque(maxlen=16)
+        self._timesync_now = False  # the reader thread sends a TIMESYNC request at its next turn
         self._next_ticket = 1
         self._last_refusal = ""
 
@@ -310,6 +317,12 @@ class MavLink:
     @property
     def healthy(self) -> bool:
         return self.health().healthy
+
+    @property
+    def autopilot_reboots(self) -> int:
+        """Restarts of the autopilot noticed from its ``time_boot_ms`` going backwards."""
+        with self._state_lock:
+            return self._state.reboots
 
     @property
     def autopilot_system_id(self) -> int | None:
@@ -445,7 +458,8 @@ class MavLink:
                 if now >= next_heartbeat_ns:
                     next_heartbeat_ns = now + self._heartbeat_period_ns
                     self._maybe_heartbeat(now)
-                if now >= next_timesync_ns:
+                if now >= next_timesync_ns or self._timesync_now:
+                    self._timesync_now = False
                     with self._state_lock:
                         have_fix = self._state.time_fix is not None
                     # Four times faster until the first fix, so targets can flow soon after start.
@@ -530,6 +544,9 @@ class MavLink:
             autopilot = self._state.autopilot_sysid
         if autopilot is None or src_sys != autopilot:
             return
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if isinstance(boot_ms, int):
+            self._on_boot_time(int(boot_ms), mtype)
         if mtype == "TIMESYNC":
             self._on_timesync(msg, now)
         elif mtype == "COMMAND_ACK":
@@ -555,6 +572,26 @@ class MavLink:
                 log.info("autopilot heartbeat back")
             st.last_heartbeat_ns = now
             st.heartbeat_lost_logged = False
+
+    def _on_boot_time(self, boot_ms: int, mtype: str) -> None:
+        """An autopilot that restarted within the heartbeat time-out keeps its heartbeat "fresh",
+        but its clock started again: drop the time fix (targets wait) and re-sync now."""
+        with self._state_lock:
+            st = self._state
+            last, st.last_boot_ms = st.last_boot_ms, boot_ms
+            wrapped = last is not None and last > _UINT32_MAX - 60_000 and boot_ms < 60_000
+            if last is None or wrapped or last - boot_ms <= _REBOOT_BACKSTEP_MS:
+                return
+            st.reboots += 1
+            self._estimator.clear()
+            st.time_fix = None
+        self._timesync_now = True
+        log.warning(
+            "autopilot restarted (%s time_boot_ms %d -> %d): time fix dropped, re-syncing",
+            mtype,
+            last,
+            boot_ms,
+        )
 
     def _on_timesync(self, msg: Any, now: int) -> None:
         if msg.tc1 == 0:  # the autopilot syncing to us: answer with our clock

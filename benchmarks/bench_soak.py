@@ -1,0 +1,166 @@
+"""Bounded soak of the on-cart daemon: memory and latency must stay flat.
+
+    .venv/bin/python benchmarks/bench_soak.py [--minutes 2] [--sample-s 5] [--rerun default|off]
+        [--model edge/models/nutsedge_edge.onnx]
+
+Runs ``edge.daemon.Daemon`` in this process (so RSS is the daemon's) for ``--minutes`` over the
+demo field in real time (10 fps), starting the field again from its beginning whenever it ends,
+with the simulated autopilot on loopback, the journal and (by default) the rotating Rerun
+recording. Every ``--sample-s`` it samples RSS and the capture-to-target latency of the frames
+of that window; at the end it fits a line through the windows after the first (warm-up) and
+reports the slopes (MB/min, ms/min) with p50/p95 per window. Writes benchmarks/results/soak.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import report
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+class LoopingSource:
+    """The simulated camera over the field, started again from the beginning whenever it ends;
+    frame indices keep counting up across laps."""
+
+    def __init__(self, open_lap: Any):
+        self._open_lap = open_lap
+        self._lap = open_lap()
+        self.name = f"{self._lap.name} (looping)"
+        self.laps = 1
+        self._offset = 0
+        self._last_index = -1
+
+    def read(self) -> Any:
+        import dataclasses
+
+        frame = self._lap.read()
+        if frame is None:
+            self._lap.close()
+            self._lap = self._open_lap()
+            self.laps += 1
+            self._offset = self._last_index + 1
+            frame = self._lap.read()
+            if frame is None:
+                return None
+        self._last_index = frame.index + self._offset
+        return dataclasses.replace(frame, index=self._last_index)
+
+    def close(self) -> None:
+        self._lap.close()
+
+
+def slope_per_min(t_s: list[float], y: list[float]) -> float:
+    """Least-squares slope of y against time, per minute (0 with fewer than 2 points)."""
+    if len(t_s) < 2:
+        return 0.0
+    return float(np.polyfit(np.asarray(t_s) / 60.0, np.asarray(y), 1)[0])
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--minutes", type=float, default=2.0)
+    p.add_argument("--sample-s", type=float, default=5.0)
+    p.add_argument("--rerun", default="default", help="rerun.spec for the run (default: rotating .rrd)")
+    p.add_argument("--model", default="", help="ONNX model (default: the shipped edge model)")
+    a = p.parse_args(argv)
+
+    import edge.daemon as daemon_mod
+    from edge.capture import open_source
+    from edge.config import load_config
+
+    sets = [f"rerun.spec={a.rerun!r}".replace("'", '"'), "run.log_json=false", "model.threads=2"]
+    if a.model:
+        sets.append(f'model.path="{a.model}"')
+    cfg = load_config(None, sets)
+    laps: list[LoopingSource] = []
+
+    def looping_open_source(spec: str, **kw: Any) -> LoopingSource:
+        # Each lap runs on the camera's own frame clock: a clock shared with a scoring sprayer
+        # (which only grows) would put every lap after the first beyond the field's end.
+        kw.pop("sim_cart_x_at_mono_ns", None)
+        src = LoopingSource(lambda: open_source(spec, **kw))
+        laps.append(src)
+        return src
+
+    daemon_mod.open_source = looping_open_source  # only the camera is replaced: it loops
+    rows: list[dict[str, Any]] = []
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
+        d = daemon_mod.Daemon(config=cfg, run_dir=Path(tmp) / "run")
+        t0 = time.monotonic()
+        end = t0 + a.minutes * 60.0
+        next_sample = t0 + a.sample_s
+        seen = 0
+        frames_seen = 0
+        try:
+            d.start()
+            while time.monotonic() < end and d.step():
+                now = time.monotonic()
+                if now < next_sample:
+                    continue
+                next_sample = now + a.sample_s
+                lat = np.asarray(d.stats.latency_ms[seen:], np.float64)
+                seen = len(d.stats.latency_ms)
+                frames = d.stats.frames - frames_seen
+                frames_seen = d.stats.frames
+                rec = d.recorder.status() if d.recorder is not None else None
+                rows.append(
+                    {
+                        "t_s": round(now - t0, 1),
+                        "rss_mb": round(rss_mb(), 1),
+                        "frames": frames,
+                        "fps": round(frames / a.sample_s, 2),
+                        "lat_p50_ms": round(float(np.percentile(lat, 50)), 1) if lat.size else None,
+                        "lat_p95_ms": round(float(np.percentile(lat, 95)), 1) if lat.size else None,
+                        "sent": d.stats.sent,
+                        "laps": laps[0].laps if laps else 0,
+                        "rec_dropped": sum(rec.frames_dropped.values()) if rec else 0,
+                    }
+                )
+                print(rows[-1], flush=True)
+        finally:
+            summary = d.close()
+    load_after = os.getloadavg()
+    steady = [r for r in rows[1:] if r["lat_p50_ms"] is not None]
+    t = [r["t_s"] for r in steady]
+    figures = {
+        "minutes": a.minutes,
+        "sample_s": a.sample_s,
+        "rerun": a.rerun,
+        "rss_slope_mb_per_min": round(slope_per_min(t, [r["rss_mb"] for r in steady]), 3),
+        "lat_p50_slope_ms_per_min": round(slope_per_min(t, [r["lat_p50_ms"] for r in steady]), 3),
+        "lat_p95_slope_ms_per_min": round(slope_per_min(t, [r["lat_p95_ms"] for r in steady]), 3),
+        "rss_first_mb": rows[0]["rss_mb"] if rows else None,
+        "rss_last_mb": rows[-1]["rss_mb"] if rows else None,
+        "frames": summary["frames"],
+        "fps": summary["fps"],
+        "targets_sent": summary["targets_sent"],
+        "latency_ms_p50": summary["latency_ms_p50"],
+        "latency_ms_p95": summary["latency_ms_p95"],
+        "stop_reason": summary["stop_reason"],
+        "loadavg_1_5_15_before": [round(x, 2) for x in load_before],
+        "loadavg_1_5_15_after": [round(x, 2) for x in load_after],
+    }
+    report("soak", rows, extra={"figures": figures})
+    for k, v in figures.items():
+        print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

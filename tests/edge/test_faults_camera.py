@@ -1,0 +1,119 @@
+"""Camera faults (issue 8): corrupt, wrong-size and frozen frames; the camera lost mid-run and back.
+
+The daemon keeps running, drops and counts bad frames by reason, sends no target from them, and
+sends again once good frames return. A lost camera stops the link's heartbeat (the pipeline is
+not healthy) until it is back.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from _fault_rig import (
+    assert_journal_matches_autopilot,
+    journal,
+    make_daemon,
+    scripted_camera,
+    sent_entries,
+    step_until,
+    wait_until,
+)
+
+DEVICE = 'camera.source="/dev/video-scripted"'
+FAST_RETRY = ("camera.retry_initial_s=0.05", "camera.retry_max_s=0.1")
+
+
+def heartbeat_times_ns(received: list[dict[str, Any]], sim_minus_mono_ns: int) -> list[int]:
+    """When the autopilot received each message of the daemon's link (component 191; HEARTBEAT
+    or targets), in this process's time.monotonic_ns."""
+    return [int(m["received_boot_ns"]) - sim_minus_mono_ns for m in received if m["src_component"] == 191]
+
+
+def test_bad_frames_are_dropped_by_reason_and_targets_resume(
+    edge_model: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    d = make_daemon(edge_model, tmp_path, DEVICE, *FAST_RETRY)
+    script = [
+        (4, "good"),
+        (2, "corrupt_empty"),
+        (2, "corrupt_dtype"),
+        (1, "corrupt_grey"),
+        (3, "wrong_size"),
+        (3, "frozen"),
+        (1, "none"),  # unplugged and back at once: counted as lost, reopened
+        (2, "good"),
+    ]
+    try:
+        with scripted_camera(monkeypatch, d, script) as cam:
+            d.start()
+            assert step_until(d, lambda: cam.script_done and d.stats.sent > 0, timeout_s=20)
+            frames_at_end_of_script = d.stats.frames
+            assert step_until(d, lambda: d.stats.frames >= frames_at_end_of_script + 3, timeout_s=10)
+            assert d.grabber is not None and d.sim is not None
+            drops = dict(d.grabber.stats.dropped)
+            reconnects = d.grabber.stats.reconnects
+            received = d.sim.received("NUTSEDGE_SPRAY_TARGET")
+    finally:
+        summary = d.close()
+    assert drops == {"corrupt": 5, "wrong_size": 3, "frozen": 3, "camera_lost": 1}, drops
+    assert reconnects == 1
+    assert summary["camera_drops"]["corrupt"] == 5
+    j = journal(tmp_path)
+    assert not j.torn and not j.unresolved
+    frames_journalled = {int(e["frame_index"]) for e in j.entries}
+    assert not frames_journalled & cam.bad_indices, "a target came from a bad frame"
+    last_bad = max(cam.bad_indices)
+    assert any(int(e["frame_index"]) > last_bad for e in sent_entries(tmp_path)), "targets did not resume"
+    assert_journal_matches_autopilot(tmp_path, received)
+
+
+@pytest.mark.parametrize("how", ["raise", "none"])
+def test_a_lost_camera_stops_the_heartbeat_and_targets_until_it_returns(
+    edge_model: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, how: str
+) -> None:
+    d = make_daemon(edge_model, tmp_path, DEVICE, *FAST_RETRY)
+    try:
+        with scripted_camera(monkeypatch, d, [(4, "good"), (1, how)], down_s=5.0) as cam:
+            d.start()
+            assert d.link is not None and d.sim is not None and d.grabber is not None
+            grabber, sim = d.grabber, d.sim
+            sim_minus_mono_ns = sim.time_boot_ns() - time.monotonic_ns()
+            assert step_until(d, lambda: cam.lost_at is not None, timeout_s=10)
+            sent_before_loss = d.stats.sent
+            assert sent_before_loss > 0
+            # After 2 s without a good frame the next step stops confirming the pipeline.
+            assert step_until(d, lambda: not grabber.healthy(max_age_s=2.0), timeout_s=4)
+            assert d.step(), "the loop must keep running without frames"
+            quiet_from_ns = time.monotonic_ns() + 50_000_000  # a heartbeat already in flight
+            assert step_until(d, lambda: cam.returned_at is not None, timeout_s=6)
+            assert cam.returned_at is not None and cam.lost_at is not None
+            quiet_to_ns = int(cam.returned_at * 1e9)
+            lost_ns = int(cam.lost_at * 1e9)
+            # Back: frames, targets and the heartbeat again.
+            assert step_until(d, lambda: d.stats.sent > sent_before_loss, timeout_s=10)
+            assert wait_until(
+                lambda: any(
+                    t > quiet_to_ns for t in heartbeat_times_ns(sim.received("HEARTBEAT"), sim_minus_mono_ns)
+                ),
+                timeout_s=3,
+            ), "heartbeats did not resume"
+            assert grabber.stats.dropped["camera_lost"] == 1
+            assert grabber.stats.reconnects == 1
+            received = sim.received("NUTSEDGE_SPRAY_TARGET")
+            heartbeats = heartbeat_times_ns(sim.received("HEARTBEAT"), sim_minus_mono_ns)
+    finally:
+        d.close()
+    assert quiet_to_ns - quiet_from_ns > 1.2e9, "the test's quiet window is shorter than a heartbeat period"
+    during = [t for t in heartbeats if quiet_from_ns < t < quiet_to_ns]
+    assert during == [], f"the link heartbeated {len(during)}x while the camera was lost"
+    j = journal(tmp_path)
+    assert not j.torn and not j.unresolved
+    # The last frame read before the loss may still be in the loop then (well under a second).
+    settled_ns = lost_ns + 1_000_000_000
+    assert not [e for e in j.entries if settled_ns < e["t_mono_ns"] < quiet_to_ns], "targets while lost"
+    targets_at = heartbeat_times_ns(received, sim_minus_mono_ns)
+    assert not [t for t in targets_at if settled_ns < t < quiet_to_ns], "targets while lost"
+    assert_journal_matches_autopilot(tmp_path, received)
