@@ -93,6 +93,7 @@ def test_an_autopilot_restart_resyncs_time_before_targets_flow_again(
         d.start()
         assert step_until(d, lambda: len(first.received("NUTSEDGE_SPRAY_TARGET")) > 0, timeout_s=10)
         step_for(d, 1.5)  # the old autopilot's clock runs ahead of the new one's by this much
+        time.sleep(0.3)  # no stepping: let the old autopilot read what is still in flight to it
         first.close()
         old_targets = first.received("NUTSEDGE_SPRAY_TARGET")
         time.sleep(gap_s)
