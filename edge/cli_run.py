@@ -79,14 +79,26 @@ def run_main(argv: list[str]) -> int:
 def _summary_text(s: dict[str, Any]) -> str:
     dropped = ", ".join(f"{k} {v}" for k, v in sorted(s.get("targets_dropped", {}).items())) or "none"
     rec = ", ".join(s.get("recording", [])) or "off"
-    return (
+    lines = [
         f"nutsedge run: {s['frames']} frames in {s['seconds']} s ({s['fps']} fps), {s['detections']} detections, "
-        f"{s['plants']} plants\n"
-        f"  targets sent {s['targets_sent']}, dropped: {dropped}\n"
-        f"  capture-to-target latency p50 {s['latency_ms_p50']} ms, p95 {s['latency_ms_p95']} ms\n"
-        f"  stopped: {s.get('stop_reason', '')}\n"
-        f"  journal: {s.get('journal', '')}\n  recording: {rec}\n  summary: {s['run_dir']}/summary.json"
-    )
+        f"{s['plants']} plants",
+        f"  targets sent {s['targets_sent']}, dropped: {dropped}",
+        f"  capture-to-target latency p50 {s['latency_ms_p50']} ms, p95 {s['latency_ms_p95']} ms",
+        f"  stopped: {s.get('stop_reason', '')}",
+    ]
+    sc = s.get("spray_score")
+    if sc:
+        lines.append(
+            f"  simulated sprayer vs the field's truth: {sc['hit']}/{sc['plants']} plants hit, "
+            f"{sc['false_sprays']} false sprays, {sc['herbicide_pct']} % of the strip sprayed "
+            f"({s['run_dir']}/score.png)"
+        )
+    lines += [
+        f"  journal: {s.get('journal', '')}",
+        f"  recording: {rec}",
+        f"  summary: {s['run_dir']}/summary.json",
+    ]
+    return "\n".join(lines)
 
 
 def config_main(argv: list[str]) -> int:

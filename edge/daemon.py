@@ -28,7 +28,7 @@ import numpy as np
 
 from calib.camera_file import load_camera
 from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
-from edge.capture import CameraError, Frame, FrameGrabber, open_source
+from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
 from edge.config import Config
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
 from edge.journal import JournalEntry, TargetJournal
@@ -57,6 +57,8 @@ class StartupError(RuntimeError):
 class RunStats:
     frames: int = 0
     last_frame_index: int = -1
+    first_capture_ns: int | None = None
+    last_capture_ns: int | None = None
     detections: int = 0
     plants: int = 0
     sent: int = 0
@@ -172,6 +174,7 @@ class Daemon:
             )
         except CameraError as exc:
             raise StartupError(f"camera: {exc}") from exc
+        self.field = source.field if isinstance(source, SimCamera) else None
         reopen = None
         if not cfg.camera.source.startswith("sim:") and not Path(cfg.camera.source).is_dir():
 
@@ -343,6 +346,9 @@ class Daemon:
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
         self.stats.frames += 1
         self.stats.last_frame_index = frame.index
+        if self.stats.first_capture_ns is None:
+            self.stats.first_capture_ns = frame.t_mono_ns
+        self.stats.last_capture_ns = frame.t_mono_ns
         self.stats.detections += len(result.instances)
         self.stats.plants = self.associator.plants_seen
         self.stats.latency_ms.append(latency_ms)
@@ -463,10 +469,13 @@ class Daemon:
             self.link.close()
         if self.grabber is not None:
             self.grabber.close()
+        spray_score = self._spray_score()
         if self.sim is not None:
             self.sim.close()
         summary = self.stats.summary()
         summary["stop_reason"] = self.stop_reason
+        if spray_score is not None:
+            summary["spray_score"] = spray_score
         summary["run_dir"] = str(self.run_dir)
         self.notifier.close()
         if self.journal is not None:
@@ -486,6 +495,31 @@ class Daemon:
             extra={"event": "stopped", **{k: v for k, v in summary.items() if k != "targets_dropped"}},
         )
         return summary
+
+    def _spray_score(self) -> dict[str, Any] | None:
+        """With the simulated camera and sprayer: what was sprayed against the field's truth
+        (``score.json`` and the strip picture ``score.png`` in the run folder)."""
+        if not isinstance(self.sim, ScoringSprayer) or self.field is None or self.cart_motion is None:
+            return None
+        first, last = self.stats.first_capture_ns, self.stats.last_capture_ns
+        if first is None or last is None:
+            return None
+        from edge.sim.score import seen_region, write_score
+        from edge.sim.sprayer import score_sprayer
+
+        region = seen_region(
+            cart_x_first_m=self.cart_motion.position_m(first),
+            cart_x_last_m=self.cart_motion.position_m(last),
+            footprint_cart_m=self.camera.footprint_cart_m(),
+            bar_y_range_m=self.sim.bar.y_range_m,
+            field_length_m=self.field.length_m,
+            margin_m=0.05,
+        )
+        score, sprays = score_sprayer(self.sim, field_map=self.field, region=region)
+        write_score(
+            self.run_dir, score=score, sprays=sprays, targets=self.sim.targets(), field_map=self.field
+        )
+        return score.headline()
 
     def run(self) -> dict[str, Any]:
         try:
