@@ -99,6 +99,7 @@ class SimCamera:
         self.realtime = realtime
         self._cart_x_at_mono_ns = cart_x_at_mono_ns
         self._rng = np.random.default_rng(seed)
+        self._noise_bank: npt.NDArray[np.float32] | None = None
         self._image = field_map.load_image()
         w, h = camera.image_size_wh
         us, vs = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -112,6 +113,17 @@ class SimCamera:
         self._m_per_px = camera.m_per_px_at_centre()
         self._index = 0
         self._t0 = time.monotonic()
+
+    def _sensor_noise(self) -> npt.NDArray[np.float32]:
+        """Per-pixel sensor noise (σ = 2 grey levels): a bank of 4 fields drawn once, taken
+        with a random shift each frame. Drawing 2.9 M normals per 1200×800 frame cost ~50 ms
+        of CPU here, which the detector needs; a shifted bank looks the same frame to frame."""
+        if self._noise_bank is None:
+            h, w = self.camera.image_size_wh[1], self.camera.image_size_wh[0]
+            self._noise_bank = self._rng.normal(0.0, 2.0, (4, h, w, 3)).astype(np.float32)
+        k = int(self._rng.integers(len(self._noise_bank)))
+        dy, dx = (int(v) for v in self._rng.integers(0, 64, 2))
+        return np.roll(self._noise_bank[k], (dy, dx), axis=(0, 1))
 
     def cart_x_at(self, index: int) -> float:
         return self.start_x_m + self.speed_mps * index / self.fps
@@ -143,8 +155,7 @@ class SimCamera:
             img = np.asarray(cv2.blur(img, (1, blur_px)), np.uint8)
         if self.exposure_noise > 0:
             gain = 1.0 + self._rng.normal(0.0, self.exposure_noise)
-            noise = self._rng.normal(0.0, 2.0, img.shape).astype(np.float32)
-            noisy = img.astype(np.float32) * np.float32(gain) + noise
+            noisy = img.astype(np.float32) * np.float32(gain) + self._sensor_noise()
             img = np.clip(noisy, 0, 255).astype(np.uint8)
         self._index += 1
         return Frame(
