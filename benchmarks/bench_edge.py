@@ -108,34 +108,10 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _score(daemon: Any, cfg: Any, summary: dict[str, Any]) -> dict[str, Any]:
-    """Hit / missed / duplicated plants of the run against the demo field's ground truth."""
-    from edge.capture import DEFAULT_FIELD
-    from edge.field import load_field
-    from edge.journal import read_journal
-    from edge.scoring import score_targets
-
-    def cart_x(k: int) -> float:
-        return float(cfg.sim.start_x_m + cfg.sim.speed_mps * k / cfg.camera.fps)
-
-    fp = daemon.camera.footprint_cart_m()
-    last = max(int(summary["last_frame_index"]), 0)
-    sent = [e for e in read_journal(daemon.run_dir / "targets.jsonl").entries if e["event"] == "sent"]
-    s = score_targets(
-        sent,
-        load_field(DEFAULT_FIELD),
-        cart_x_of_frame=cart_x,
-        seen_x_range_m=(cart_x(0) + float(fp[:, 0].min()), cart_x(last) + float(fp[:, 0].max())),
-        footprint_y_m=(float(fp[:, 1].min()), float(fp[:, 1].max())),
-    )
-    return {
-        "plants_in_view": s.plants_seen,
-        "hit": s.hit,
-        "missed": s.missed,
-        "duplicated": s.duplicated,
-        "false_targets": s.false_targets,
-        "pos_err_cm_p50": None if s.position_error_m_p50 is None else round(100 * s.position_error_m_p50, 2),
-        "pos_err_cm_p95": None if s.position_error_m_p95 is None else round(100 * s.position_error_m_p95, 2),
-    }
+    """The simulated sprayer's score against the demo field's truth (the daemon's own)."""
+    sc = summary.get("spray_score") or {}
+    keys = ("plants", "hit", "missed", "false_sprays", "herbicide_pct", "false_targets")
+    return {f"spray_{k}": sc.get(k) for k in keys}
 
 
 def main() -> int:

@@ -105,7 +105,6 @@ def main(argv: list[str]) -> int:
         t0 = time.monotonic()
         end = t0 + a.minutes * 60.0
         next_sample = t0 + a.sample_s
-        seen = 0
         frames_seen = 0
         try:
             d.start()
@@ -114,10 +113,10 @@ def main(argv: list[str]) -> int:
                 if now < next_sample:
                     continue
                 next_sample = now + a.sample_s
-                lat = np.asarray(d.stats.latency_ms[seen:], np.float64)
-                seen = len(d.stats.latency_ms)
                 frames = d.stats.frames - frames_seen
                 frames_seen = d.stats.frames
+                # The daemon keeps the last STATS_WINDOW latencies: this window's are the newest.
+                lat = np.asarray(list(d.stats.latency_ms)[-frames:] if frames else [], np.float64)
                 rec = d.recorder.status() if d.recorder is not None else None
                 rows.append(
                     {

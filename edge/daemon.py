@@ -68,13 +68,19 @@ class RunStats:
     stage_ms: dict[str, deque[float]] = field(default_factory=dict)
     t_start: float = field(default_factory=time.monotonic)
 
+    def processing_fps(self) -> float:
+        """Frames processed per second of camera time (first to last frame processed)."""
+        if self.first_capture_ns is None or self.last_capture_ns is None or self.frames < 2:
+            return 0.0
+        return (self.frames - 1) / max((self.last_capture_ns - self.first_capture_ns) / 1e9, 1e-9)
+
     def summary(self) -> dict[str, Any]:
         dt = max(time.monotonic() - self.t_start, 1e-9)
         lat = np.array(self.latency_ms) if self.latency_ms else np.zeros(1)
         return {
             "frames": self.frames,
             "last_frame_index": self.last_frame_index,
-            "fps": round(self.frames / dt, 2),
+            "fps": round(self.processing_fps(), 2),
             "detections": self.detections,
             "plants": self.plants,
             "targets_sent": self.sent,
@@ -373,7 +379,7 @@ class Daemon:
             target_ids=sent_ids,
             target_radius_m=self.cfg.targets.spray_radius_m,
             latency_ms=timings,
-            fps=self.stats.frames / max(time.monotonic() - self.stats.t_start, 1e-9),
+            fps=self.stats.processing_fps(),
             drops={**dict(self.grabber.stats.dropped), "replaced": self.grabber.stats.replaced}
             if self.grabber
             else {},
