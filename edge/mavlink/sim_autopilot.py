@@ -74,6 +74,7 @@ class SimAutopilot:
         self._sent_raw: list[tuple[str, bytes]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._x_north_m = 0.0
         self.error: str | None = None
 
     # ----------------------------------------------------------------- lifecycle
@@ -157,10 +158,16 @@ class SimAutopilot:
             if len(self._sent_raw) < 10_000:
                 self._sent_raw.append((msg.get_type(), bytes(msg.get_msgbuf())))
 
+    def _motion_sample(self) -> tuple[float, float]:
+        """(ground speed m/s, distance driven north m) to report now; a subclass that owns the
+        cart's motion (the scoring sprayer) overrides this."""
+        self._x_north_m += self.ground_speed_mps * self._motion_period_s
+        return self.ground_speed_mps, self._x_north_m
+
     def _run(self) -> None:
         d = self._dialect
         next_hb = next_motion = 0.0
-        x_north_m = 0.0
+        self._x_north_m = 0.0
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
@@ -174,9 +181,8 @@ class SimAutopilot:
                         )
                 if now >= next_motion:
                     next_motion = now + self._motion_period_s
-                    x_north_m += self.ground_speed_mps * self._motion_period_s
+                    speed, x_north_m = self._motion_sample()
                     boot_ms = (self.time_boot_ns() // 1_000_000) & 0xFFFFFFFF
-                    speed = self.ground_speed_mps
                     self._send(
                         d.MAVLink_vfr_hud_message(0.0, speed, int(self.heading_deg) % 360, 0, 0.0, 0.0)
                     )

@@ -27,9 +27,6 @@ from typing import Any
 from edge.field import Field
 from edge.mavlink.relay import MAV_CMD_DO_REPEAT_RELAY, MAV_CMD_DO_SET_RELAY
 from edge.mavlink.sim_autopilot import (
-    MAV_AUTOPILOT_ARDUPILOTMEGA,
-    MAV_STATE_ACTIVE,
-    MAV_TYPE_GROUND_ROVER,
     SimAutopilot,
 )
 from edge.sim.motion import CartMotion, SpeedProfile
@@ -117,43 +114,11 @@ class ScoringSprayer(SimAutopilot):
 
     # ----------------------------------------------------------------- thread
 
-    def _run(self) -> None:
-        """SimAutopilot's loop with the motion's speed and position (LOCAL_POSITION_NED x = s(t))."""
-        d = self._dialect
-        next_hb = next_motion = 0.0
-        try:
-            while not self._stop.is_set():
-                now = time.monotonic()
-                if now >= next_hb:
-                    next_hb = now + self._heartbeat_period_s
-                    if self.send_heartbeat:
-                        self._send(
-                            d.MAVLink_heartbeat_message(
-                                MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, MAV_STATE_ACTIVE, 3
-                            )
-                        )
-                if now >= next_motion:
-                    next_motion = now + self._motion_period_s
-                    t_ns = time.monotonic_ns()
-                    speed = self.motion.speed_mps(t_ns)
-                    self.ground_speed_mps = speed
-                    boot_ms = (self.time_boot_ns() // 1_000_000) & 0xFFFFFFFF
-                    self._send(
-                        d.MAVLink_vfr_hud_message(0.0, speed, int(self.heading_deg) % 360, 0, 0.0, 0.0)
-                    )
-                    self._send(
-                        d.MAVLink_local_position_ned_message(
-                            boot_ms, self.motion.position_m(t_ns), 0.0, 0.0, speed, 0.0, 0.0
-                        )
-                    )
-                self._conn.select(0.02)
-                for _ in range(256):
-                    msg = self._conn.recv_msg()
-                    if msg is None:
-                        break
-                    self._handle(msg)
-        except Exception as err:  # kept for the test to see; the peer just goes silent
-            self.error = f"{type(err).__name__}: {err}"
+    def _motion_sample(self) -> tuple[float, float]:
+        """The shared motion's speed and position s(t) (LOCAL_POSITION_NED x = s(t))."""
+        t_ns = time.monotonic_ns()
+        self.ground_speed_mps = self.motion.speed_mps(t_ns)
+        return self.ground_speed_mps, self.motion.position_m(t_ns)
 
     def _handle(self, msg: Any) -> None:
         t_received_ns = time.monotonic_ns()

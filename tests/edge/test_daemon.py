@@ -101,7 +101,10 @@ def test_losing_the_heartbeat_stops_targets(edge_model: Path, tmp_path: Path) ->
     d = Daemon(config=cfg, run_dir=tmp_path)
     try:
         d.start()
-        assert d.step() and d.stats.sent > 0
+        for _ in range(20):  # the first frames may pass before the link has its time fix
+            if not d.step() or d.stats.sent > 0:
+                break
+        assert d.stats.sent > 0
         assert d.sim is not None
         d.sim.send_heartbeat = False
         time.sleep(1.0)
