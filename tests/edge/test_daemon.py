@@ -97,7 +97,8 @@ def test_stale_frames_send_nothing(edge_model: Path, tmp_path: Path) -> None:
 
 
 def test_losing_the_heartbeat_stops_targets(edge_model: Path, tmp_path: Path) -> None:
-    cfg = load_config(None, overrides(edge_model, tmp_path, "link.heartbeat_timeout_s=0.5"))
+    # The simulated autopilot beats at 1 Hz: the time-out must be longer than its period.
+    cfg = load_config(None, overrides(edge_model, tmp_path, "link.heartbeat_timeout_s=1.5"))
     d = Daemon(config=cfg, run_dir=tmp_path)
     try:
         d.start()
@@ -107,7 +108,7 @@ def test_losing_the_heartbeat_stops_targets(edge_model: Path, tmp_path: Path) ->
         assert d.stats.sent > 0
         assert d.sim is not None
         d.sim.send_heartbeat = False
-        time.sleep(1.0)
+        time.sleep(2.5)
         before = len(d.sim.received("NUTSEDGE_SPRAY_TARGET"))
         for _ in range(3):
             d.step()
