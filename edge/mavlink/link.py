@@ -43,7 +43,7 @@ from typing import Any
 from edge.mavlink._pymavlink import mavutil
 from edge.mavlink.dialect import load_dialect
 from edge.mavlink.errors import LinkError
-from edge.mavlink.signing import StrictSignatureCheck, load_signing_key
+from edge.mavlink.signing import StrictSignatureCheck, attach_dialect, load_signing_key
 from edge.mavlink.timesync import TimeFix, TimesyncEstimator, timesync_sample
 
 log = logging.getLogger(__name__)
@@ -253,16 +253,9 @@ class MavLink:
                 "check the connection string (udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
                 "or a serial device with --baud) and that the port exists and is free",
             ) from err
-        # Our own MAVLink 2 parser from the nutsedge dialect, per connection (not mavutil's global).
-        mav = self._dialect.MAVLink(conn, srcSystem=self.system_id, srcComponent=self.component_id)
-        mav.robust_parsing = True
-        conn.mav = mav
-        conn.first_byte = False  # no auto-switch back to mavutil's global dialect
-        conn.WIRE_PROTOCOL_VERSION = "2.0"
-        if self._key is not None:
-            conn.setup_signing(self._key, sign_outgoing=True, allow_unsigned_callback=_refuse_unsigned)
-            self._sigcheck = StrictSignatureCheck(mav)
-            mav.check_signature = self._sigcheck
+        _, self._sigcheck = attach_dialect(
+            conn, self._dialect, system_id=self.system_id, component_id=self.component_id, key=self._key
+        )
         self._conn = conn
         self._thread = threading.Thread(target=self._run, name=f"mavlink-{self.url}", daemon=True)
         self._thread.start()
@@ -623,11 +616,6 @@ class MavLink:
                 match.ticket, match.command, match.params, int(msg.result), name
             )
             self._ack_cond.notify_all()
-
-
-def _refuse_unsigned(mav: Any, msg_id: int) -> bool:
-    """pymavlink's allow_unsigned_callback: with a key, no unsigned frame is accepted."""
-    return False
 
 
 def _invalid_target(t: SprayTarget) -> str:

@@ -114,3 +114,27 @@ __all__ = [
     "load_signing_key",
     "write_signing_key",
 ]
+
+
+def attach_dialect(
+    conn: Any, dialect: Any, *, system_id: int, component_id: int, key: bytes | None
+) -> tuple[Any, StrictSignatureCheck | None]:
+    """Give a pymavlink connection its own MAVLink 2 parser from ``dialect`` (not mavutil's
+    global one) and, with ``key``, sign everything sent and accept only correctly signed,
+    fresh frames (StrictSignatureCheck; unsigned frames refused). Returns (parser, check)."""
+    mav = dialect.MAVLink(conn, srcSystem=system_id, srcComponent=component_id)
+    mav.robust_parsing = True
+    conn.mav = mav
+    conn.first_byte = False  # no auto-switch back to mavutil's global dialect
+    conn.WIRE_PROTOCOL_VERSION = "2.0"
+    if key is None:
+        return mav, None
+    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_refuse_unsigned)
+    check = StrictSignatureCheck(mav)
+    mav.check_signature = check
+    return mav, check
+
+
+def _refuse_unsigned(mav: Any, msg_id: int) -> bool:
+    """pymavlink's allow_unsigned_callback: with a key, no unsigned frame is accepted."""
+    return False

@@ -27,7 +27,7 @@ from typing import Any
 
 from edge.mavlink._pymavlink import mavutil
 from edge.mavlink.dialect import load_dialect
-from edge.mavlink.signing import StrictSignatureCheck, load_signing_key
+from edge.mavlink.signing import StrictSignatureCheck, attach_dialect, load_signing_key
 
 MAV_TYPE_GROUND_ROVER = 10
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -83,13 +83,9 @@ class SimAutopilot:
         conn = mavutil.mavlink_connection(
             self.url, source_system=self.system_id, source_component=self.component_id
         )
-        mav = self._dialect.MAVLink(conn, srcSystem=self.system_id, srcComponent=self.component_id)
-        mav.robust_parsing = True
-        conn.mav, conn.first_byte, conn.WIRE_PROTOCOL_VERSION = mav, False, "2.0"
-        if self._key is not None:
-            conn.setup_signing(self._key, sign_outgoing=True, allow_unsigned_callback=lambda m, i: False)
-            self.sigcheck = StrictSignatureCheck(mav)
-            mav.check_signature = self.sigcheck
+        mav, self.sigcheck = attach_dialect(
+            conn, self._dialect, system_id=self.system_id, component_id=self.component_id, key=self._key
+        )
         self._conn, self._mav = conn, mav
         self._thread = threading.Thread(target=self._run, name="sim-autopilot", daemon=True)
         self._thread.start()
