@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _mavproxy import start_mavproxy_router
 
 from edge.config import ConfigError, load_config
 from edge.daemon import Daemon, StartupError
@@ -180,21 +181,8 @@ def test_targets_cross_mavproxy_to_the_autopilot(
         sock.bind(("127.0.0.1", 0))
         router_port = int(sock.getsockname()[1])
     with SimAutopilot(heartbeat_rate_hz=5, ground_speed_mps=1.0) as sim:
-        router = subprocess.Popen(
-            [
-                str(mavlink_mavproxy.parent / "python"),
-                str(mavlink_mavproxy),
-                f"--master=udpout:127.0.0.1:{sim.port}",
-                f"--out=udpin:127.0.0.1:{router_port}",
-                "--daemon",
-                "--nowait",
-                "--no-state",
-                "--default-modules=",
-                "--source-system=250",
-            ],
-            cwd=tmp_path,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
+        router = start_mavproxy_router(
+            mavlink_mavproxy, master_port=sim.port, out_port=router_port, cwd=tmp_path
         )
         try:
             _, s = run_daemon(

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import socket
-import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from _mavproxy import start_mavproxy_router
 
 from edge.mavlink.link import MavLink, SprayTarget
 from edge.mavlink.relay import MAV_CMD_DO_REPEAT_RELAY
@@ -36,21 +36,8 @@ def test_signed_targets_and_commands_cross_mavproxy(
     key_path, key = mavlink_key
     with SimAutopilot(heartbeat_rate_hz=5, signing_key=key, dialect_cache_dir=mavlink_dialect_cache) as sim:
         router_port = free_udp_port()
-        router = subprocess.Popen(
-            [
-                str(mavlink_mavproxy.parent / "python"),
-                str(mavlink_mavproxy),
-                f"--master=udpout:127.0.0.1:{sim.port}",  # the autopilot is MAVProxy's master
-                f"--out=udpin:127.0.0.1:{router_port}",  # the daemon connects here
-                "--daemon",
-                "--nowait",
-                "--no-state",
-                "--default-modules=",
-                "--source-system=250",
-            ],
-            cwd=tmp_path,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
+        router = start_mavproxy_router(
+            mavlink_mavproxy, master_port=sim.port, out_port=router_port, cwd=tmp_path
         )
         try:
             with MavLink(
