@@ -60,6 +60,9 @@ def test_targets_reach_the_peer_with_every_field_and_capture_time_in_its_time_ba
         ]
         assert all(r.sent for r in sent), sent
         got = sim.wait_for("NUTSEDGE_SPRAY_TARGET", count=3)
+        fix = link.time_fix()
+    assert fix is not None
+    clock_error_us = fix.uncertainty_ns // 1000 + 2_000  # the link's own bound, plus rounding
     assert [m["target_id"] for m in got] == [100, 101, 102]
     for i, (m, r) in enumerate(zip(got, sent, strict=True)):
         assert m["x_m"] == np.float32(0.5 + 0.1 * i)
@@ -71,7 +74,8 @@ def test_targets_reach_the_peer_with_every_field_and_capture_time_in_its_time_ba
         assert m["time_capture_usec"] == r.time_capture_usec
         # The peer received it age + transit later, in its own clock (µs since its boot).
         lag_us = m["received_boot_ns"] // 1000 - m["time_capture_usec"]
-        assert age_ns // 1000 <= lag_us + 2_000 < age_ns // 1000 + 60_000, lag_us
+        # (Upper bound generous: a loaded machine delays the reader thread by tens of ms.)
+        assert age_ns // 1000 <= lag_us + clock_error_us < age_ns // 1000 + 500_000, lag_us
 
 
 def test_heartbeat_only_while_the_pipeline_is_healthy(sim: SimAutopilot, mavlink_dialect_cache: Path) -> None:

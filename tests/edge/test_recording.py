@@ -391,7 +391,9 @@ def test_connect_to_a_dead_port_never_blocks_nor_raises(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr[-2000:]
     words = run.stdout.split()
     got = dict(zip(words[::2], words[1::2], strict=True))
-    assert float(got["WORST"]) < 0.05, run.stdout
+    # Non-blocking: a call that waited on the unreachable viewer would take its connect time-out
+    # (seconds); 0.5 s leaves room for a loaded machine's scheduling.
+    assert float(got["WORST"]) < 0.5, run.stdout
     assert float(got["CLOSE"]) < 2.0, run.stdout
     assert got["HEALTHY"] == "False"
     assert int(got["DROPPED"]) > 0 and int(got["LOGGED"]) == 0

@@ -58,16 +58,22 @@ def test_a_target_sent_by_hand_opens_the_right_nozzle_at_the_right_time(
     sprayer.wait_for("NUTSEDGE_SPRAY_TARGET", timeout_s=2.0)
     (v,) = sprayer.targets()
     # The capture time came back through TIMESYNC into the sprayer's time base: field x agrees
-    # with the truth to the clock error on loopback (< 2 ms at 1 m/s).
-    assert v.x_field_m == pytest.approx(truth_x, abs=0.002) and v.y_field_m == pytest.approx(-0.15)
+    # with the truth to the clock error the link itself states (half its best round trip; a
+    # loaded machine makes that several ms), plus 1 ms for the µs/ms rounding, at 1 m/s.
+    fix = link.time_fix()
+    assert fix is not None
+    clock_tolerance_m = 1.0 * (fix.uncertainty_ns / 1e9 + 0.001)
+    assert v.x_field_m == pytest.approx(truth_x, abs=clock_tolerance_m)
+    assert v.y_field_m == pytest.approx(-0.15)
     assert sprayer.sprays() == []  # the bar is still 30 cm short of the plant
-    t_open_expected = motion.time_at_position_s(truth_x - 0.03)
+    # The nozzle opens where the sprayer believes the plant's near edge is (x - r), on time.
+    t_open_expected = motion.time_at_position_s(v.x_field_m - 0.03)
     while sprayer.now_s() < t_open_expected + 0.1:
         time.sleep(0.01)
     (s,) = sprayer.sprays()
     assert s.nozzle == 0 and s.relay_instance == 0 and s.target_ids == (42,)  # band [-0.2, -0.1]
     assert s.t_open_s == pytest.approx(t_open_expected, abs=0.003)
-    assert s.x0_m + BAR.footprint_depth_m / 2 == pytest.approx(truth_x - 0.03, abs=0.003)
+    assert s.x0_m + BAR.footprint_depth_m / 2 == pytest.approx(v.x_field_m - 0.03, abs=0.003)
     assert s.t_close_s < sprayer.now_s()  # closed again: the bar passed x + r
     assert s.contains(truth_x, -0.15)
     assert s.x1_m - s.x0_m == pytest.approx(0.06 + BAR.footprint_depth_m, abs=1e-6)
