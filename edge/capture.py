@@ -63,11 +63,16 @@ class FrameSource(Protocol):
 class SimCamera:
     """A camera at a fixed pose on a cart driving along a field strip (+x, y = 0).
 
-    Each camera pixel's ground point (cart frame, via calib) is computed once; a frame is one
-    ``cv2.remap`` of the field image shifted by the cart's position, plus motion blur (the cart's
-    travel during the exposure, along the image's vertical axis) and exposure noise (a gain per
-    frame and sensor noise per pixel). ``realtime`` paces frames at ``fps`` of wall time; without
-    it, frame k is at simulated time k / fps whenever it is read (deterministic tests).
+    Each camera pixel's ground point (cart frame, via calib) is computed once, as fixed-point
+    ``cv2.remap`` maps into a band of field rows; a frame is one remap of that band moved to the
+    cart's position (rounded to a whole field pixel: 0.25 mm at 2000 px/m), plus motion blur (the
+    cart's travel during the exposure, along the image's vertical axis) and exposure noise (a
+    gain per frame and sensor noise per pixel, one ``cv2.addWeighted``). ``realtime`` paces
+    frames at ``fps`` of wall time; without it, frame k is at simulated time k / fps whenever it
+    is read (deterministic tests).
+
+    The render costs ~9 ms of CPU per 1200×800 frame here (it was ~24 ms with float maps and
+    numpy noise): on a 2-core cart simulator that CPU is the detector's.
     """
 
     def __init__(
@@ -99,7 +104,7 @@ class SimCamera:
         self.realtime = realtime
         self._cart_x_at_mono_ns = cart_x_at_mono_ns
         self._rng = np.random.default_rng(seed)
-        self._noise_bank: npt.NDArray[np.float32] | None = None
+        self._noise_bank: npt.NDArray[np.uint8] | None = None
         self._image = field_map.load_image()
         w, h = camera.image_size_wh
         us, vs = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -107,23 +112,52 @@ class SimCamera:
         if not np.all(np.isfinite(ground)):
             raise CameraError("the simulated camera sees above the horizon; check its calibration")
         ppm = field_map.px_per_m
-        self._map_col = ((ground[..., 1] + field_map.width_m / 2) * ppm - 0.5).astype(np.float32)
-        self._map_row0 = (ground[..., 0] * ppm - 0.5).astype(np.float32)
+        map_col = ((ground[..., 1] + field_map.width_m / 2) * ppm - 0.5).astype(np.float32)
+        map_row0 = (ground[..., 0] * ppm - 0.5).astype(np.float32)
+        # The band of field rows a frame can touch (one spare row each side for the bilinear
+        # taps), and the maps relative to the band's first row, in OpenCV's fixed-point form.
+        self._band_row0 = int(np.floor(map_row0.min())) - 1
+        self._band_rows = int(np.ceil(map_row0.max())) + 2 - self._band_row0
+        self._fixed_maps = cv2.convertMaps(map_col, map_row0 - np.float32(self._band_row0), cv2.CV_16SC2)
+        self._float_maps = (map_col, map_row0)  # for a band that leaves the field (reflected border)
         self._max_ahead_m = float(ground[..., 0].max())
         self._m_per_px = camera.m_per_px_at_centre()
         self._index = 0
         self._t0 = time.monotonic()
 
-    def _sensor_noise(self) -> npt.NDArray[np.float32]:
-        """Per-pixel sensor noise (σ = 2 grey levels): a bank of 4 fields drawn once, taken
-        with a random shift each frame. Drawing 2.9 M normals per 1200×800 frame cost ~50 ms
-        of CPU here, which the detector needs; a shifted bank looks the same frame to frame."""
+    def _sensor_noise(self) -> npt.NDArray[np.uint8]:
+        """Per-pixel sensor noise (σ = 2 grey levels) as uint8 around 128: a bank of 4 fields
+        drawn once, 64 px larger than the frame, of which each frame takes a random window (a
+        view, no copy). Drawing 2.9 M normals per 1200×800 frame cost ~50 ms of CPU here, which
+        the detector needs; a shifted bank looks the same frame to frame."""
+        h, w = self.camera.image_size_wh[1], self.camera.image_size_wh[0]
         if self._noise_bank is None:
-            h, w = self.camera.image_size_wh[1], self.camera.image_size_wh[0]
-            self._noise_bank = self._rng.normal(0.0, 2.0, (4, h, w, 3)).astype(np.float32)
+            bank = np.empty((4, h + 64, w + 64, 3), np.uint8)
+            for layer in bank:  # one float32 layer at a time: a small peak in memory
+                normal = self._rng.standard_normal(layer.shape, dtype=np.float32)
+                layer[...] = np.clip(np.rint(normal * 2.0) + 128, 0, 255)
+            self._noise_bank = bank
         k = int(self._rng.integers(len(self._noise_bank)))
         dy, dx = (int(v) for v in self._rng.integers(0, 64, 2))
-        return np.roll(self._noise_bank[k], (dy, dx), axis=(0, 1))
+        return self._noise_bank[k, dy : dy + h, dx : dx + w]
+
+    def _render(self, x_m: float) -> npt.NDArray[np.uint8]:
+        """The field under the camera with the cart at ``x_m`` (before blur and noise)."""
+        shift_rows = int(round(x_m * self.field.px_per_m))
+        first = self._band_row0 + shift_rows
+        if first >= 0 and first + self._band_rows <= self._image.shape[0]:
+            band = self._image[first : first + self._band_rows]
+            map1, map2 = self._fixed_maps
+            # The camera sees a little past the strip's sides: reflected there, as the float path.
+            return np.asarray(
+                cv2.remap(band, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT), np.uint8
+            )
+        map_col, map_row0 = self._float_maps
+        map_row = map_row0 + np.float32(shift_rows)
+        return np.asarray(
+            cv2.remap(self._image, map_col, map_row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
+            np.uint8,
+        )
 
     def cart_x_at(self, index: int) -> float:
         return self.start_x_m + self.speed_mps * index / self.fps
@@ -145,18 +179,14 @@ class SimCamera:
             speed_mps = abs(shared(t_mono + int(self.exposure_s * 1e9)) - x) / max(self.exposure_s, 1e-9)
             if x + self._max_ahead_m > self.field.length_m:
                 return None
-        map_row = self._map_row0 + np.float32(x * self.field.px_per_m)
-        img = np.asarray(
-            cv2.remap(self._image, self._map_col, map_row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
-            np.uint8,
-        )
+        img = self._render(x)
         blur_px = int(round(speed_mps * self.exposure_s / self._m_per_px))
         if blur_px >= 2:
             img = np.asarray(cv2.blur(img, (1, blur_px)), np.uint8)
         if self.exposure_noise > 0:
             gain = 1.0 + self._rng.normal(0.0, self.exposure_noise)
-            noisy = img.astype(np.float32) * np.float32(gain) + self._sensor_noise()
-            img = np.clip(noisy, 0, 255).astype(np.uint8)
+            # saturate(img · gain + (noise + 128) − 128): gain, noise and clipping in one pass.
+            img = np.asarray(cv2.addWeighted(img, gain, self._sensor_noise(), 1.0, -128.0), np.uint8)
         self._index += 1
         return Frame(
             index=k,

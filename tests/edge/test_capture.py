@@ -70,6 +70,33 @@ def test_sim_camera_puts_a_plant_where_the_camera_model_says(tmp_path: Path, cam
     assert sim.cart_x_at(1) > sim.cart_x_at(0)
 
 
+def test_sim_camera_fast_render_matches_a_float_remap_with_reflected_sides(tmp_path: Path) -> None:
+    """The fixed-point band render is the plain float remap of the whole field (reflected past
+    the strip's sides), the cart rounded to a whole field pixel; and no black border."""
+    rng = np.random.default_rng(3)
+    field = load_field(_field(tmp_path, (1.5, 0.05)))
+    texture = cv2.GaussianBlur(rng.integers(0, 255, (3000, 600, 3)).astype(np.uint8), (0, 0), 2)
+    cv2.imwrite(str(field.path.parent / "f.png"), texture)
+    field = load_field(field.path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        wide = default_camera((600, 400), 0.7, camera_xy_cart_m=(0.3, 0.0))  # high: sees past both sides
+    sim = SimCamera(
+        field_map=field, camera=wide, fps=10, speed_mps=1.0, exposure_ms=0, exposure_noise=0, realtime=False
+    )
+    map_col, map_row0 = sim._float_maps
+    assert map_col.min() < 0 and map_col.max() > 599  # the view really leaves the strip sideways
+    past_end_m = (3000 - sim._band_row0 - sim._band_rows + 1) / field.px_per_m  # the band leaves the field
+    for x_m in (0.0, 0.7371, past_end_m):
+        got = sim._render(x_m).astype(int)
+        shift = np.float32(round(x_m * field.px_per_m))
+        ref = cv2.remap(
+            field.load_image(), map_col, map_row0 + shift, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+        )
+        assert np.abs(got - ref).max() <= 2, x_m  # fixed-point interpolation: 1/32 px
+        assert got.reshape(-1, 3).min(axis=0).max() > 0 and (got.sum(axis=2) == 0).mean() < 0.001
+
+
 def test_sim_camera_ends_at_the_end_of_the_strip(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
     field = load_field(_field(tmp_path, (1.0, 0.0), length_m=1.2))
     sim = SimCamera(field_map=field, camera=camera, fps=10, speed_mps=2.0, realtime=False)
