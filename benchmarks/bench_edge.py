@@ -1,10 +1,13 @@
-"""End-to-end edge loop on this machine: simulated camera (10 fps, real time) over the demo field
--> model -> decoder -> ground -> association -> MAVLink to the simulated autopilot -> journal
+"""End-to-end edge loop on this machine: simulated camera (real time) over the demo field -> model -> decoder -> ground -> association -> MAVLink to the simulated autopilot -> journal
 and Rerun. Every case runs the same ``edge.daemon.Daemon`` in its own process (so peak memory
 is its own); only the detector differs.
 
     .venv/bin/python benchmarks/bench_edge.py [--frames 60] [--model edge/models/nutsedge_edge.onnx]
-        [--checkpoint RUN_OR_PT] [--r50-frames 6]
+        [--checkpoint RUN_OR_PT] [--r50-frames 6] [--camera-fps 10 15]
+
+The camera runs at each ``--camera-fps`` (default 10, the daemon's default, and 15): at 10 fps
+the loop must keep up with every frame; at 15 fps it cannot, and the grabber hands it the newest
+frame (``frames_skipped`` counts the rest), so ``fps`` is what the loop sustains.
 
 Cases: the shipped ONNX model with Rerun off and with the default rotating recording; the same
 light model in torch eager (when --checkpoint is given); torchvision Mask R-CNN R50-FPN eager at
@@ -75,7 +78,7 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
     from edge.daemon import Daemon
 
     sets = [
-        "camera.fps=10",
+        f"camera.fps={args.camera_fps}",
         "sim.realtime=true",
         f"run.max_frames={args.frames}",
         f"rerun.spec={json.dumps(args.rerun)}",
@@ -103,6 +106,7 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
         "cpu_share": round(cpu / wall / (os.cpu_count() or 1), 3),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "recording_mb": round(rec_bytes / 1e6, 2),
+        "frames_skipped": daemon.grabber.stats.replaced if daemon.grabber else None,
         **score,
     }
 
@@ -120,19 +124,21 @@ def main() -> int:
     ap.add_argument("--r50-frames", type=int, default=6)
     ap.add_argument("--model", default="")
     ap.add_argument("--checkpoint", help="training run or .pt of the shipped model, for the torch-eager case")
+    ap.add_argument("--camera-fps", type=float, nargs="+", default=[10.0, 15.0])
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--rerun", default="off", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case:
         print(json.dumps(run_case(args)))
         return 0
-    cases = [("onnx", "off", args.frames), ("onnx", "default", args.frames)]
+    fps0 = args.camera_fps[0]
+    cases = [("onnx", rerun, args.frames, fps) for fps in args.camera_fps for rerun in ("off", "default")]
     if args.checkpoint:
-        cases.append(("light_torch", "off", max(args.frames // 3, 5)))
+        cases.append(("light_torch", "off", max(args.frames // 3, 5), fps0))
     if args.r50_frames:
-        cases.append(("r50", "off", args.r50_frames))
+        cases.append(("r50", "off", args.r50_frames, fps0))
     rows = []
-    for case, rerun, frames in cases:
+    for case, rerun, frames, camera_fps in cases:
         cmd = [
             sys.executable,
             __file__,
@@ -144,6 +150,8 @@ def main() -> int:
             str(frames),
             "--model",
             args.model,
+            "--camera-fps",
+            str(camera_fps),
         ]
         if args.checkpoint:
             cmd += ["--checkpoint", args.checkpoint]
@@ -160,6 +168,7 @@ def main() -> int:
                     "r50": "torchvision R50-FPN 1200x800, torch eager",
                 }[case],
                 "rerun": rerun,
+                "camera_fps": camera_fps,
                 **r,
             }
         )
@@ -177,7 +186,9 @@ def main() -> int:
         },
     )
     for r in rows:
-        print(f"{r['detector']} / rerun {r['rerun']}: stages p50 ms {r['stage_ms_p50']}")
+        print(
+            f"{r['detector']} / rerun {r['rerun']} / camera {r['camera_fps']} fps: stages p50 ms {r['stage_ms_p50']}"
+        )
     return 0
 
 

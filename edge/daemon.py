@@ -41,7 +41,7 @@ from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.nozzles import NozzleBar
 from edge.sim.sprayer import ScoringSprayer
 from edge.skeleton import decode_instance
-from edge.targets import Associator, Odometer, Sighting, Update
+from edge.targets import Associator, Odometer, Sighting, Update, box_touches_edge
 
 LOG = logging.getLogger("nutsedge.daemon")
 TARGET_FLAG_UPDATE = 2
@@ -332,6 +332,7 @@ class Daemon:
             np.float64,
         ).reshape(-1, 2)
         ground = self.camera.pixel_to_ground(centres_px)
+        image_wh = (frame.image_rgb.shape[1], frame.image_rgb.shape[0])
         self.odometer.advance(time.monotonic_ns(), self._speed_mps())
         s_capture = self.odometer.at(frame.t_mono_ns)
         sightings = [
@@ -342,6 +343,7 @@ class Daemon:
                 radius_m=self.cfg.targets.spray_radius_m,
                 frame_index=frame.index,
                 t_capture_ns=frame.t_mono_ns,
+                truncated=box_touches_edge(inst.box_xyxy_px, image_wh),
             )
             for g, inst in zip(ground, result.instances, strict=True)
             if np.all(np.isfinite(g))

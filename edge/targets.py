@@ -4,7 +4,9 @@ Consecutive frames overlap, so a plant is seen several times. Every sighting is 
 odometry frame (x_odom = x_cart + distance travelled at capture time; the cart drives along +x
 of its own frame), where a plant stands still; a sighting within ``radius_m`` of a live track is
 that track (nearest first, one sighting per track and frame), anything else is a new plant with
-a new target id. A track is sent once when it is first seen and again (same id, flag UPDATE) only
+a new target id. A sighting whose box touches the image's edge (``truncated``: part of the plant
+is out of view, so its centre is biased) counts only until the track has a whole one: the track's
+estimate is the median of its whole sightings when it has any. A track is sent once when it is first seen and again (same id, flag UPDATE) only
 if its estimate moves by more than ``update_move_m``; it is forgotten once the cart has left it
 behind (``forget_behind_m`` behind the nozzle bar).
 """
@@ -57,6 +59,18 @@ class Odometer:
         return self._speed
 
 
+EDGE_MARGIN_PX = 2.0
+
+
+def box_touches_edge(box_xyxy_px: tuple[float, float, float, float], image_wh: tuple[int, int]) -> bool:
+    """Whether a detection box lies within ``EDGE_MARGIN_PX`` of the image's border (the plant
+    is probably cut off there)."""
+    x0, y0, x1, y1 = box_xyxy_px
+    w, h = image_wh
+    m = EDGE_MARGIN_PX
+    return x0 <= m or y0 <= m or x1 >= w - 1 - m or y1 >= h - 1 - m
+
+
 @dataclass(frozen=True)
 class Sighting:
     """One decoded plant of one frame, on the ground in the cart frame at capture time."""
@@ -67,6 +81,7 @@ class Sighting:
     radius_m: float
     frame_index: int
     t_capture_ns: int
+    truncated: bool = False
 
 
 @dataclass
@@ -81,6 +96,7 @@ class Track:
     last_frame: int = 0
     sent_xy_odom_m: tuple[float, float] | None = None
     history: list[tuple[float, float]] = field(default_factory=list)
+    truncated: list[bool] = field(default_factory=list)  # per history entry
 
     def cart_xy_m(self, odometer_m: float) -> tuple[float, float]:
         return (self.x_odom_m - odometer_m, self.y_m)
@@ -139,6 +155,7 @@ class Associator:
                 first_frame=s.frame_index,
                 last_frame=s.frame_index,
                 history=[(float(pts[i, 0]), float(pts[i, 1]))],
+                truncated=[s.truncated],
             )
             self._next_id += 1
             self.tracks.append(t)
@@ -147,7 +164,11 @@ class Associator:
 
     def _merge(self, t: Track, xy_odom: npt.NDArray[np.float64], s: Sighting) -> Update:
         t.history.append((float(xy_odom[0]), float(xy_odom[1])))
+        t.truncated.append(s.truncated)
         h = np.array(t.history)
+        whole = ~np.array(t.truncated)
+        if whole.any():  # a plant cut by the image edge has a biased centre: whole views win
+            h = h[whole]
         t.x_odom_m, t.y_m = float(np.median(h[:, 0])), float(np.median(h[:, 1]))
         t.hits += 1
         t.last_frame = s.frame_index

@@ -1,6 +1,6 @@
 import pytest
 
-from edge.targets import Associator, Odometer, Sighting
+from edge.targets import Associator, Odometer, Sighting, box_touches_edge
 
 
 def s(x: float, y: float, frame: int, conf: float = 0.9) -> Sighting:
@@ -60,3 +60,40 @@ def test_empty_frames() -> None:
     assert a.update([], 0.0) == []
     with pytest.raises(ValueError):
         Associator(radius_m=0)
+
+
+def test_a_plant_cut_by_the_image_edge_gives_way_to_whole_views() -> None:
+    a = Associator(radius_m=0.04, update_move_m=0.01)
+    cut = Sighting(
+        x_cart_m=0.52,
+        y_cart_m=0.1,
+        confidence=0.9,
+        radius_m=0.03,
+        frame_index=0,
+        t_capture_ns=0,
+        truncated=True,
+    )
+    (u0,) = a.update([cut], 0.0)
+    assert u0.is_new and u0.track.x_odom_m == pytest.approx(0.52)  # only a cut view so far: it counts
+    u0.track.sent_xy_odom_m = (u0.track.x_odom_m, u0.track.y_m)
+    (u1,) = a.update([s(0.40, 0.1, 1)], 0.1)  # the whole plant: odom x 0.50
+    assert u1.track.target_id == u0.track.target_id
+    assert u1.track.x_odom_m == pytest.approx(0.50) and u1.moved  # the whole view alone, re-sent
+    u1.track.sent_xy_odom_m = (u1.track.x_odom_m, u1.track.y_m)
+    bottom = Sighting(
+        x_cart_m=0.17,
+        y_cart_m=0.1,
+        confidence=0.9,
+        radius_m=0.03,
+        frame_index=3,
+        t_capture_ns=3,
+        truncated=True,
+    )
+    (u2,) = a.update([bottom], 0.3)  # cut again at the near edge (odom 0.47): ignored
+    assert u2.track.x_odom_m == pytest.approx(0.50) and not u2.moved
+
+
+def test_box_touches_edge() -> None:
+    assert box_touches_edge((0.0, 100.0, 50.0, 150.0), (1200, 800))
+    assert box_touches_edge((100.0, 100.0, 150.0, 798.5), (1200, 800))
+    assert not box_touches_edge((10.0, 10.0, 1180.0, 780.0), (1200, 800))
