@@ -50,8 +50,11 @@ class LoopingSource:
 
         frame = self._lap.read()
         if frame is None:
-            self._lap.close()
-            self._lap = self._open_lap()
+            if hasattr(self._lap, "restart"):  # the simulated camera: the same field, from the start
+                self._lap.restart()
+            else:
+                self._lap.close()
+                self._lap = self._open_lap()
             self.laps += 1
             self._offset = self._last_index + 1
             frame = self._lap.read()

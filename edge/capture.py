@@ -159,6 +159,12 @@ class SimCamera:
             np.uint8,
         )
 
+    def restart(self) -> None:
+        """Drive the strip again from its start (frame 0 now), keeping the loaded field, maps
+        and noise: a soak laps the strip without reloading ~60 MB of field image each lap."""
+        self._index = 0
+        self._t0 = time.monotonic()
+
     def cart_x_at(self, index: int) -> float:
         return self.start_x_m + self.speed_mps * index / self.fps
 

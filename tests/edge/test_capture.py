@@ -104,6 +104,9 @@ def test_sim_camera_ends_at_the_end_of_the_strip(tmp_path: Path, camera) -> None
     while sim.read() is not None:
         frames += 1
     assert 0 < frames < 10
+    sim.restart()  # a lap again, from the strip's start, on the same loaded field
+    again = sim.read()
+    assert again is not None and again.index == 0 and again.truth["cart_x_m"] == pytest.approx(0.0)
 
 
 def test_field_file_errors(tmp_path: Path) -> None:
