@@ -3,9 +3,15 @@ import pytest
 from edge.targets import Associator, Odometer, Sighting, box_touches_edge
 
 
-def s(x: float, y: float, frame: int, conf: float = 0.9) -> Sighting:
+def s(x: float, y: float, frame: int, conf: float = 0.9, truncated: bool = False) -> Sighting:
     return Sighting(
-        x_cart_m=x, y_cart_m=y, confidence=conf, radius_m=0.03, frame_index=frame, t_capture_ns=frame
+        x_cart_m=x,
+        y_cart_m=y,
+        confidence=conf,
+        radius_m=0.03,
+        frame_index=frame,
+        t_capture_ns=frame,
+        truncated=truncated,
     )
 
 
@@ -64,15 +70,7 @@ def test_empty_frames() -> None:
 
 def test_a_plant_cut_by_the_image_edge_gives_way_to_whole_views() -> None:
     a = Associator(radius_m=0.04, update_move_m=0.01)
-    cut = Sighting(
-        x_cart_m=0.52,
-        y_cart_m=0.1,
-        confidence=0.9,
-        radius_m=0.03,
-        frame_index=0,
-        t_capture_ns=0,
-        truncated=True,
-    )
+    cut = s(0.52, 0.1, 0, truncated=True)
     (u0,) = a.update([cut], 0.0)
     assert u0.is_new and u0.track.x_odom_m == pytest.approx(0.52)  # only a cut view so far: it counts
     u0.track.sent_xy_odom_m = (u0.track.x_odom_m, u0.track.y_m)
@@ -80,15 +78,7 @@ def test_a_plant_cut_by_the_image_edge_gives_way_to_whole_views() -> None:
     assert u1.track.target_id == u0.track.target_id
     assert u1.track.x_odom_m == pytest.approx(0.50) and u1.moved  # the whole view alone, re-sent
     u1.track.sent_xy_odom_m = (u1.track.x_odom_m, u1.track.y_m)
-    bottom = Sighting(
-        x_cart_m=0.17,
-        y_cart_m=0.1,
-        confidence=0.9,
-        radius_m=0.03,
-        frame_index=3,
-        t_capture_ns=3,
-        truncated=True,
-    )
+    bottom = s(0.17, 0.1, 3, truncated=True)
     (u2,) = a.update([bottom], 0.3)  # cut again at the near edge (odom 0.47): ignored
     assert u2.track.x_odom_m == pytest.approx(0.50) and not u2.moved
 
