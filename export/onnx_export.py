@@ -7,9 +7,10 @@ The dynamo exporter would need NMS without data-dependent branches (DESIGN.md).
 
 from __future__ import annotations
 
+import contextlib
 import re
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,27 @@ def operator_from_exception(exc: BaseException) -> str | None:
     return None
 
 
+def gather_merge_levels(levels: torch.Tensor, unmerged_results: list[torch.Tensor]) -> torch.Tensor:
+    """torchvision's ``_onnx_merge_levels`` (one RoIAlign result per FPN level back into RoI order)
+    as Concat + Gather: its ScatterElements over [N, C, 7, 7] indices cost ~6 % of the edge
+    model's onnxruntime time here. The inverse permutation is one 1-D scatter of N indices."""
+    order = torch.cat([torch.where(levels == level)[0] for level in range(len(unmerged_results))])
+    inverse = torch.zeros_like(order).scatter(0, order, torch.arange(order.numel(), device=order.device))
+    return torch.cat(unmerged_results, 0).index_select(0, inverse)
+
+
+@contextlib.contextmanager
+def _merge_levels_by_gather() -> Iterator[None]:
+    from torchvision.ops import poolers
+
+    original = poolers._onnx_merge_levels
+    poolers._onnx_merge_levels = gather_merge_levels
+    try:
+        yield
+    finally:
+        poolers._onnx_merge_levels = original
+
+
 def export_onnx(
     module: nn.Module,
     path: Path,
@@ -63,7 +85,7 @@ def export_onnx(
     module.eval()
     dynamic: dict[str, Any] = {name: {0: "detections"} for name in output_names}
     try:
-        with torch.no_grad(), warnings.catch_warnings():
+        with torch.no_grad(), warnings.catch_warnings(), _merge_levels_by_gather():
             warnings.simplefilter("ignore")  # tracer warnings about shapes as constants: intended here
             torch.onnx.export(
                 module,

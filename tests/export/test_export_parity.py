@@ -14,7 +14,7 @@ import torch
 from edge.inference import InferenceEngine
 from edge.model_contract import INPUT_NAME, OUTPUT_NAMES, parse_metadata
 from export.metadata import config_digest, read_metadata
-from export.onnx_export import OPSET, resize_nodes_on_input_path
+from export.onnx_export import OPSET, gather_merge_levels, resize_nodes_on_input_path
 from export.parity import BOX_ATOL_PX, MASK_ATOL, SCORE_ATOL, check_parity
 from export.pipeline import onnx_runner, torch_runner
 from export.scenes import parity_frames, scene_frame, to_input
@@ -44,6 +44,25 @@ def test_the_graph_has_the_contract_names_and_a_fixed_input(exported: Any, tiny:
     assert tuple(o.name for o in model.graph.output) == OUTPUT_NAMES
     assert {op.domain: op.version for op in model.opset_import}.get("") == OPSET
     assert resize_nodes_on_input_path(model) == []
+    # FPN levels are merged by Gather, not torchvision's ScatterElements over [N, C, 7, 7]; the
+    # one ScatterElements per pooler left builds the 1-D inverse permutation of N indices.
+    inferred = onnx.shape_inference.infer_shapes(model).graph
+    rank = {v.name: len(v.type.tensor_type.shape.dim) for v in [*inferred.value_info, *inferred.output]}
+    scatters = [n.output[0] for n in inferred.node if n.op_type == "ScatterElements"]
+    assert scatters and all(rank.get(out) == 1 for out in scatters), {o: rank.get(o) for o in scatters}
+    assert sum(n.op_type == "RoiAlign" for n in model.graph.node) >= 2
+
+
+def test_gather_merge_levels_puts_every_roi_back_in_its_place() -> None:
+    from torchvision.ops.poolers import _onnx_merge_levels
+
+    levels = torch.tensor([2, 0, 1, 0, 3, 2, 2])
+    per_level = [torch.randn(int((levels == k).sum()), 4, 7, 7) for k in range(4)]
+    got = gather_merge_levels(levels, per_level)
+    assert torch.equal(got, _onnx_merge_levels(levels, per_level))
+    assert torch.equal(got[4], per_level[3][0]) and torch.equal(got[5], per_level[2][1])
+    empty = gather_merge_levels(torch.tensor([1, 1]), [torch.zeros(0, 4, 7, 7), torch.ones(2, 4, 7, 7)])
+    assert empty.shape == (2, 4, 7, 7) and bool((empty == 1).all())
 
 
 def test_resize_on_the_input_path_is_found() -> None:
