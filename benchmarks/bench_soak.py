@@ -4,7 +4,7 @@
         [--model edge/models/nutsedge_edge.onnx]
 
 Runs ``edge.daemon.Daemon`` in this process (so RSS is the daemon's) for ``--minutes`` over the
-demo field in real time (10 fps), starting the field again from its beginning whenever it ends,
+demo field in real time (10 fps), driving the strip again whenever it ends (``sim.laps = 0``),
 with the simulated autopilot on loopback, the journal and (by default) the rotating Rerun
 recording. Every ``--sample-s`` it samples RSS and the capture-to-target latency of the frames
 of that window; at the end it fits a line through the windows after the first (warm-up) and
@@ -33,40 +33,6 @@ def rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
-class LoopingSource:
-    """The simulated camera over the field, started again from the beginning whenever it ends;
-    frame indices keep counting up across laps."""
-
-    def __init__(self, open_lap: Any):
-        self._open_lap = open_lap
-        self._lap = open_lap()
-        self.name = f"{self._lap.name} (looping)"
-        self.laps = 1
-        self._offset = 0
-        self._last_index = -1
-
-    def read(self) -> Any:
-        import dataclasses
-
-        frame = self._lap.read()
-        if frame is None:
-            if hasattr(self._lap, "restart"):  # the simulated camera: the same field, from the start
-                self._lap.restart()
-            else:
-                self._lap.close()
-                self._lap = self._open_lap()
-            self.laps += 1
-            self._offset = self._last_index + 1
-            frame = self._lap.read()
-            if frame is None:
-                return None
-        self._last_index = frame.index + self._offset
-        return dataclasses.replace(frame, index=self._last_index)
-
-    def close(self) -> None:
-        self._lap.close()
-
-
 def slope_per_min(t_s: list[float], y: list[float]) -> float:
     """Least-squares slope of y against time, per minute (0 with fewer than 2 points)."""
     if len(t_s) < 2:
@@ -82,29 +48,24 @@ def main(argv: list[str]) -> int:
     p.add_argument("--model", default="", help="ONNX model (default: the shipped edge model)")
     a = p.parse_args(argv)
 
-    import edge.daemon as daemon_mod
-    from edge.capture import open_source
     from edge.config import load_config
+    from edge.daemon import Daemon
 
-    sets = [f"rerun.spec={a.rerun!r}".replace("'", '"'), "run.log_json=false", "model.threads=2"]
+    # sim.laps = 0: the simulated camera drives the strip again and again on its own clock, on
+    # one loaded field (the simulated autopilot then does not score sprays).
+    sets = [
+        f"rerun.spec={a.rerun!r}".replace("'", '"'),
+        "run.log_json=false",
+        "model.threads=2",
+        "sim.laps=0",
+    ]
     if a.model:
         sets.append(f'model.path="{a.model}"')
     cfg = load_config(None, sets)
-    laps: list[LoopingSource] = []
-
-    def looping_open_source(spec: str, **kw: Any) -> LoopingSource:
-        # Each lap runs on the camera's own frame clock: a clock shared with a scoring sprayer
-        # (which only grows) would put every lap after the first beyond the field's end.
-        kw.pop("sim_cart_x_at_mono_ns", None)
-        src = LoopingSource(lambda: open_source(spec, **kw))
-        laps.append(src)
-        return src
-
-    daemon_mod.open_source = looping_open_source  # only the camera is replaced: it loops
     rows: list[dict[str, Any]] = []
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
-        d = daemon_mod.Daemon(config=cfg, run_dir=Path(tmp) / "run")
+        d = Daemon(config=cfg, run_dir=Path(tmp) / "run")
         t0 = time.monotonic()
         end = t0 + a.minutes * 60.0
         next_sample = t0 + a.sample_s
@@ -130,7 +91,7 @@ def main(argv: list[str]) -> int:
                         "lat_p50_ms": round(float(np.percentile(lat, 50)), 1) if lat.size else None,
                         "lat_p95_ms": round(float(np.percentile(lat, 95)), 1) if lat.size else None,
                         "sent": d.stats.sent,
-                        "laps": laps[0].laps if laps else 0,
+                        "laps": getattr(d.grabber.source, "lap", None) if d.grabber else None,
                         "rec_dropped": sum(rec.frames_dropped.values()) if rec else 0,
                     }
                 )

@@ -88,11 +88,17 @@ class SimCamera:
         realtime: bool = True,
         seed: int = 0,
         cart_x_at_mono_ns: Callable[[int], float] | None = None,
+        laps: int = 1,
     ):
         """``cart_x_at_mono_ns``: the cart's field x at a monotonic instant (a shared clock, e.g. the
         scoring sprayer's ``CartMotion.position_m``); frames then show the cart where it is at
         their capture instant, paced or not, and ``speed_mps`` / ``start_x_m`` are unused.
-        Default (None): frame k at ``start_x_m + speed_mps * k / fps``."""
+        Default (None): frame k at ``start_x_m + speed_mps * k / fps``.
+
+        ``laps``: how many times to drive the strip on the camera's own clock (0 = forever);
+        frame indices keep counting across laps. Not with ``cart_x_at_mono_ns`` (one pass)."""
+        if laps < 0 or (laps != 1 and cart_x_at_mono_ns is not None):
+            raise CameraError(f"sim laps={laps}: must be >= 0, and 1 on a clock shared with the sprayer")
         self.name = f"sim:{field_map.path}"
         self.field = field_map
         self.camera = camera
@@ -124,6 +130,9 @@ class SimCamera:
         self._m_per_px = camera.m_per_px_at_centre()
         self._index = 0
         self._t0 = time.monotonic()
+        self.laps = laps
+        self.lap = 1
+        self._lap_first_index = 0
 
     def _sensor_noise(self) -> npt.NDArray[np.uint8]:
         """Per-pixel sensor noise (σ = 2 grey levels) as uint8 around 128: a bank of 4 fields
@@ -159,21 +168,19 @@ class SimCamera:
             np.uint8,
         )
 
-    def restart(self) -> None:
-        """Drive the strip again from its start (frame 0 now), keeping the loaded field, maps
-        and noise: a soak laps the strip without reloading ~60 MB of field image each lap."""
-        self._index = 0
-        self._t0 = time.monotonic()
-
     def cart_x_at(self, index: int) -> float:
-        return self.start_x_m + self.speed_mps * index / self.fps
+        return self.start_x_m + self.speed_mps * (index - self._lap_first_index) / self.fps
 
     def read(self) -> Frame | None:
         k = self._index
         shared = self._cart_x_at_mono_ns
         x = self.cart_x_at(k) if shared is None else shared(time.monotonic_ns())
         if x + self._max_ahead_m > self.field.length_m:
-            return None
+            if shared is not None or self.lap == self.laps:
+                return None
+            self.lap += 1  # the next lap, from the strip's start, same field and clock
+            self._lap_first_index = k
+            x = self.cart_x_at(k)
         if self.realtime:
             delay = self._t0 + k / self.fps - time.monotonic()
             if delay > 0:
@@ -294,6 +301,7 @@ def open_source(
     sim_exposure_noise: float = 0.03,
     realtime: bool = True,
     sim_cart_x_at_mono_ns: Callable[[int], float] | None = None,
+    sim_laps: int = 1,
 ) -> FrameSource:
     """Open the source a ``camera.source`` string names; CameraError says what is wrong."""
     w, h = camera.image_size_wh
@@ -314,6 +322,7 @@ def open_source(
             exposure_noise=sim_exposure_noise,
             realtime=realtime,
             cart_x_at_mono_ns=sim_cart_x_at_mono_ns,
+            laps=sim_laps,
         )
     p = Path(spec)
     if p.is_dir():
@@ -444,6 +453,11 @@ class FrameGrabber:
             if frame is not None:
                 self.stats.delivered += 1
             return frame
+
+    @property
+    def source(self) -> FrameSource | None:
+        """The source being read (None while a lost camera is being reopened)."""
+        return self._source
 
     @property
     def ended(self) -> bool:

@@ -43,6 +43,9 @@ start_x_m = 0.0
 exposure_ms = 2.0
 exposure_noise = 0.03
 realtime = true
+# How many times to drive the strip (0 = until stopped: a soak). With more than one lap the
+# simulated autopilot does not score the sprays (its truth is one pass over the strip).
+laps = 1
 
 [model]
 # ONNX model with the nutsedge contract; "" = the shipped edge model.
@@ -116,6 +119,7 @@ class SimConfig:
     exposure_ms: float = 2.0
     exposure_noise: float = 0.03
     realtime: bool = True
+    laps: int = 1
 
 
 @dataclass(frozen=True)
@@ -227,6 +231,7 @@ def _validate(cfg: Config) -> Config:
         f"in (0, camera.retry_max_s={c.retry_max_s}]",
     )
     _check(s.speed_mps >= 0, "sim.speed_mps", s.speed_mps, ">= 0")
+    _check(s.laps >= 0, "sim.laps", s.laps, ">= 0 (0 = until stopped)")
     _check(s.exposure_ms >= 0, "sim.exposure_ms", s.exposure_ms, ">= 0")
     _check(0 <= s.exposure_noise < 1, "sim.exposure_noise", s.exposure_noise, "in [0, 1)")
     _check(1 <= m.threads <= 64, "model.threads", m.threads, "in [1, 64]")

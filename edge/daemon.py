@@ -162,7 +162,10 @@ class Daemon:
                 )
             except ModelError as exc:
                 raise StartupError(f"model: {exc}") from exc
-        if cfg.camera.source.startswith("sim:") and cfg.link.url == "sim":  # shared sim clock (issue 8)
+        one_pass = cfg.sim.laps == 1
+        if (
+            cfg.camera.source.startswith("sim:") and cfg.link.url == "sim" and one_pass
+        ):  # shared sim clock (issue 8)
             self.cart_motion = self._cart_motion_override or CartMotion(
                 profile=SpeedProfile.constant(cfg.sim.speed_mps), start_x_m=cfg.sim.start_x_m
             )
@@ -177,6 +180,7 @@ class Daemon:
                 sim_exposure_noise=cfg.sim.exposure_noise,
                 realtime=self.realtime,
                 sim_cart_x_at_mono_ns=self.cart_motion.position_m if self.cart_motion else None,
+                sim_laps=cfg.sim.laps,
             )
         except CameraError as exc:
             raise StartupError(f"camera: {exc}") from exc

@@ -104,9 +104,18 @@ def test_sim_camera_ends_at_the_end_of_the_strip(tmp_path: Path, camera) -> None
     while sim.read() is not None:
         frames += 1
     assert 0 < frames < 10
-    sim.restart()  # a lap again, from the strip's start, on the same loaded field
-    again = sim.read()
-    assert again is not None and again.index == 0 and again.truth["cart_x_m"] == pytest.approx(0.0)
+    # Two laps: the strip again from its start, same field, frame indices counting on.
+    twice = SimCamera(field_map=field, camera=camera, fps=10, speed_mps=2.0, realtime=False, laps=2)
+    xs = []
+    while (f := twice.read()) is not None:
+        xs.append((f.index, f.truth["cart_x_m"]))
+    assert len(xs) == 2 * frames and twice.lap == 2
+    assert [i for i, _ in xs] == list(range(2 * frames))
+    assert xs[frames][1] == pytest.approx(0.0) and xs[frames - 1][1] > 0
+    with pytest.raises(CameraError, match="laps"):
+        SimCamera(
+            field_map=field, camera=camera, fps=10, speed_mps=2.0, laps=2, cart_x_at_mono_ns=lambda t: 0.0
+        )
 
 
 def test_field_file_errors(tmp_path: Path) -> None:
