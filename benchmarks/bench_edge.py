@@ -76,6 +76,9 @@ def torch_detector(kind: str, checkpoint: str | None) -> Any:
 def run_case(args: argparse.Namespace) -> dict[str, Any]:
     from edge.config import load_config
     from edge.daemon import Daemon
+    from edge.memory import fix_mmap_threshold
+
+    fix_mmap_threshold()  # as `nutsedge run` does
 
     sets = [
         f"camera.fps={args.camera_fps}",

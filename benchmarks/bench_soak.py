@@ -50,6 +50,9 @@ def main(argv: list[str]) -> int:
 
     from edge.config import load_config
     from edge.daemon import Daemon
+    from edge.memory import fix_mmap_threshold
+
+    fix_mmap_threshold()  # as `nutsedge run` does
 
     # sim.laps = 0: the simulated camera drives the strip again and again on its own clock, on
     # one loaded field (the simulated autopilot then does not score sprays).

@@ -34,6 +34,9 @@ def _load(a: argparse.Namespace, extra: list[str]) -> Config:
 
 
 def run_main(argv: list[str]) -> int:
+    from edge.memory import fix_mmap_threshold
+
+    fix_mmap_threshold()  # before the first frame: see edge/memory.py (-52 MB peak measured)
     p = argparse.ArgumentParser(
         prog="nutsedge run", description="The on-cart daemon (see `nutsedge config --default`)."
     )
