@@ -84,9 +84,11 @@ heartbeat_timeout_s = 3.0
 spec = "default"
 jpeg_quality = 75
 image_scale = 0.5
-# A new .rrd file every rotate_mb; keep at most max_files of them (0 = keep all).
-rotate_mb = 256.0
-max_files = 20
+# A new .rrd file every rotate_mb (64 MB: ~2 minutes at 10 fps), each on a fresh SDK stream:
+# the SDK's memory grows with a stream's life (edge/recording.py). Keep at most max_files of
+# them (0 = keep all; 60 files: ~2 hours).
+rotate_mb = 64.0
+max_files = 60
 
 [run]
 runs_dir = "runs"
@@ -155,8 +157,8 @@ class RerunConfig:
     spec: str = "default"
     jpeg_quality: int = 75
     image_scale: float = 0.5
-    rotate_mb: float = 256.0
-    max_files: int = 20
+    rotate_mb: float = 64.0
+    max_files: int = 60
 
 
 @dataclass(frozen=True)

@@ -469,7 +469,7 @@ class Recorder:
         jpeg_quality: int | None = 75,
         image_scale: float = 0.5,
         image_every_n: int = 1,
-        rotate_mb: float | None = 256.0,
+        rotate_mb: float | None = 64.0,
         max_files: int | None = None,
         queue_frames: int = 4,
         class_names: Sequence[str] = ("nutsedge",),
@@ -714,7 +714,8 @@ class Recorder:
     def _run(self) -> None:
         import rerun as rr
 
-        rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
+        recording_id = uuid.uuid4()
+        rec = rr.RecordingStream(self.application_id, recording_id=recording_id)
         blueprint = self._blueprint_arg if self._blueprint_arg is not None else default_blueprint()
         state = {"file_index": 0, "next_probe": 0.0, "next_sink_check": 0.0, "open": False}
         probe_host, probe_port = _url_host_port(self.spec.url)
@@ -737,6 +738,16 @@ class Recorder:
             rec.send_recording_name(self._recording_name)
             self._log_static(rec)
             state["open"] = True
+
+        def rotate() -> None:
+            """The next file on a fresh stream of the same recording: the SDK keeps per-chunk
+            state for the life of a stream (RSS grew ~20 kB a frame on one stream here, a third
+            of that when re-saving the same stream to new files; rerun-io/rerun#12623)."""
+            nonlocal rec
+            rec.flush(timeout_sec=2.0)
+            rec.disconnect()
+            rec = rr.RecordingStream(self.application_id, recording_id=recording_id)
+            open_sink()
 
         def sink_ready() -> bool:
             """save / serve: open once. connect: only while the viewer's port answers (probed at most
@@ -781,7 +792,7 @@ class Recorder:
                         size = 0
                     if size >= self.rotate_bytes:
                         state["file_index"] = int(state["file_index"]) + 1
-                        self._guard("rotating the file", open_sink)
+                        self._guard("rotating the file", rotate)
                         self._prune_files()
             elif isinstance(item, _Text):
                 if sink_ready():
