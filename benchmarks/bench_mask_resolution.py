@@ -16,6 +16,7 @@ conv to R; FLOPs counted from the shipped head widths).
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,7 +41,7 @@ def mask_head_gflop(resolution: int) -> float:
     3×3 convs at R/2 over the head widths, a 2×2 stride-2 transposed conv to R, a 1×1 predictor."""
     s = resolution // 2
     chans = (FPN_CHANNELS, *HEAD_CHANNELS)
-    convs = sum(9 * cin * cout * s * s for cin, cout in zip(chans[:-1], chans[1:], strict=True))
+    convs = sum(9 * cin * cout * s * s for cin, cout in itertools.pairwise(chans))
     deconv = 4 * chans[-1] * PREDICTOR_CHANNELS * s * s
     predictor = PREDICTOR_CHANNELS * 2 * resolution * resolution
     return 2 * (convs + deconv + predictor) / 1e9
