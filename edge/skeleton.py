@@ -51,7 +51,7 @@ FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 F64Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
-CentreMethod = Literal["segments", "centroid", "none"]
+CentreMethod = Literal["median", "segments", "centroid", "none"]
 
 DEFAULT_NSPM_SIGMA_PX = 12.0
 """σ of the NSPM the model was trained on (eq. (3), paper IV-A.2); the model file carries it."""
@@ -111,6 +111,17 @@ class DecoderParams:
         keeps in the Gaussian tail beyond a tip. The structure-tensor direction already stops
         the ridge at the tip: on 100 synthetic plants with tips 30 px inside the box the tip
         error was 0.7 px (p50) without trimming and 18.4 px with it, so it stays off.
+    centre_peak_sigma_px: 8.0 — a check on the leaves' least-squares meeting point: where it is
+        more than ``centre_agree_px`` from both the peak of the map blurred with this σ (where
+        the leaves overlap, a trained map is densest) and the weighted centroid, the centre is
+        the per-coordinate median of the three; None keeps the meeting point alone. Each fails
+        differently on a trained model's maps (a leaf missed or fused skews the meeting point;
+        a bright leaf pulls the peak; an uneven rosette, the centroid). Edge model at step
+        1600, a fresh synthetic set (lib-test, image seed 3000, 60 images, 418 plants found):
+        meeting point alone p50 / p95 14.8 / 77.9 px, peak 11.0 / 104, centroid 23.2 / 55.6,
+        median always 13.0 / 51.4, this rule (15 px) 13.3 / 51.4. σ 8 px ≈ a leaf's width.
+    centre_agree_px: 15.0 — see centre_peak_sigma_px; on clean maps the three agree within a few
+        px and the exact meeting point stands (p95 was the same for 10-20 px).
     max_map_side_px: 80 — a map whose longer side is longer is reduced (cv2.INTER_AREA, the mean
         over each reduced pixel's footprint, so no aliasing) to this longer side, decoded with
         the parameters above scaled to it, and mapped back to frame px; None decodes at box
@@ -136,6 +147,8 @@ class DecoderParams:
     min_line_spread: float = 0.03
     centre_margin_px: float = 16.0
     nspm_sigma_px: float | None = None
+    centre_peak_sigma_px: float | None = 8.0
+    centre_agree_px: float = 15.0
     max_map_side_px: int | None = DEFAULT_MAX_MAP_SIDE_PX
 
     def __post_init__(self) -> None:
@@ -153,6 +166,8 @@ class DecoderParams:
             "min_line_spread": 0.0 <= self.min_line_spread < 1.0,
             "centre_margin_px": self.centre_margin_px >= 0,
             "nspm_sigma_px": self.nspm_sigma_px is None or self.nspm_sigma_px > 0,
+            "centre_peak_sigma_px": self.centre_peak_sigma_px is None or self.centre_peak_sigma_px > 0,
+            "centre_agree_px": self.centre_agree_px >= 0,
             "max_map_side_px": self.max_map_side_px is None or self.max_map_side_px >= 16,
         }
         for name, ok in checks.items():
@@ -508,6 +523,13 @@ def _weighted_centroid(s: FloatArray, threshold: float) -> tuple[float, float] |
     )
 
 
+def _blurred_peak(s: FloatArray, sigma_px: float) -> tuple[float, float]:
+    """The maximum of the map blurred with ``sigma_px`` (map px, pixel centre)."""
+    blurred = cv2.GaussianBlur(s, (0, 0), sigma_px)
+    row, col = np.unravel_index(int(np.argmax(blurred)), blurred.shape)
+    return (float(col) + 0.5, float(row) + 0.5)
+
+
 def _core_point(s: FloatArray) -> F64Array:
     """First centre guess: the deepest point of the region above half the map's peak.
 
@@ -704,6 +726,11 @@ def _decode_map(prob: FloatArray, params: DecoderParams, map_per_frame_px: float
         if c_new is not None:
             centre, method = (float(c_new[0]), float(c_new[1])), "segments"
             leaves = _fit_leaves(xy, wts, c_new, params)
+            if params.centre_peak_sigma_px is not None:
+                peak = _blurred_peak(s, params.centre_peak_sigma_px)
+                if min(math.dist(centre, peak), math.dist(centre, centroid)) > params.centre_agree_px:
+                    med = np.median(np.array([centre, peak, centroid]), axis=0)
+                    centre, method = (float(med[0]), float(med[1])), "median"
     empty_bridges = np.zeros((0, 2, 2))
     pix_rc = np.stack([rows, cols], axis=1)
     if leaves is None or leaves.n == 0:
@@ -735,7 +762,7 @@ def _decode_map(prob: FloatArray, params: DecoderParams, map_per_frame_px: float
     kept = (lab >= 0) & (leaves.pix_t <= t_out[np.maximum(lab, 0)] + 1e-6)
     t_in = leaves.t_in
     bridged = np.zeros(leaves.n, dtype=bool)
-    if method == "segments":
+    if method in ("segments", "median"):
         t_c = ((np.asarray(centre)[None] - pt) * dr).sum(1)
         bridged = t_c < t_in
         t_in = np.where(bridged, t_c, t_in)
@@ -848,6 +875,8 @@ def params_at_scale(params: DecoderParams, s: float) -> DecoderParams:
         min_leaf_px=max(2, round(params.min_leaf_px * s)),
         centre_margin_px=params.centre_margin_px * s,
         nspm_sigma_px=None if params.nspm_sigma_px is None else params.nspm_sigma_px * s,
+        centre_peak_sigma_px=None if params.centre_peak_sigma_px is None else params.centre_peak_sigma_px * s,
+        centre_agree_px=params.centre_agree_px * s,
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -127,3 +128,21 @@ def test_box_map_from_roi_clips_to_the_frame() -> None:
     assert off == (0, 5) and m.shape == (35, 50)
     empty, _ = box_map_from_roi(roi, (10, 10, 10, 20), (40, 100))
     assert empty.shape == (0, 0)
+
+
+def test_the_centre_check_cuts_the_tail_of_the_centre_error_on_model_like_maps() -> None:
+    """centre_peak_sigma_px: where the leaves' meeting point disagrees with both the blurred
+    peak and the centroid, their median is the centre; on badly degraded maps that shortens the
+    error's tail (p95) and does not worsen its median."""
+    rng = np.random.default_rng(5)
+    errors: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(150):
+        plant = random_plant(rng, centre_px=(300.0, 300.0))
+        m = degrade_map(plant_map(plant), rng, peak=0.6, blotch_depth=0.7, noise_std=0.08)
+        for on in (True, False):
+            params = DecoderParams() if on else replace(DecoderParams(), centre_peak_sigma_px=None)
+            d = decode_instance(m, params=params, offset_uv_px=plant.box_xyxy_px[:2])
+            errors[on].append(math.inf if d.centre_px is None else math.dist(d.centre_px, plant.centre_px))
+    with_check, without = np.array(errors[True]), np.array(errors[False])
+    assert np.percentile(with_check, 95) < 0.95 * np.percentile(without, 95)
+    assert np.percentile(with_check, 50) <= np.percentile(without, 50)
