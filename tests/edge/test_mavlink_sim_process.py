@@ -41,7 +41,7 @@ def test_sim_autopilot_process_receives_a_target_and_exits_0_on_sigterm(
             url=f"udpout:127.0.0.1:{port}", heartbeat_timeout_s=1.5, dialect_cache_dir=mavlink_dialect_cache
         ) as link:
             link.set_pipeline_healthy(True)
-            deadline = time.monotonic() + 8
+            deadline = time.monotonic() + 30  # a process start (imports, dialect) on a loaded machine
             while not link.healthy and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert link.healthy, link.health()
