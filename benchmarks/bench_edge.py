@@ -78,7 +78,8 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
     from edge.daemon import Daemon
     from edge.memory import fix_mmap_threshold
 
-    fix_mmap_threshold()  # as `nutsedge run` does
+    if not args.glibc_mmap:
+        fix_mmap_threshold()  # as `nutsedge run` does
 
     sets = [
         f"camera.fps={args.camera_fps}",
@@ -128,6 +129,7 @@ def main() -> int:
     ap.add_argument("--model", default="")
     ap.add_argument("--checkpoint", help="training run or .pt of the shipped model, for the torch-eager case")
     ap.add_argument("--camera-fps", type=float, nargs="+", default=[10.0, 15.0])
+    ap.add_argument("--glibc-mmap", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--rerun", default="off", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -135,13 +137,17 @@ def main() -> int:
         print(json.dumps(run_case(args)))
         return 0
     fps0 = args.camera_fps[0]
-    cases = [("onnx", rerun, args.frames, fps) for fps in args.camera_fps for rerun in ("off", "default")]
+    cases = [
+        ("onnx", rerun, args.frames, fps, False) for fps in args.camera_fps for rerun in ("off", "default")
+    ]
+    # The fixed mmap threshold's cost: the last camera rate again with glibc's own dynamic one.
+    cases.append(("onnx", "default", args.frames, args.camera_fps[-1], True))
     if args.checkpoint:
-        cases.append(("light_torch", "off", max(args.frames // 3, 5), fps0))
+        cases.append(("light_torch", "off", max(args.frames // 3, 5), fps0, False))
     if args.r50_frames:
-        cases.append(("r50", "off", args.r50_frames, fps0))
+        cases.append(("r50", "off", args.r50_frames, fps0, False))
     rows = []
-    for case, rerun, frames, camera_fps in cases:
+    for case, rerun, frames, camera_fps, glibc_mmap in cases:
         cmd = [
             sys.executable,
             __file__,
@@ -156,6 +162,8 @@ def main() -> int:
             "--camera-fps",
             str(camera_fps),
         ]
+        if glibc_mmap:
+            cmd.append("--glibc-mmap")
         if args.checkpoint:
             cmd += ["--checkpoint", args.checkpoint]
         proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
@@ -172,6 +180,7 @@ def main() -> int:
                 }[case],
                 "rerun": rerun,
                 "camera_fps": camera_fps,
+                "mmap_threshold": "glibc dynamic" if glibc_mmap else "fixed 128 KiB",
                 **r,
             }
         )
@@ -190,7 +199,8 @@ def main() -> int:
     )
     for r in rows:
         print(
-            f"{r['detector']} / rerun {r['rerun']} / camera {r['camera_fps']} fps: stages p50 ms {r['stage_ms_p50']}"
+            f"{r['detector']} / rerun {r['rerun']} / camera {r['camera_fps']} fps / mmap {r['mmap_threshold']}: "
+            f"stages p50 ms {r['stage_ms_p50']}"
         )
     return 0
 
