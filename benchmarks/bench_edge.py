@@ -8,6 +8,8 @@ is its own); only the detector differs.
 The camera runs at each ``--camera-fps`` (default 10, the daemon's default, and 15): at 10 fps
 the loop must keep up with every frame; at 15 fps it cannot, and the grabber hands it the newest
 frame (``frames_skipped`` counts the rest), so ``fps`` is what the loop sustains.
+One more case repeats the last rate with glibc's own (dynamic) mmap threshold instead of the
+fixed one `nutsedge run` sets (edge/memory.py): what that memory fix costs in time.
 
 Cases: the shipped ONNX model with Rerun off and with the default rotating recording; the same
 light model in torch eager (when --checkpoint is given); torchvision Mask R-CNN R50-FPN eager at
