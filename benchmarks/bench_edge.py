@@ -84,7 +84,7 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
         fix_mmap_threshold()  # as `nutsedge run` does
 
     sets = [
-        f"camera.fps={args.camera_fps}",
+        f"camera.fps={args.camera_fps[0]}",
         "sim.realtime=true",
         f"run.max_frames={args.frames}",
         f"rerun.spec={json.dumps(args.rerun)}",
