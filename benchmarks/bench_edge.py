@@ -88,6 +88,7 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
         "sim.realtime=true",
         f"run.max_frames={args.frames}",
         f"rerun.spec={json.dumps(args.rerun)}",
+        f"rerun.image_every_n={args.rerun_image_every_n}",
         "run.log_json=true",
     ]
     if args.model:
@@ -132,6 +133,7 @@ def main() -> int:
     ap.add_argument("--checkpoint", help="training run or .pt of the shipped model, for the torch-eager case")
     ap.add_argument("--camera-fps", type=float, nargs="+", default=[10.0, 15.0])
     ap.add_argument("--glibc-mmap", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--rerun-image-every-n", type=int, default=1, help="rerun.image_every_n of the cases")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--rerun", default="off", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -163,6 +165,8 @@ def main() -> int:
             args.model,
             "--camera-fps",
             str(camera_fps),
+            "--rerun-image-every-n",
+            str(args.rerun_image_every_n),
         ]
         if glibc_mmap:
             cmd.append("--glibc-mmap")

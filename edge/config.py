@@ -84,6 +84,9 @@ heartbeat_timeout_s = 3.0
 spec = "default"
 jpeg_quality = 75
 image_scale = 0.5
+# The camera image goes into the recording every n-th frame (detections, targets and timings
+# every frame): each image costs a resize and a JPEG encode on the recorder's thread.
+image_every_n = 1
 # A new .rrd file every rotate_mb (64 MB: ~2 minutes at 10 fps), each on a fresh SDK stream:
 # the SDK's memory grows with a stream's life (edge/recording.py). Keep at most max_files of
 # them (0 = keep all; 60 files: ~2 hours).
@@ -157,6 +160,7 @@ class RerunConfig:
     spec: str = "default"
     jpeg_quality: int = 75
     image_scale: float = 0.5
+    image_every_n: int = 1
     rotate_mb: float = 64.0
     max_files: int = 60
 
@@ -259,6 +263,7 @@ def _validate(cfg: Config) -> Config:
     _check(lk.url != "", "link.url", lk.url, 'a pymavlink connection string or "sim"')
     _check(1 <= r.jpeg_quality <= 100, "rerun.jpeg_quality", r.jpeg_quality, "in [1, 100]")
     _check(0 < r.image_scale <= 1, "rerun.image_scale", r.image_scale, "in (0, 1]")
+    _check(r.image_every_n >= 1, "rerun.image_every_n", r.image_every_n, ">= 1")
     _check(r.rotate_mb > 0, "rerun.rotate_mb", r.rotate_mb, "> 0")
     _check(r.max_files >= 0, "rerun.max_files", r.max_files, ">= 0 (0 = keep all)")
     from edge.recording import RerunSpecError, parse_rerun_spec  # cv2 and numpy: only when validating

@@ -247,6 +247,7 @@ class Daemon:
             run_dir=self.run_dir,
             jpeg_quality=cfg.rerun.jpeg_quality,
             image_scale=cfg.rerun.image_scale,
+            image_every_n=cfg.rerun.image_every_n,
             rotate_mb=cfg.rerun.rotate_mb,
             max_files=cfg.rerun.max_files or None,
         )

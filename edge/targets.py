@@ -6,7 +6,11 @@ of its own frame), where a plant stands still; a sighting within ``radius_m`` of
 that track (nearest first, one sighting per track and frame), anything else is a new plant with
 a new target id. A sighting whose box touches the image's edge (``truncated``: part of the plant
 is out of view, so its centre is biased) counts only until the track has a whole one: the track's
-estimate is the median of its whole sightings when it has any. A track is sent once when it is first seen and again (same id, flag UPDATE) only
+estimate is the median of its whole sightings when it has any. Its bias is up to about half a
+plant (measured on the demo field at 0.5 m/s: 3-7 cm, along the cut), so a pair where the
+sighting is cut, or the track has only cut views, is matched within ``truncated_radius_m``
+(default 2.5 × ``radius_m``) instead: otherwise a plant entering at the top edge and leaving at
+the bottom got three targets, two of them 3-7 cm off. A track is sent once when it is first seen and again (same id, flag UPDATE) only
 if its estimate moves by more than ``update_move_m``; it is forgotten once the cart has left it
 behind (``forget_behind_m`` behind the nozzle bar).
 """
@@ -112,10 +116,20 @@ class Update:
 
 
 class Associator:
-    def __init__(self, *, radius_m: float, update_move_m: float = 0.01, forget_behind_m: float = 0.3):
+    def __init__(
+        self,
+        *,
+        radius_m: float,
+        update_move_m: float = 0.01,
+        forget_behind_m: float = 0.3,
+        truncated_radius_m: float | None = None,
+    ):
         if radius_m <= 0:
             raise ValueError(f"radius_m must be > 0, got {radius_m}")
         self.radius_m = radius_m
+        self.truncated_radius_m = 2.5 * radius_m if truncated_radius_m is None else truncated_radius_m
+        if self.truncated_radius_m < radius_m:
+            raise ValueError(f"truncated_radius_m must be >= radius_m, got {self.truncated_radius_m}")
         self.update_move_m = update_move_m
         self.forget_behind_m = forget_behind_m
         self.tracks: list[Track] = []
@@ -135,10 +149,17 @@ class Associator:
         if self.tracks and len(pts):
             tr = np.array([[t.x_odom_m, t.y_m] for t in self.tracks])
             d = np.linalg.norm(pts[:, None, :] - tr[None, :, :], axis=-1)
+            cut = (
+                np.array([s.truncated for s in sightings])[:, None]
+                | np.array([all(t.truncated) for t in self.tracks])[None, :]
+            )
+            gate = np.where(cut, self.truncated_radius_m, self.radius_m)
             for flat in np.argsort(d, axis=None):
                 i, j = divmod(int(flat), len(self.tracks))
-                if d[i, j] > self.radius_m:
+                if d[i, j] > self.truncated_radius_m:
                     break
+                if d[i, j] > gate[i, j]:
+                    continue
                 if i in taken or any(u.track is self.tracks[j] for u in updates):
                     continue
                 taken.add(i)

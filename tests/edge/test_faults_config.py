@@ -61,6 +61,7 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "sim.exposure_ms": ["-0.5"],
     "sim.exposure_noise": ["-0.1", "1.0"],
     "sim.laps": ["-1", "1.5", '"two"'],
+    "rerun.image_every_n": ["0", "-2", "1.5"],
     "model.threads": ["0", "65"],
     "model.score_threshold": ['"high"', "1.5", "-0.1"],
     "targets.min_confidence": ["-0.1", "1.01"],

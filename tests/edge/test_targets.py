@@ -87,3 +87,18 @@ def test_box_touches_edge() -> None:
     assert box_touches_edge((0.0, 100.0, 50.0, 150.0), (1200, 800))
     assert box_touches_edge((100.0, 100.0, 150.0, 798.5), (1200, 800))
     assert not box_touches_edge((10.0, 10.0, 1180.0, 780.0), (1200, 800))
+
+
+def test_cut_views_of_one_plant_at_both_edges_stay_one_target() -> None:
+    """A plant entering at the top edge (centre biased short) and leaving at the bottom (biased
+    long) is one track: cut views match within the wider gate; two whole plants 6 cm apart stay two."""
+    a = Associator(radius_m=0.04)
+    (u0,) = a.update([s(0.47, 0.10, 0, truncated=True)], 0.0)  # truly at odom 0.52, seen 5 cm short
+    (u1,) = a.update([s(0.42, 0.10, 1)], 0.1)  # whole: odom 0.52
+    (u2,) = a.update([s(0.14, 0.10, 3, truncated=True)], 0.32)  # leaving, cut: odom 0.46, 6 cm off
+    assert u0.track.target_id == u1.track.target_id == u2.track.target_id
+    assert u2.track.x_odom_m == pytest.approx(0.52) and a.plants_seen == 1
+    b = Associator(radius_m=0.04)
+    b.update([s(0.50, 0.10, 0)], 0.0)
+    (new,) = [u for u in b.update([s(0.40, 0.16, 1)], 0.1) if u.is_new]  # whole, 6 cm across: another plant
+    assert b.plants_seen == 2 and new.track.y_m == pytest.approx(0.16)
