@@ -441,7 +441,7 @@ class Daemon:
                 radius_m=t.radius_m,
                 confidence=t.confidence,
                 captured_local_ns=frame.t_mono_ns,
-                flags=TARGET_FLAG_UPDATE if not u.is_new else 1,
+                flags=1 if t.sent_xy_odom_m is None else TARGET_FLAG_UPDATE,  # NEW until one went out
             )
             to_send.append((u, target, entry))
         self.journal.record([e for _, _, e in to_send])

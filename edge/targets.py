@@ -10,8 +10,10 @@ estimate is the median of its whole sightings when it has any. Its bias is up to
 plant (measured on the demo field at 0.5 m/s: 3-7 cm, along the cut), so a pair where the
 sighting is cut, or the track has only cut views, is matched within ``truncated_radius_m``
 (default 2.5 × ``radius_m``) instead: otherwise a plant entering at the top edge and leaving at
-the bottom got three targets, two of them 3-7 cm off. A track is sent once when it is first seen and again (same id, flag UPDATE) only
-if its estimate moves by more than ``update_move_m``; it is forgotten once the cart has left it
+the bottom got three targets, two of them 3-7 cm off. A track is sent when it is first seen, at each later sighting until one send went out (a
+first try dropped for a stale frame, low confidence or a link down must not lose the plant),
+and again (same id, flag UPDATE) only if its estimate moves by more than ``update_move_m``; it
+is forgotten once the cart has left it
 behind (``forget_behind_m`` behind the nozzle bar).
 """
 
@@ -195,8 +197,9 @@ class Associator:
         t.last_frame = s.frame_index
         t.confidence = max(t.confidence, s.confidence)
         t.radius_m = max(t.radius_m, s.radius_m)
+        # Never sent (its first try was dropped: a stale frame, low confidence, the link down):
+        # try again with this sighting, or the plant would never be sprayed.
         moved = (
-            t.sent_xy_odom_m is not None
-            and math.dist(t.sent_xy_odom_m, (t.x_odom_m, t.y_m)) > self.update_move_m
+            t.sent_xy_odom_m is None or math.dist(t.sent_xy_odom_m, (t.x_odom_m, t.y_m)) > self.update_move_m
         )
         return Update(track=t, is_new=False, moved=moved)

@@ -102,3 +102,16 @@ def test_cut_views_of_one_plant_at_both_edges_stay_one_target() -> None:
     b.update([s(0.50, 0.10, 0)], 0.0)
     (new,) = [u for u in b.update([s(0.40, 0.16, 1)], 0.1) if u.is_new]  # whole, 6 cm across: another plant
     assert b.plants_seen == 2 and new.track.y_m == pytest.approx(0.16)
+
+
+def test_a_track_whose_first_send_was_dropped_is_offered_again() -> None:
+    """The first sighting's send was dropped (e.g. low confidence at the edge, a stale frame):
+    the next sighting offers it again, even without moving; once sent, only a move re-sends."""
+    a = Associator(radius_m=0.04, update_move_m=0.01)
+    (u0,) = a.update([s(0.50, 0.0, 0)], 0.0)
+    assert u0.is_new and u0.track.sent_xy_odom_m is None  # the daemon dropped it: nothing sent
+    (u1,) = a.update([s(0.40, 0.0, 1)], 0.1)
+    assert not u1.is_new and u1.moved  # offered again
+    u1.track.sent_xy_odom_m = (u1.track.x_odom_m, u1.track.y_m)  # this time it went out
+    (u2,) = a.update([s(0.30, 0.0, 2)], 0.2)
+    assert not u2.moved
