@@ -27,12 +27,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import report
 
 
-def rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        pages = int(f.read().split()[1])
-    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
-
-
 def slope_per_min(t_s: list[float], y: list[float]) -> float:
     """Least-squares slope of y against time, per minute (0 with fewer than 2 points)."""
     if len(t_s) < 2:
@@ -50,7 +44,7 @@ def main(argv: list[str]) -> int:
 
     from edge.config import load_config
     from edge.daemon import Daemon
-    from edge.memory import fix_mmap_threshold
+    from edge.memory import fix_mmap_threshold, resident_mb
 
     fix_mmap_threshold()  # as `nutsedge run` does
 
@@ -88,7 +82,7 @@ def main(argv: list[str]) -> int:
                 rows.append(
                     {
                         "t_s": round(now - t0, 1),
-                        "rss_mb": round(rss_mb(), 1),
+                        "rss_mb": round(resident_mb(), 1),
                         "frames": frames,
                         "fps": round(frames / a.sample_s, 2),
                         "lat_p50_ms": round(float(np.percentile(lat, 50)), 1) if lat.size else None,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import logging
+import os
 
 LOG = logging.getLogger(__name__)
 
@@ -39,4 +40,11 @@ def fix_mmap_threshold(threshold_bytes: int = MMAP_THRESHOLD_BYTES) -> bool:
     return ok
 
 
-__all__ = ["fix_mmap_threshold"]
+def resident_mb() -> float:
+    """This process's resident set size now, in MB (Linux: /proc/self/statm)."""
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+__all__ = ["fix_mmap_threshold", "resident_mb"]

@@ -12,8 +12,7 @@ REPO = Path(__file__).resolve().parents[2]
 SCRIPT = textwrap.dedent(
     """
     import sys, numpy as np
-    from edge.memory import fix_mmap_threshold
-    def rss(): return int(open("/proc/self/statm").read().split()[1]) * 4096 / 1e6
+    from edge.memory import fix_mmap_threshold, resident_mb as rss
     fixed = fix_mmap_threshold() if sys.argv[1] == "fix" else False
     a = np.ones(4_000_000 // 8); del a  # a freed mmapped block: glibc would raise its threshold
     keep = []

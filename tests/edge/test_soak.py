@@ -5,12 +5,11 @@ real-time form with latency figures (``--minutes``)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from edge.config import load_config
 from edge.daemon import Daemon
-from edge.memory import fix_mmap_threshold
+from edge.memory import fix_mmap_threshold, resident_mb
 
 FRAMES = 1000
 WARM_UP_FRAMES = 200
@@ -18,12 +17,6 @@ WARM_UP_FRAMES = 200
 # Rerun SDK (rerun-io/rerun#12623; flat with Rerun off). 25 MB over 800 frames (31 kB a frame)
 # catches a leak of any frame-sized or per-detection buffer, not that slow creep.
 MAX_GROWTH_MB = 25.0
-
-
-def rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        pages = int(f.read().split()[1])
-    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
 def test_memory_stays_flat_over_a_bounded_soak(edge_model: Path, tmp_path: Path) -> None:
@@ -46,7 +39,7 @@ def test_memory_stays_flat_over_a_bounded_soak(edge_model: Path, tmp_path: Path)
         while d.stats.frames < FRAMES:
             assert d.step(), d.stats.summary()
             if d.stats.frames % 100 == 0 and (not samples or samples[-1][0] != d.stats.frames):
-                samples.append((d.stats.frames, rss_mb()))
+                samples.append((d.stats.frames, resident_mb()))
         assert d.grabber is not None
         laps = getattr(d.grabber.source, "lap", 0)
     finally:
