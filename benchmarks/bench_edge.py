@@ -1,5 +1,6 @@
-"""End-to-end edge loop on this machine: simulated camera (real time) over the demo field -> model -> decoder -> ground -> association -> MAVLink to the simulated autopilot -> journal
-and Rerun. Every case runs the same ``edge.daemon.Daemon`` in its own process (so peak memory
+"""End-to-end edge loop on this machine: simulated camera (real time) over the demo field ->
+model -> decoder -> ground -> association -> MAVLink to the simulated autopilot -> journal and
+Rerun. Every case runs the same ``edge.daemon.Daemon`` in its own process (so peak memory
 is its own); only the detector differs.
 
     .venv/bin/python benchmarks/bench_edge.py [--frames 60] [--model edge/models/nutsedge_edge.onnx]

@@ -162,10 +162,8 @@ class Daemon:
                 )
             except ModelError as exc:
                 raise StartupError(f"model: {exc}") from exc
-        one_pass = cfg.sim.laps == 1
-        if (
-            cfg.camera.source.startswith("sim:") and cfg.link.url == "sim" and one_pass
-        ):  # shared sim clock (issue 8)
+        # One pass over a simulated field with the simulated sprayer: one clock for both (issue 8).
+        if cfg.camera.source.startswith("sim:") and cfg.link.url == "sim" and cfg.sim.laps == 1:
             self.cart_motion = self._cart_motion_override or CartMotion(
                 profile=SpeedProfile.constant(cfg.sim.speed_mps), start_x_m=cfg.sim.start_x_m
             )

@@ -726,9 +726,13 @@ def _decode_map(prob: FloatArray, params: DecoderParams, map_per_frame_px: float
         if c_new is not None:
             centre, method = (float(c_new[0]), float(c_new[1])), "segments"
             leaves = _fit_leaves(xy, wts, c_new, params)
-            if params.centre_peak_sigma_px is not None:
+            # The blurred peak (a blur of the map) only where the centroid already disagrees.
+            if (
+                params.centre_peak_sigma_px is not None
+                and math.dist(centre, centroid) > params.centre_agree_px
+            ):
                 peak = _blurred_peak(s, params.centre_peak_sigma_px)
-                if min(math.dist(centre, peak), math.dist(centre, centroid)) > params.centre_agree_px:
+                if math.dist(centre, peak) > params.centre_agree_px:
                     med = np.median(np.array([centre, peak, centroid]), axis=0)
                     centre, method = (float(med[0]), float(med[1])), "median"
     empty_bridges = np.zeros((0, 2, 2))

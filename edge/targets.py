@@ -4,17 +4,20 @@ Consecutive frames overlap, so a plant is seen several times. Every sighting is 
 odometry frame (x_odom = x_cart + distance travelled at capture time; the cart drives along +x
 of its own frame), where a plant stands still; a sighting within ``radius_m`` of a live track is
 that track (nearest first, one sighting per track and frame), anything else is a new plant with
-a new target id. A sighting whose box touches the image's edge (``truncated``: part of the plant
-is out of view, so its centre is biased) counts only until the track has a whole one: the track's
-estimate is the median of its whole sightings when it has any. Its bias is up to about half a
-plant (measured on the demo field at 0.5 m/s: 3-7 cm, along the cut), so a pair where the
-sighting is cut, or the track has only cut views, is matched within ``truncated_radius_m``
-(default 2.5 × ``radius_m``) instead: otherwise a plant entering at the top edge and leaving at
-the bottom got three targets, two of them 3-7 cm off. A track is sent when it is first seen, at each later sighting until one send went out (a
-first try dropped for a stale frame, low confidence or a link down must not lose the plant),
-and again (same id, flag UPDATE) only if its estimate moves by more than ``update_move_m``; it
-is forgotten once the cart has left it
-behind (``forget_behind_m`` behind the nozzle bar).
+a new target id.
+
+A sighting whose box touches the image's edge (``truncated``: part of the plant is out of view,
+so its centre is biased) counts only until the track has a whole one: the track's estimate is
+the median of its whole sightings when it has any. Its bias is up to about half a plant
+(measured on the demo field at 0.5 m/s: 3-7 cm, along the cut), so a pair where the sighting is
+cut, or the track has only cut views, is matched within ``truncated_radius_m`` (default 2.5 ×
+``radius_m``) instead: otherwise a plant entering at the top edge and leaving at the bottom got
+three targets, two of them 3-7 cm off.
+
+A track is sent when it is first seen, at each later sighting until one send went out (a first
+try dropped for a stale frame, low confidence or a link down must not lose the plant), and again
+(same id, flag UPDATE) only if its estimate moves by more than ``update_move_m``. It is
+forgotten once the cart has left it behind (``forget_behind_m`` behind the nozzle bar).
 """
 
 from __future__ import annotations
