@@ -4,8 +4,9 @@ glibc raises its mmap threshold dynamically (up to 32 MiB) each time a large mma
 freed; after that, the daemon's many short-lived 1200×800 frame buffers (2.9 MB each: render,
 blur, letterbox, JPEG scale) come from the heap, which fragments and stays resident. A fixed
 128 KiB threshold returns every such buffer to the kernel when it is freed. Measured here with
-the shipped model and the default Rerun recording, ``nutsedge run --max-frames 40``: peak RSS
-465 -> 413 MB (``/usr/bin/time -f %M``, `MALLOC_MMAP_THRESHOLD_=131072` had the same effect).
+the default Rerun recording, ``nutsedge run --max-frames 40`` (``/usr/bin/time -f %M``): peak
+RSS 465 MB with glibc's own threshold, 413 MB with ``MALLOC_MMAP_THRESHOLD_=131072`` in the
+environment, 411 MB with this call (the shipped model of the time; step 2781 for the last).
 """
 
 from __future__ import annotations
