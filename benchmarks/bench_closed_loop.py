@@ -1,5 +1,6 @@
-"""Closed loop on this machine: the daemon over the demo field (realtime, 10 fps camera,
-1200x800) -> MAVLink -> the scoring sprayer, scored against the field's ground truth.
+"""Closed loop on this machine: the daemon over the demo field (realtime, the daemon's default
+30 fps camera at 1200x800; ``--set camera.fps=10`` for another) -> MAVLink -> the scoring
+sprayer, scored against the field's ground truth.
 
     .venv/bin/python benchmarks/bench_closed_loop.py [--speeds 0.5,1,2]
         [--detectors shipped,green,oracle] [--start-x-m 1.0] [--length-m 3.0]
@@ -56,7 +57,7 @@ def run_case(
     from edge.sim.score import seen_region, write_score
     from edge.sim.sprayer import ScoringSprayer, score_sprayer
 
-    base = ["camera.fps=10", "sim.realtime=true", 'rerun.spec="off"', "run.log_json=true"]
+    base = ["sim.realtime=true", 'rerun.spec="off"', "run.log_json=true"]
     if model:
         base.append(f"model.path={json.dumps(model)}")
     cfg = load_config(None, [*base, *sets])
@@ -118,6 +119,7 @@ def run_case(
     return {
         "detector": detector,
         "speed_mps": speed_mps,
+        "camera_fps": cfg.camera.fps,
         "strip_m": round(region.length_m, 2),
         "frames": summary["frames"],
         "fps": round(summary["frames"] / drive_s, 2),

@@ -4,13 +4,17 @@ Rerun. Every case runs the same ``edge.daemon.Daemon`` in its own process (so pe
 is its own); only the detector differs.
 
     .venv/bin/python benchmarks/bench_edge.py [--frames 60] [--model edge/models/nutsedge_edge.onnx]
-        [--checkpoint RUN_OR_PT] [--r50-frames 6] [--camera-fps 10 15]
+        [--checkpoint RUN_OR_PT] [--r50-frames 6] [--camera-fps 30 10] [--repeats 1]
 
-The camera runs at each ``--camera-fps`` (default 10, the daemon's default, and 15): at 10 fps
-the loop must keep up with every frame; at 15 fps it cannot, and the grabber hands it the newest
-frame (``frames_skipped`` counts the rest), so ``fps`` is what the loop sustains.
-One more case repeats the last rate with glibc's own (dynamic) mmap threshold instead of the
-fixed one `nutsedge run` sets (edge/memory.py): what that memory fix costs in time.
+The camera runs at each ``--camera-fps`` (default 30, the daemon's default, and 10). At 30 fps
+the loop cannot take every frame: the grabber hands it the newest (``frames_skipped`` counts the
+rest), so ``fps`` is what the loop sustains. At 10 fps the loop waits for frames, and ``fps``
+is capped at the camera's. The simulated camera renders only the frames the loop takes
+(grab/retrieve, edge/capture.py); two more cases repeat the first rate (with Rerun on) with a
+camera that renders every frame it produces (``sim_render = every grab``: what a camera that
+costs CPU per frame would do to the loop), and with glibc's own (dynamic) mmap threshold instead
+of the fixed one `nutsedge run` sets (edge/memory.py). ``--repeats N`` runs those ONNX cases N
+times, interleaved, and adds their medians (runs on this machine vary by ±20 %).
 
 Cases: the shipped ONNX model with Rerun off and with the default rotating recording; the same
 light model in torch eager (when --checkpoint is given); torchvision Mask R-CNN R50-FPN eager at
@@ -83,6 +87,10 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
 
     if not args.glibc_mmap:
         fix_mmap_threshold()  # as `nutsedge run` does
+    if args.eager_sim:
+        from edge.capture import SimCamera
+
+        SimCamera.develop_on_retrieve = False
 
     sets = [
         f"camera.fps={args.camera_fps[0]}",
@@ -126,14 +134,33 @@ def _score(daemon: Any, cfg: Any, summary: dict[str, Any]) -> dict[str, Any]:
     return {f"spray_{k}": sc.get(k) for k in keys}
 
 
+def _medians_over_repeats(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per case (all but the figures), the median of fps, latency and memory over its repeats."""
+    keys = ("detector", "rerun", "camera_fps", "sim_render", "mmap_threshold")
+    figures = ("fps", "latency_ms_p50", "latency_ms_p95", "peak_rss_mb", "cpu_share")
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    return [
+        {
+            **dict(zip(keys, key, strict=True)),
+            "runs": len(rs),
+            **{f: round(float(np.median([r[f] for r in rs])), 3) for f in figures},
+        }
+        for key, rs in groups.items()
+    ]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--r50-frames", type=int, default=6)
     ap.add_argument("--model", default="")
     ap.add_argument("--checkpoint", help="training run or .pt of the shipped model, for the torch-eager case")
-    ap.add_argument("--camera-fps", type=float, nargs="+", default=[10.0, 15.0])
+    ap.add_argument("--camera-fps", type=float, nargs="+", default=[30.0, 10.0])
     ap.add_argument("--glibc-mmap", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--eager-sim", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--repeats", type=int, default=1, help="run the ONNX cases this many times, interleaved")
     ap.add_argument("--rerun-image-every-n", type=int, default=1, help="rerun.image_every_n of the cases")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--rerun", default="off", help=argparse.SUPPRESS)
@@ -142,17 +169,21 @@ def main() -> int:
         print(json.dumps(run_case(args)))
         return 0
     fps0 = args.camera_fps[0]
-    cases = [
-        ("onnx", rerun, args.frames, fps, False) for fps in args.camera_fps for rerun in ("off", "default")
+    onnx_cases = [
+        ("onnx", rerun, args.frames, fps, "") for fps in args.camera_fps for rerun in ("off", "default")
     ]
-    # The fixed mmap threshold's cost: the last camera rate again with glibc's own dynamic one.
-    cases.append(("onnx", "default", args.frames, args.camera_fps[-1], True))
+    # The first camera rate again with a simulated camera that renders every frame it produces
+    # (as before the grab/retrieve split), and with glibc's own dynamic mmap threshold instead
+    # of the fixed one `nutsedge run` sets (edge/memory.py): what each of those costs.
+    onnx_cases.append(("onnx", "default", args.frames, fps0, "eager_sim"))
+    onnx_cases.append(("onnx", "default", args.frames, fps0, "glibc_mmap"))
+    cases = [(rep, *c) for rep in range(args.repeats) for c in onnx_cases]
     if args.checkpoint:
-        cases.append(("light_torch", "off", max(args.frames // 3, 5), fps0, False))
+        cases.append((0, "light_torch", "off", max(args.frames // 3, 5), fps0, ""))
     if args.r50_frames:
-        cases.append(("r50", "off", args.r50_frames, fps0, False))
+        cases.append((0, "r50", "off", args.r50_frames, fps0, ""))
     rows = []
-    for case, rerun, frames, camera_fps, glibc_mmap in cases:
+    for repeat, case, rerun, frames, camera_fps, variant in cases:
         cmd = [
             sys.executable,
             __file__,
@@ -169,8 +200,8 @@ def main() -> int:
             "--rerun-image-every-n",
             str(args.rerun_image_every_n),
         ]
-        if glibc_mmap:
-            cmd.append("--glibc-mmap")
+        if variant:
+            cmd.append("--" + variant.replace("_", "-"))
         if args.checkpoint:
             cmd += ["--checkpoint", args.checkpoint]
         proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
@@ -187,7 +218,9 @@ def main() -> int:
                 }[case],
                 "rerun": rerun,
                 "camera_fps": camera_fps,
-                "mmap_threshold": "glibc dynamic" if glibc_mmap else "fixed 128 KiB",
+                "sim_render": "every grab" if variant == "eager_sim" else "frames taken",
+                "mmap_threshold": "glibc dynamic" if variant == "glibc_mmap" else "fixed 128 KiB",
+                "repeat": repeat,
                 **r,
             }
         )
@@ -196,17 +229,24 @@ def main() -> int:
         r["latency_vs_shipped"] = round(r["latency_ms_p50"] / max(base["latency_ms_p50"], 1e-9), 2)
         r["fps_vs_shipped"] = round(r["fps"] / max(base["fps"], 1e-9), 3)
     flat = [{k: v for k, v in r.items() if k != "stage_ms_p50"} for r in rows]
+    medians = _medians_over_repeats(flat) if args.repeats > 1 else []
     report(
         "edge",
         flat,
         {
             "stage_ms_p50": [r["stage_ms_p50"] for r in rows],
+            "median_over_repeats": medians,
             "targets": {"fps": 10, "latency_ms_p50": 100, "rss_mb": 500},
         },
     )
+    if medians:
+        print("\nmedian over the repeats:")
+        for m in medians:
+            print("  " + ", ".join(f"{k} {v}" for k, v in m.items()))
     for r in rows:
         print(
-            f"{r['detector']} / rerun {r['rerun']} / camera {r['camera_fps']} fps / mmap {r['mmap_threshold']}: "
+            f"{r['detector']} / rerun {r['rerun']} / camera {r['camera_fps']} fps / {r['sim_render']} / "
+            f"mmap {r['mmap_threshold']} / repeat {r['repeat']}: "
             f"stages p50 ms {r['stage_ms_p50']}"
         )
     return 0

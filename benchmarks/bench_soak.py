@@ -4,7 +4,7 @@
         [--model edge/models/nutsedge_edge.onnx]
 
 Runs ``edge.daemon.Daemon`` in this process (so RSS is the daemon's) for ``--minutes`` over the
-demo field in real time (10 fps), driving the strip again whenever it ends (``sim.laps = 0``),
+demo field in real time (the default 30 fps camera), driving the strip again whenever it ends (``sim.laps = 0``),
 with the simulated autopilot on loopback, the journal and (by default) the rotating Rerun
 recording. Every ``--sample-s`` it samples RSS and the capture-to-target latency of the frames
 of that window; at the end it fits a line through the windows after the first (warm-up) and

@@ -11,6 +11,11 @@ Every frame carries a monotonic and a wall-clock timestamp taken when it was cap
 :class:`FrameGrabber` reads in its own thread and keeps only the newest frame (inference never
 works on a backlog), drops and counts corrupt, wrong-size and frozen frames, and reconnects a
 lost camera with exponential back-off, reporting it; it never raises into the caller.
+
+A source may also offer ``grab()`` (like ``cv2.VideoCapture.grab`` / ``retrieve``): it takes the
+capture instant and returns a :class:`Grabbed`, whose image is made only when the consumer
+retrieves it. The simulated camera does this, so it can run at a real camera's 30 fps while
+rendering only the frames inference takes (a real sensor's DMA costs the CPU nothing either).
 """
 
 from __future__ import annotations
@@ -50,6 +55,26 @@ class Frame:
     """What a simulator knows (e.g. ``cart_x_m``); empty for a real camera."""
 
 
+@dataclass(frozen=True)
+class Grabbed:
+    """A captured instant whose image is made on retrieval; the timestamps are the capture's."""
+
+    index: int
+    t_mono_ns: int
+    t_wall_ns: int
+    develop: Callable[[], npt.NDArray[np.uint8]]
+    truth: dict[str, Any] = field(default_factory=dict)
+
+    def retrieve(self) -> Frame:
+        return Frame(
+            index=self.index,
+            image_rgb=self.develop(),
+            t_mono_ns=self.t_mono_ns,
+            t_wall_ns=self.t_wall_ns,
+            truth=self.truth,
+        )
+
+
 class FrameSource(Protocol):
     """Something that yields frames; ``read`` returns None at the end of the source."""
 
@@ -72,8 +97,16 @@ class SimCamera:
     is read (deterministic tests).
 
     The render costs ~9 ms of CPU per 1200×800 frame here (it was ~24 ms with float maps and
-    numpy noise): on a 2-core cart simulator that CPU is the detector's.
+    numpy noise): on a 2-core cart simulator that CPU is the detector's. So ``grab`` only takes
+    the capture instant and the cart's position; the image is rendered when the grab is
+    retrieved, and the frames the grabber replaces unseen cost nothing (when realtime; unpaced,
+    ``grab`` renders at once, or a grabbing thread would run to the strip's end in a blink).
+    ``read`` does both.
     """
+
+    develop_on_retrieve = True
+    """False: render every grab at once, on the grabbing thread (benchmarks/bench_edge.py's
+    comparison with a camera that costs CPU for every frame it produces)."""
 
     def __init__(
         self,
@@ -110,7 +143,6 @@ class SimCamera:
         self.realtime = realtime
         self._cart_x_at_mono_ns = cart_x_at_mono_ns
         self._rng = np.random.default_rng(seed)
-        self._noise_bank: npt.NDArray[np.uint8] | None = None
         self._image = field_map.load_image()
         w, h = camera.image_size_wh
         us, vs = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -133,22 +165,21 @@ class SimCamera:
         self.laps = laps
         self.lap = 1
         self._lap_first_index = 0
+        self._noise_bank = self._make_noise_bank()
 
-    def _sensor_noise(self) -> npt.NDArray[np.uint8]:
+    def _make_noise_bank(self) -> npt.NDArray[np.uint8]:
         """Per-pixel sensor noise (σ = 2 grey levels) as uint8 around 128: a bank of 4 fields
         drawn once, 64 px larger than the frame, of which each frame takes a random window (a
         view, no copy). Drawing 2.9 M normals per 1200×800 frame cost ~50 ms of CPU here, which
         the detector needs; a shifted bank looks the same frame to frame."""
-        h, w = self.camera.image_size_wh[1], self.camera.image_size_wh[0]
-        if self._noise_bank is None:
-            bank = np.empty((4, h + 64, w + 64, 3), np.uint8)
-            for layer in bank:  # one float32 layer at a time: a small peak in memory
-                normal = self._rng.standard_normal(layer.shape, dtype=np.float32)
-                layer[...] = np.clip(np.rint(normal * 2.0) + 128, 0, 255)
-            self._noise_bank = bank
-        k = int(self._rng.integers(len(self._noise_bank)))
-        dy, dx = (int(v) for v in self._rng.integers(0, 64, 2))
-        return self._noise_bank[k, dy : dy + h, dx : dx + w]
+        if self.exposure_noise <= 0:
+            return np.zeros((1, 0, 0, 3), np.uint8)  # never read: no noise is added
+        w, h = self.camera.image_size_wh
+        bank = np.empty((4, h + 64, w + 64, 3), np.uint8)
+        for layer in bank:  # one float32 layer at a time: a small peak in memory
+            normal = self._rng.standard_normal(layer.shape, dtype=np.float32)
+            layer[...] = np.clip(np.rint(normal * 2.0) + 128, 0, 255)
+        return bank
 
     def _render(self, x_m: float) -> npt.NDArray[np.uint8]:
         """The field under the camera with the cart at ``x_m`` (before blur and noise)."""
@@ -171,7 +202,9 @@ class SimCamera:
     def cart_x_at(self, index: int) -> float:
         return self.start_x_m + self.speed_mps * (index - self._lap_first_index) / self.fps
 
-    def read(self) -> Frame | None:
+    def grab(self) -> Grabbed | None:
+        """The capture instant (paced at ``fps`` when realtime) and where the cart is then; the
+        image is rendered when the result is retrieved. None at the end of the strip."""
         k = self._index
         shared = self._cart_x_at_mono_ns
         x = self.cart_x_at(k) if shared is None else shared(time.monotonic_ns())
@@ -192,22 +225,44 @@ class SimCamera:
             speed_mps = abs(shared(t_mono + int(self.exposure_s * 1e9)) - x) / max(self.exposure_s, 1e-9)
             if x + self._max_ahead_m > self.field.length_m:
                 return None
-        img = self._render(x)
+        # The exposure's random draws are made here, on the grabbing thread: retrieval (on the
+        # consumer's) touches no shared state but the read-only field and noise bank.
+        gain = 1.0 + float(self._rng.normal(0.0, self.exposure_noise)) if self.exposure_noise > 0 else 1.0
+        k_bank = int(self._rng.integers(len(self._noise_bank)))
+        dy, dx = (int(v) for v in self._rng.integers(0, 64, 2))
+        self._index += 1
+
+        def develop() -> npt.NDArray[np.uint8]:
+            return self._develop(x, speed_mps, gain, (k_bank, dy, dx))
+
+        if not (self.realtime and self.develop_on_retrieve):
+            # Unpaced, the render is what paces a grabbing thread (tests): develop now.
+            image = develop()
+
+            def develop() -> npt.NDArray[np.uint8]:
+                return image
+
+        return Grabbed(index=k, t_mono_ns=t_mono, t_wall_ns=t_wall, develop=develop, truth={"cart_x_m": x})
+
+    def _develop(
+        self, x_m: float, speed_mps: float, gain: float, noise_at: tuple[int, int, int]
+    ) -> npt.NDArray[np.uint8]:
+        """The exposure: the field under the camera, motion blur, gain and sensor noise."""
+        img = self._render(x_m)
         blur_px = int(round(speed_mps * self.exposure_s / self._m_per_px))
         if blur_px >= 2:
             img = np.asarray(cv2.blur(img, (1, blur_px)), np.uint8)
         if self.exposure_noise > 0:
-            gain = 1.0 + self._rng.normal(0.0, self.exposure_noise)
+            k, dy, dx = noise_at
+            h, w = img.shape[:2]
+            noise = self._noise_bank[k, dy : dy + h, dx : dx + w]
             # saturate(img · gain + (noise + 128) − 128): gain, noise and clipping in one pass.
-            img = np.asarray(cv2.addWeighted(img, gain, self._sensor_noise(), 1.0, -128.0), np.uint8)
-        self._index += 1
-        return Frame(
-            index=k,
-            image_rgb=np.asarray(img, np.uint8),
-            t_mono_ns=t_mono,
-            t_wall_ns=t_wall,
-            truth={"cart_x_m": x},
-        )
+            img = np.asarray(cv2.addWeighted(img, gain, noise, 1.0, -128.0), np.uint8)
+        return img
+
+    def read(self) -> Frame | None:
+        grabbed = self.grab()
+        return None if grabbed is None else grabbed.retrieve()
 
     def close(self) -> None:
         pass
@@ -352,6 +407,9 @@ class GrabberStats:
 class FrameGrabber:
     """Reads a source in a thread and keeps only the newest good frame.
 
+    A source with ``grab()`` is grabbed in the thread and retrieved (its image made, then
+    checked) by ``latest``, on the consumer's thread: only the frames taken are developed.
+
     A frame is dropped (and counted by reason) when it is empty or not uint8 RGB ("corrupt"),
     not the configured size ("wrong_size"), or bit-identical to the one before ("frozen" — a real
     sensor never repeats itself exactly). When the source fails it is closed and reopened after
@@ -373,7 +431,7 @@ class FrameGrabber:
         self._reopen = reopen
         self.retry_initial_s, self.retry_max_s = retry_initial_s, retry_max_s
         self.stats = GrabberStats()
-        self._latest: Frame | None = None
+        self._latest: Frame | Grabbed | None = None
         self._last_good_mono_ns = 0
         self._prev_digest: bytes | None = None
         self._cond = threading.Condition()
@@ -412,8 +470,10 @@ class FrameGrabber:
                     self._stop.wait(backoff)
                     backoff = min(backoff * 2, self.retry_max_s)
                     continue
+            grab = getattr(self._source, "grab", None)
+            frame: Frame | Grabbed | None
             try:
-                frame = self._source.read()
+                frame = grab() if callable(grab) else self._source.read()
             except Exception as exc:  # a driver error is a lost camera: reconnect
                 self.stats.last_error = str(exc)
                 frame = None
@@ -426,10 +486,11 @@ class FrameGrabber:
                 self.stats.dropped["camera_lost"] += 1
                 continue
             self.stats.frames += 1
-            reason = self._check(frame)
-            if reason is not None:
-                self.stats.dropped[reason] += 1
-                continue
+            if isinstance(frame, Frame):
+                reason = self._check(frame)
+                if reason is not None:
+                    self.stats.dropped[reason] += 1
+                    continue
             with self._cond:
                 if self._latest is not None:
                     self.stats.replaced += 1
@@ -441,18 +502,42 @@ class FrameGrabber:
             self._cond.notify_all()
 
     def latest(self, timeout_s: float) -> Frame | None:
-        """The newest unconsumed frame, waiting up to ``timeout_s``; None if none arrived."""
+        """The newest unconsumed good frame, waiting up to ``timeout_s``; None if none arrived.
+
+        A grabbed frame is developed and checked here; one that fails is counted and the next
+        is waited for, within the same ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self._latest is None and not self.stats.ended:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-            frame, self._latest = self._latest, None
+        while True:
+            with self._cond:
+                while self._latest is None and not self.stats.ended:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        return None
+                    self._cond.wait(left)
+                taken, self._latest = self._latest, None
+            if taken is None:
+                return None
+            frame = self._retrieve(taken) if isinstance(taken, Grabbed) else taken
             if frame is not None:
-                self.stats.delivered += 1
-            return frame
+                with self._cond:
+                    self.stats.delivered += 1
+                return frame
+
+    def _retrieve(self, grabbed: Grabbed) -> Frame | None:
+        """Develop a grabbed frame and check it; None (counted) when it fails."""
+        try:
+            frame = grabbed.retrieve()
+        except Exception as exc:  # a failed retrieval loses this frame, not the camera
+            self.stats.last_error = str(exc)
+            LOG.warning("camera retrieve failed: %s", exc)
+            reason: str | None = "retrieve_failed"
+        else:
+            reason = self._check(frame)
+        if reason is not None:
+            with self._cond:
+                self.stats.dropped[reason] += 1
+            return None
+        return frame
 
     @property
     def source(self) -> FrameSource | None:

@@ -30,7 +30,10 @@ calibration = ""
 default_x_m = 0.3
 width_px = 1200
 height_px = 800
-fps = 10.0
+# The camera's frame rate. The loop takes the newest frame whenever it is ready (~15 fps on a
+# 2-core CPU), so a faster camera means younger frames: at 30 fps a frame waits ~17 ms on
+# average before inference takes it, at 10 fps ~50 ms.
+fps = 30.0
 # Reconnect back-off after the camera is lost, seconds (doubles up to the maximum).
 retry_initial_s = 0.5
 retry_max_s = 8.0
@@ -87,9 +90,9 @@ image_scale = 0.5
 # The camera image goes into the recording every n-th frame (detections, targets and timings
 # every frame): each image costs a resize and a JPEG encode on the recorder's thread.
 image_every_n = 1
-# A new .rrd file every rotate_mb (64 MB: ~2 minutes at 10 fps), each on a fresh SDK stream:
-# the SDK's memory grows with a stream's life (edge/recording.py). Keep at most max_files of
-# them (0 = keep all; 60 files: ~2 hours).
+# A new .rrd file every rotate_mb (64 MB: ~1.5 minutes at 15 processed frames/s), each on a
+# fresh SDK stream: the SDK's memory grows with a stream's life (edge/recording.py). Keep at
+# most max_files of them (0 = keep all; 60 files: ~1.5 hours).
 rotate_mb = 64.0
 max_files = 60
 
@@ -112,7 +115,7 @@ class CameraConfig:
     default_x_m: float = 0.3
     width_px: int = 1200
     height_px: int = 800
-    fps: float = 10.0
+    fps: float = 30.0
     retry_initial_s: float = 0.5
     retry_max_s: float = 8.0
 

@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from calib.model import default_camera
-from edge.capture import CameraError, Frame, FrameGrabber, ImageFolderSource, SimCamera, open_source
+from edge.capture import (
+    CameraError,
+    Frame,
+    FrameGrabber,
+    Grabbed,
+    ImageFolderSource,
+    SimCamera,
+    open_source,
+)
 from edge.field import FieldError, load_field
 
 
@@ -194,6 +202,102 @@ def test_grabber_drops_bad_frames_and_keeps_the_newest(tmp_path: Path) -> None:
     assert latest is not None and np.array_equal(latest.image_rgb, good[2])
     assert g.stats.dropped == {"frozen": 1, "wrong_size": 1, "corrupt": 2}
     assert g.stats.replaced >= 1  # inference never works on a backlog
+
+
+class GrabSource:
+    """A source with grab/retrieve: each grab is a capture instant; develop makes its image."""
+
+    name = "grab"
+
+    def __init__(self, images: list[np.ndarray | None], delay_s: float = 0.002):
+        self.images = list(images)
+        self.developed: list[int] = []
+        self.grabs = 0
+        self.delay_s = delay_s
+
+    def grab(self) -> Grabbed | None:
+        time.sleep(self.delay_s)
+        if not self.images:
+            return None
+        img = self.images.pop(0)
+        k = self.grabs
+        self.grabs += 1
+
+        def develop() -> np.ndarray:
+            self.developed.append(k)
+            if img is None:
+                raise OSError("sensor read-out failed")
+            return img
+
+        return Grabbed(index=k, t_mono_ns=time.monotonic_ns(), t_wall_ns=time.time_ns(), develop=develop)
+
+    def read(self) -> Frame | None:
+        raise AssertionError("a source with grab() is never read whole by the grabber")
+
+    def close(self) -> None:
+        pass
+
+
+def test_grabber_develops_only_the_frames_it_hands_out() -> None:
+    rng = np.random.default_rng(2)
+    good = [rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(2)]
+    src = GrabSource([good[0]] * 50 + [good[1]])  # fifty grabs nobody takes, then the newest
+    g = FrameGrabber(source=src, size_wh=(60, 40)).start()
+    deadline = time.monotonic() + 5
+    while not g.stats.ended and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert g.stats.frames == 51 and src.developed == []  # grabbed, none developed yet
+    latest = g.latest(timeout_s=1.0)
+    g.close()
+    assert latest is not None and np.array_equal(latest.image_rgb, good[1]) and latest.index == 50
+    assert src.developed == [50] and g.stats.replaced == 50
+
+
+def test_grabber_skips_a_grab_that_fails_on_retrieval_and_waits_for_the_next() -> None:
+    good = np.random.default_rng(3).integers(0, 255, (40, 60, 3), dtype=np.uint8)
+    # A failed read-out, a wrong size, a good frame, each 0.3 s apart: inference is waiting.
+    src = GrabSource([None, np.zeros((40, 50, 3), np.uint8), good], delay_s=0.3)
+    g = FrameGrabber(source=src, size_wh=(60, 40)).start()
+    frame = g.latest(timeout_s=3.0)
+    g.close()
+    assert frame is not None and frame.index == 2 and np.array_equal(frame.image_rgb, good)
+    assert src.developed == [0, 1, 2]
+    assert g.stats.dropped == {"retrieve_failed": 1, "wrong_size": 1} and g.stats.delivered == 1
+
+
+def test_a_30_fps_sim_camera_renders_only_the_frames_taken(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
+    """The simulated camera paces grabs at its fps; a slower consumer gets the newest, rendered
+    on retrieval, showing the cart where it was at the grab instant."""
+    field = load_field(_field(tmp_path, (1.5, 0.05)))
+    sim = SimCamera(
+        field_map=field, camera=camera, fps=30, speed_mps=0.5, start_x_m=1.1, exposure_ms=0, exposure_noise=0
+    )
+    rendered: list[float] = []
+    real_render = sim._render
+
+    def counting_render(x_m: float) -> np.ndarray:
+        rendered.append(x_m)
+        return real_render(x_m)
+
+    sim._render = counting_render  # type: ignore[method-assign]
+    g = FrameGrabber(source=sim, size_wh=camera.image_size_wh).start()
+    frames = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.6:
+        f = g.latest(timeout_s=1.0)
+        assert f is not None
+        frames.append(f)
+        time.sleep(0.1)  # a slow detector
+    g.close()
+    assert len(rendered) == len(frames) and g.stats.frames >= 2 * len(frames)
+    for f in frames:
+        x_cart = f.truth["cart_x_m"]
+        assert x_cart == pytest.approx(1.1 + 0.5 * f.index / 30)
+        expected = camera.ground_to_pixel(np.array([[1.5 - x_cart, 0.05]]))[0]
+        assert np.linalg.norm(_red_centre(f.image_rgb) - expected) < 1.5
+    # Capture instants are the grab's pacing (1/30 s apart by index), not the render's.
+    a, b = frames[0], frames[-1]
+    assert (b.t_mono_ns - a.t_mono_ns) / 1e9 == pytest.approx((b.index - a.index) / 30, abs=0.02)
 
 
 def test_grabber_reconnects_a_lost_camera_with_backoff() -> None:

@@ -47,8 +47,8 @@ def run_daemon(model: Path, run_dir: Path, *extra: str) -> tuple[Daemon, dict]: 
         while d.step():
             pass
     finally:
-        if d.sim is not None:
-            received = d.sim.received("NUTSEDGE_SPRAY_TARGET")
+        if d.sim is not None:  # the last frame's packets may still be on the loopback socket
+            received = d.sim.wait_for("NUTSEDGE_SPRAY_TARGET", count=d.stats.sent, timeout_s=2.0)
         summary = d.close()
     summary["received"] = received
     return d, summary

@@ -55,7 +55,7 @@ def test_bad_frames_are_dropped_by_reason_and_targets_resume(
             assert d.grabber is not None and d.sim is not None
             drops = dict(d.grabber.stats.dropped)
             reconnects = d.grabber.stats.reconnects
-            received = d.sim.received("NUTSEDGE_SPRAY_TARGET")
+            received = d.sim.wait_for("NUTSEDGE_SPRAY_TARGET", count=d.stats.sent, timeout_s=2.0)
     finally:
         summary = d.close()
     assert drops == {"corrupt": 5, "wrong_size": 3, "frozen": 3, "camera_lost": 1}, drops

@@ -104,7 +104,7 @@ def test_box_only_images_contribute_no_mask_loss_through_gradients() -> None:
     images, targets = _plant_batch()
     only_box = [images[1]], [targets[1]]
     loss = model(*only_box)["loss_mask"]
-    assert float(loss) == 0.0
+    assert float(loss.detach()) == 0.0
     loss.backward()
     grads = [p.grad for n, p in model.named_parameters() if n.startswith("roi_heads.mask_")]
     assert all(g is not None and float(g.abs().sum()) == 0.0 for g in grads)
