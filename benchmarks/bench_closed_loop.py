@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any, cast
@@ -51,11 +49,11 @@ def run_case(
     from edge.daemon import Daemon, build_camera
     from edge.field import load_field
     from edge.inference import InferenceEngine
+    from edge.sim.drive import drive_strip
     from edge.sim.green import GreenParams, GreenThresholdDetector
     from edge.sim.motion import CartMotion, SpeedProfile
     from edge.sim.oracle import OracleDetector
-    from edge.sim.score import seen_region, write_score
-    from edge.sim.sprayer import ScoringSprayer, score_sprayer
+    from edge.sim.score import write_score
 
     base = ["sim.realtime=true", 'rerun.spec="off"', "run.log_json=true"]
     if model:
@@ -80,32 +78,10 @@ def run_case(
         engine=cast(InferenceEngine, engine),
         cart_motion=motion,
     )
-    done = threading.Event()
-
-    def stop_at_end() -> None:
-        while not done.wait(0.02):
-            if motion.t0_mono_ns is not None and motion.position_m(time.monotonic_ns()) >= end_x_m:
-                daemon.request_stop("strip length")
-                return
-
-    threading.Thread(target=stop_at_end, daemon=True).start()
-    try:
-        summary = daemon.run()
-    finally:
-        done.set()
-    t0 = motion.t0_mono_ns
-    drive_s = (time.monotonic_ns() - t0) / 1e9 if t0 is not None else float("nan")
-    sprayer = daemon.sim
-    assert isinstance(sprayer, ScoringSprayer)
-    region = seen_region(
-        cart_x_first_m=start_x_m,
-        cart_x_last_m=end_x_m,
-        footprint_cart_m=camera.footprint_cart_m(),
-        bar_y_range_m=sprayer.bar.y_range_m,
-        field_length_m=field_map.length_m,
-        margin_m=0.05,
+    run = drive_strip(
+        daemon, motion, camera=camera, field_map=field_map, start_x_m=start_x_m, end_x_m=end_x_m
     )
-    score, sprays = score_sprayer(sprayer, field_map=field_map, region=region, until_s=math.inf)
+    summary, score, sprays, sprayer, region = run.summary, run.score, run.sprays, run.sprayer, run.region
     paths = write_score(
         RESULTS / name,
         score=score,
@@ -122,7 +98,7 @@ def run_case(
         "camera_fps": cfg.camera.fps,
         "strip_m": round(region.length_m, 2),
         "frames": summary["frames"],
-        "fps": round(summary["frames"] / drive_s, 2),
+        "fps": round(summary["frames"] / run.drive_s, 2),
         "plants": h["plants"],
         "hit": h["hit"],
         "hit_rate": h["hit_rate"],

@@ -215,6 +215,8 @@ class SimCamera:
             self._lap_first_index = k
             x = self.cart_x_at(k)
         if self.realtime:
+            if k == 0:  # the clock starts at the first grab, not at construction (model load)
+                self._t0 = time.monotonic()
             delay = self._t0 + k / self.fps - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -322,6 +324,8 @@ class ImageFolderSource:
         if path is None:
             return None
         if self.realtime:
+            if self._index == 0:  # the clock starts at the first read, not at construction
+                self._t0 = time.monotonic()
             delay = self._t0 + self._index / self.fps - time.monotonic()
             if delay > 0:
                 time.sleep(delay)

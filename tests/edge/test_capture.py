@@ -280,6 +280,7 @@ def test_a_30_fps_sim_camera_renders_only_the_frames_taken(tmp_path: Path, camer
         return real_render(x_m)
 
     sim._render = counting_render  # type: ignore[method-assign]
+    time.sleep(0.3)  # a model loading between the camera's opening and the first grab
     g = FrameGrabber(source=sim, size_wh=camera.image_size_wh).start()
     frames = []
     t0 = time.monotonic()
@@ -295,7 +296,8 @@ def test_a_30_fps_sim_camera_renders_only_the_frames_taken(tmp_path: Path, camer
         assert x_cart == pytest.approx(1.1 + 0.5 * f.index / 30)
         expected = camera.ground_to_pixel(np.array([[1.5 - x_cart, 0.05]]))[0]
         assert np.linalg.norm(_red_centre(f.image_rgb) - expected) < 1.5
-    # Capture instants are the grab's pacing (1/30 s apart by index), not the render's.
+    # Capture instants are the grab's pacing (1/30 s apart by index), not the render's, and the
+    # clock starts at the first grab (no burst of catch-up frames after a slow start).
     a, b = frames[0], frames[-1]
     assert (b.t_mono_ns - a.t_mono_ns) / 1e9 == pytest.approx((b.index - a.index) / 30, abs=0.02)
 

@@ -5,8 +5,6 @@ ground, association, the time base, nozzle timing)."""
 
 from __future__ import annotations
 
-import math
-import threading
 import time
 from pathlib import Path
 from typing import cast
@@ -18,10 +16,10 @@ from edge.config import load_config
 from edge.daemon import Daemon, build_camera
 from edge.field import load_field
 from edge.inference import InferenceEngine
+from edge.sim.drive import drive_strip
 from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.oracle import OracleDetector
-from edge.sim.score import SprayScore, seen_region, write_score
-from edge.sim.sprayer import ScoringSprayer, score_sprayer
+from edge.sim.score import SprayScore, write_score
 
 
 def closed_loop(
@@ -49,32 +47,11 @@ def closed_loop(
     daemon = Daemon(
         config=cfg, run_dir=tmp_path / "run", engine=cast(InferenceEngine, oracle), cart_motion=motion
     )
-    done = threading.Event()
-
-    def stop_at_end() -> None:  # a bounded strip: stop once the cart reached end_x_m
-        while not done.wait(0.02):
-            if motion.t0_mono_ns is not None and motion.position_m(time.monotonic_ns()) >= end_x_m:
-                daemon.request_stop("strip length")
-                return
-
-    watcher = threading.Thread(target=stop_at_end, daemon=True)
-    watcher.start()
-    try:
-        summary = daemon.run()
-    finally:
-        done.set()
-    assert summary["stop_reason"] == "strip length", summary
-    sprayer = daemon.sim
-    assert isinstance(sprayer, ScoringSprayer)
-    region = seen_region(
-        cart_x_first_m=start_x_m,
-        cart_x_last_m=end_x_m,
-        footprint_cart_m=camera.footprint_cart_m(),
-        bar_y_range_m=sprayer.bar.y_range_m,
-        field_length_m=field_map.length_m,
-        margin_m=0.05,
+    run = drive_strip(
+        daemon, motion, camera=camera, field_map=field_map, start_x_m=start_x_m, end_x_m=end_x_m
     )
-    score, sprays = score_sprayer(sprayer, field_map=field_map, region=region, until_s=math.inf)
+    summary, score, sprays, sprayer = run.summary, run.score, run.sprays, run.sprayer
+    assert summary["stop_reason"] == "strip length", summary
     write_score(
         tmp_path / "score", score=score, sprays=sprays, targets=sprayer.targets(), field_map=field_map
     )
