@@ -34,6 +34,27 @@ def slope_per_min(t_s: list[float], y: list[float]) -> float:
     return float(np.polyfit(np.asarray(t_s) / 60.0, np.asarray(y), 1)[0])
 
 
+def _teeth(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per recording file (``rec_files`` constant), RSS's highest and lowest sample, and the
+    slopes of those over the files that were complete (the last one still growing is left out)."""
+    by_file: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_file.setdefault(int(r["rec_files"]), []).append(r)
+    whole = [rs for _, rs in sorted(by_file.items())][:-1]
+    peaks = [max(rs, key=lambda r: r["rss_mb"]) for rs in whole]
+    troughs = [min(rs, key=lambda r: r["rss_mb"]) for rs in whole]
+    return {
+        "rss_peak_per_file_mb": [r["rss_mb"] for r in peaks],
+        "rss_trough_per_file_mb": [r["rss_mb"] for r in troughs],
+        "rss_peak_slope_mb_per_min": round(
+            slope_per_min([r["t_s"] for r in peaks], [r["rss_mb"] for r in peaks]), 3
+        ),
+        "rss_trough_slope_mb_per_min": round(
+            slope_per_min([r["t_s"] for r in troughs], [r["rss_mb"] for r in troughs]), 3
+        ),
+    }
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--minutes", type=float, default=2.0)
@@ -90,6 +111,7 @@ def main(argv: list[str]) -> int:
                         "sent": d.stats.sent,
                         "laps": getattr(d.grabber.source, "lap", None) if d.grabber else None,
                         "rec_dropped": sum(rec.frames_dropped.values()) if rec else 0,
+                        "rec_files": len(rec.files) if rec else 0,
                     }
                 )
                 print(rows[-1], flush=True)
@@ -105,6 +127,9 @@ def main(argv: list[str]) -> int:
         "rss_slope_mb_per_min": round(slope_per_min(t, [r["rss_mb"] for r in steady]), 3),
         "lat_p50_slope_ms_per_min": round(slope_per_min(t, [r["lat_p50_ms"] for r in steady]), 3),
         "lat_p95_slope_ms_per_min": round(slope_per_min(t, [r["lat_p95_ms"] for r in steady]), 3),
+        # The recording's rotation makes RSS a sawtooth (the SDK's per-stream memory goes with
+        # each file): its teeth's peaks and troughs, and their slopes, say whether it is bounded.
+        **_teeth(steady),
         "rss_first_mb": rows[0]["rss_mb"] if rows else None,
         "rss_last_mb": rows[-1]["rss_mb"] if rows else None,
         "frames": summary["frames"],

@@ -48,4 +48,10 @@ def resident_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
-__all__ = ["fix_mmap_threshold", "resident_mb"]
+def thread_count() -> int:
+    """This process's threads now (Linux: /proc/self/status); a leak of SDK streams shows here."""
+    with open("/proc/self/status") as f:
+        return int(next(line for line in f if line.startswith("Threads:")).split()[1])
+
+
+__all__ = ["fix_mmap_threshold", "resident_mb", "thread_count"]

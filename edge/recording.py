@@ -442,6 +442,53 @@ def default_blueprint() -> rrb.Blueprint:
     )
 
 
+class _BlueprintPerFile:
+    """Saves a stream to a file with the default blueprint, from one blueprint stream for all files.
+
+    ``RecordingStream.save(path, default_blueprint=...)`` makes a new blueprint stream each time,
+    which the SDK never frees (2 threads and their memory per file, rerun-io/rerun#2116). Here
+    the blueprint is logged again into one stream's fresh memory sink for each file and that
+    storage handed to the file sink (the SDK's own ``rerun.sinks.save``, minus the new stream);
+    every file still opens with the layout. If this SDK's internals differ, it falls back to
+    the public call (and the leak) with a warning.
+    """
+
+    def __init__(self, application_id: str, blueprint: rrb.BlueprintLike) -> None:
+        self.application_id = application_id
+        self.blueprint = blueprint
+        self._stream: Any = None
+        self._files = 0
+
+    def save(self, rec: rr.RecordingStream, path: Path) -> None:
+        try:
+            storage = self._storage()
+        except (AttributeError, TypeError) as exc:  # another SDK version: the public path
+            LOG.warning("rerun blueprint reuse unavailable (%s); each file adds a blueprint stream", exc)
+            rec.save(path, default_blueprint=self.blueprint)
+            return
+        import rerun_bindings
+
+        rerun_bindings.save(path=str(path), default_blueprint=storage, recording=rec.to_native())
+
+    def _storage(self) -> Any:
+        import rerun as rr
+        import rerun_bindings
+
+        if self._stream is None:
+            native = rerun_bindings.new_blueprint(
+                application_id=self.application_id,
+                make_default=False,
+                make_thread_default=False,
+                default_enabled=True,
+            )
+            self._stream = rr.RecordingStream._from_native(native)
+        memory = self._stream.memory_recording()  # a fresh sink: this file's copy only
+        self._stream.set_time("blueprint", sequence=self._files)
+        self.blueprint.to_blueprint()._log_to_stream(self._stream)
+        self._files += 1
+        return memory.storage
+
+
 class Recorder:
     """Log the edge loop to Rerun from a worker thread; the caller never blocks (see the module doc).
 
@@ -717,6 +764,7 @@ class Recorder:
         recording_id = uuid.uuid4()
         rec = rr.RecordingStream(self.application_id, recording_id=recording_id)
         blueprint = self._blueprint_arg if self._blueprint_arg is not None else default_blueprint()
+        blueprints = _BlueprintPerFile(self.application_id, blueprint)
         state = {"file_index": 0, "next_probe": 0.0, "next_sink_check": 0.0, "open": False}
         probe_host, probe_port = _url_host_port(self.spec.url)
 
@@ -725,7 +773,7 @@ class Recorder:
             if mode == "save":
                 path = self._file_path(int(state["file_index"]))
                 path.parent.mkdir(parents=True, exist_ok=True)
-                rec.save(path, default_blueprint=blueprint)
+                blueprints.save(rec, path)
                 with self._lock:
                     self._files.append(path)
             elif mode == "serve":
@@ -740,13 +788,13 @@ class Recorder:
             state["open"] = True
 
         def rotate() -> None:
-            """The next file on a fresh stream of the same recording: the SDK keeps per-chunk
-            state for the life of a stream (RSS grew ~20 kB a frame on one stream here, a third
-            of that when re-saving the same stream to new files; rerun-io/rerun#12623)."""
-            nonlocal rec
+            """The next file: the same stream saved to a new file sink (the old one is finalised
+            as it is replaced). The SDK's memory grows with a sink's life (~15-20 kB a frame
+            here, rerun-io/rerun#12623), and a new sink starts it again. Not a new stream: the
+            SDK never frees a stream Python dropped (its threads and memory stay, rerun#2116;
+            ~3 MB and 2 threads a file, measured), and its sweep of such streams takes a
+            global lock and flushes them all, which hangs behind any stream stuck on a sink."""
             rec.flush(timeout_sec=2.0)
-            rec.disconnect()
-            rec = rr.RecordingStream(self.application_id, recording_id=recording_id)
             open_sink()
 
         def sink_ready() -> bool:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from edge.memory import thread_count
 from edge.recording import (
     PATH_CAMERA_3D,
     PATH_CENTRES,
@@ -301,12 +302,41 @@ def test_rotation_makes_several_files_each_verifiable(tmp_path: Path) -> None:
     assert tuple(files) == recorder.status().files
     run = rrd_verify(*files)
     assert run.returncode == 0, run.stdout + run.stderr
+    from rerun.chunk import RrdReader
+
     frames: list[int] = []
     for f in files:
         data = read_rrd(f)
         assert PATH_CAMERA_3D in data, f"{f.name} lacks the camera"
         frames += column(data.get(PATH_TARGETS, []), "frame")
+        # every file opens with the whole default layout (one blueprint stream for all files)
+        reader = RrdReader(f)
+        (blueprint,) = reader.blueprints()
+        assert len(list(reader.stream(store=blueprint))) >= 10, f"{f.name}: blueprint incomplete"
     assert sorted(frames) == list(range(n_frames))
+
+
+def test_rotation_leaves_no_threads_behind(tmp_path: Path) -> None:
+    """The SDK never frees a stream Python dropped (its batcher and sink threads, their memory);
+    with a new stream and blueprint stream per file, a daemon rotating every 90 s grew by ~3 MB
+    and 2 threads a file. Twenty rotations and more here must leave no threads behind."""
+    rng = np.random.default_rng(4)
+    before = thread_count()
+    with Recorder(
+        spec="default",
+        run_dir=tmp_path / "runs",
+        rotate_mb=0.02,
+        max_files=3,
+        jpeg_quality=None,  # raw 80×60 images ≈ 14 kB a frame: a new file every frame or two
+        camera=camera(),
+        queue_frames=64,
+    ) as recorder:
+        for i in range(45):
+            recorder.log_frame(**frame_kwargs(i, rng))
+            recorder.flush(timeout_s=10.0)
+        rotated = int(recorder.status().files[-1].stem.rsplit("-", 1)[1])
+    assert rotated >= 20, rotated
+    assert thread_count() <= before + 4, (before, thread_count(), rotated)
 
 
 def test_max_files_deletes_the_oldest(tmp_path: Path) -> None:

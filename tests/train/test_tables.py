@@ -1,4 +1,4 @@
-"""``nutsedge tables`` (train/tables.py): the smoke size end to end, resume, the D_r box-noise model,
+"""``nutsedge tables`` (train/tables/): the smoke size end to end, resume, the D_r box-noise model,
 the generated row configs and the template-study plan."""
 
 from __future__ import annotations
