@@ -499,7 +499,8 @@ class FrameGrabber:
                 if self._latest is not None:
                     self.stats.replaced += 1
                 self._latest = frame
-                self._last_good_mono_ns = frame.t_mono_ns
+                if isinstance(frame, Frame):  # a grab is good once retrieved and checked
+                    self._last_good_mono_ns = frame.t_mono_ns
                 self._cond.notify_all()
         with self._cond:
             self.stats.ended = True
@@ -541,6 +542,7 @@ class FrameGrabber:
             with self._cond:
                 self.stats.dropped[reason] += 1
             return None
+        self._last_good_mono_ns = frame.t_mono_ns
         return frame
 
     @property
@@ -554,7 +556,8 @@ class FrameGrabber:
             return self.stats.ended and self._latest is None
 
     def healthy(self, max_age_s: float) -> bool:
-        """A good frame arrived within ``max_age_s``."""
+        """A good frame arrived within ``max_age_s`` (for a grabbing source: was retrieved and
+        passed the checks; grabs whose read-out fails do not count)."""
         return (
             self._last_good_mono_ns > 0 and (time.monotonic_ns() - self._last_good_mono_ns) / 1e9 < max_age_s
         )

@@ -265,6 +265,19 @@ def test_grabber_skips_a_grab_that_fails_on_retrieval_and_waits_for_the_next() -
     assert g.stats.dropped == {"retrieve_failed": 1, "wrong_size": 1} and g.stats.delivered == 1
 
 
+def test_grabs_that_never_develop_make_the_camera_unhealthy() -> None:
+    """Grabs keep coming but every read-out fails: no frame is handed out and the camera is not
+    healthy (so the daemon stops its heartbeat), though the grabbing thread is alive."""
+    src = GrabSource([None] * 400, delay_s=0.01)
+    g = FrameGrabber(source=src, size_wh=(60, 40)).start()
+    try:
+        assert g.latest(timeout_s=0.5) is None
+        assert g.stats.frames > 10 and g.stats.dropped["retrieve_failed"] >= 1
+        assert not g.healthy(max_age_s=5.0)
+    finally:
+        g.close()
+
+
 def test_a_30_fps_sim_camera_renders_only_the_frames_taken(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
     """The simulated camera paces grabs at its fps; a slower consumer gets the newest, rendered
     on retrieval, showing the cart where it was at the grab instant."""
