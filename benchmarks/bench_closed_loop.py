@@ -112,6 +112,7 @@ def run_case(
         "capture_to_spray_ms_p50": h["capture_to_spray_ms_p50"],
         "capture_to_receipt_ms_p50": h["capture_to_receipt_ms_p50"],
         "capture_to_targets_ms_p50": summary["latency_ms_p50"],
+        "stop_reason": summary["stop_reason"],  # "strip length", or the strip was not all seen
         "dropped": summary["targets_dropped"],
         "picture": str(paths["png"].relative_to(REPO)),
     }

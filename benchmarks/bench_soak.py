@@ -127,7 +127,7 @@ def main(argv: list[str]) -> int:
         "rss_slope_mb_per_min": round(slope_per_min(t, [r["rss_mb"] for r in steady]), 3),
         "lat_p50_slope_ms_per_min": round(slope_per_min(t, [r["lat_p50_ms"] for r in steady]), 3),
         "lat_p95_slope_ms_per_min": round(slope_per_min(t, [r["lat_p95_ms"] for r in steady]), 3),
-        # The recording's rotation makes RSS a sawtooth (the SDK's per-stream memory goes with
+        # The recording's rotation makes RSS a sawtooth (the SDK's per-sink memory goes with
         # each file): its teeth's peaks and troughs, and their slopes, say whether it is bounded.
         **_teeth(steady),
         "rss_first_mb": rows[0]["rss_mb"] if rows else None,

@@ -527,6 +527,8 @@ class FrameGrabber:
                 with self._cond:
                     self.stats.delivered += 1
                 return frame
+            if time.monotonic() >= deadline:  # failed read-outs must not hold the loop past it
+                return None
 
     def _retrieve(self, grabbed: Grabbed) -> Frame | None:
         """Develop a grabbed frame and check it; None (counted) when it fails."""

@@ -458,17 +458,24 @@ class _BlueprintPerFile:
         self.blueprint = blueprint
         self._stream: Any = None
         self._files = 0
+        self._broken = False
 
     def save(self, rec: rr.RecordingStream, path: Path) -> None:
-        try:
-            storage = self._storage()
-        except (AttributeError, TypeError) as exc:  # another SDK version: the public path
-            LOG.warning("rerun blueprint reuse unavailable (%s); each file adds a blueprint stream", exc)
-            rec.save(path, default_blueprint=self.blueprint)
-            return
-        import rerun_bindings
+        if not self._broken:
+            try:
+                import rerun_bindings
 
-        rerun_bindings.save(path=str(path), default_blueprint=storage, recording=rec.to_native())
+                storage = self._storage()
+                rerun_bindings.save(path=str(path), default_blueprint=storage, recording=rec.to_native())
+                return
+            except Exception as exc:  # another SDK's internals: the public path from now on
+                self._broken = True
+                LOG.warning(
+                    "rerun blueprint reuse unavailable (%s: %s); each file adds a blueprint stream",
+                    type(exc).__name__,
+                    exc,
+                )
+        rec.save(path, default_blueprint=self.blueprint)
 
     def _storage(self) -> Any:
         import rerun as rr
@@ -789,13 +796,19 @@ class Recorder:
 
         def rotate() -> None:
             """The next file: the same stream saved to a new file sink (the old one is finalised
-            as it is replaced). The SDK's memory grows with a sink's life (~15-20 kB a frame
-            here, rerun-io/rerun#12623), and a new sink starts it again. Not a new stream: the
+            as it is replaced). The SDK's memory grows with a sink's life (here ~15 kB a frame
+            over 2500 frames into one file, flat over 3100 frames in files of 100;
+            rerun-io/rerun#12623). Not a new stream: the
             SDK never frees a stream Python dropped (its threads and memory stay, rerun#2116;
             ~3 MB and 2 threads a file, measured), and its sweep of such streams takes a
             global lock and flushes them all, which hangs behind any stream stuck on a sink."""
             rec.flush(timeout_sec=2.0)
-            open_sink()
+            state["file_index"] = int(state["file_index"]) + 1
+            try:
+                open_sink()
+            except Exception:  # still on the old file: the next frame tries again
+                state["file_index"] = int(state["file_index"]) - 1
+                raise
 
         def sink_ready() -> bool:
             """save / serve: open once. connect: only while the viewer's port answers (probed at most
@@ -838,9 +851,7 @@ class Recorder:
                         size = self._file_path(int(state["file_index"])).stat().st_size
                     except OSError:
                         size = 0
-                    if size >= self.rotate_bytes:
-                        state["file_index"] = int(state["file_index"]) + 1
-                        self._guard("rotating the file", rotate)
+                    if size >= self.rotate_bytes and self._guard("rotating the file", rotate):
                         self._prune_files()
             elif isinstance(item, _Text):
                 if sink_ready():

@@ -209,11 +209,12 @@ class GrabSource:
 
     name = "grab"
 
-    def __init__(self, images: list[np.ndarray | None], delay_s: float = 0.002):
+    def __init__(self, images: list[np.ndarray | None], delay_s: float = 0.002, develop_s: float = 0.0):
         self.images = list(images)
         self.developed: list[int] = []
         self.grabs = 0
         self.delay_s = delay_s
+        self.develop_s = develop_s
 
     def grab(self) -> Grabbed | None:
         time.sleep(self.delay_s)
@@ -225,6 +226,7 @@ class GrabSource:
 
         def develop() -> np.ndarray:
             self.developed.append(k)
+            time.sleep(self.develop_s)
             if img is None:
                 raise OSError("sensor read-out failed")
             return img
@@ -268,10 +270,13 @@ def test_grabber_skips_a_grab_that_fails_on_retrieval_and_waits_for_the_next() -
 def test_grabs_that_never_develop_make_the_camera_unhealthy() -> None:
     """Grabs keep coming but every read-out fails: no frame is handed out and the camera is not
     healthy (so the daemon stops its heartbeat), though the grabbing thread is alive."""
-    src = GrabSource([None] * 400, delay_s=0.01)
+    # 4 s of grabs, each failing a read-out slower than the grabs: one is always waiting.
+    src = GrabSource([None] * 2000, delay_s=0.002, develop_s=0.006)
     g = FrameGrabber(source=src, size_wh=(60, 40)).start()
     try:
+        t0 = time.monotonic()
         assert g.latest(timeout_s=0.5) is None
+        assert time.monotonic() - t0 < 2.0  # the time-out holds while failed grabs keep coming
         assert g.stats.frames > 10 and g.stats.dropped["retrieve_failed"] >= 1
         assert not g.healthy(max_age_s=5.0)
     finally:

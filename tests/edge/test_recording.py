@@ -321,7 +321,6 @@ def test_rotation_leaves_no_threads_behind(tmp_path: Path) -> None:
     with a new stream and blueprint stream per file, a daemon rotating every 90 s grew by ~3 MB
     and 2 threads a file. Twenty rotations and more here must leave no threads behind."""
     rng = np.random.default_rng(4)
-    before = thread_count()
     with Recorder(
         spec="default",
         run_dir=tmp_path / "runs",
@@ -331,12 +330,19 @@ def test_rotation_leaves_no_threads_behind(tmp_path: Path) -> None:
         camera=camera(),
         queue_frames=64,
     ) as recorder:
-        for i in range(45):
-            recorder.log_frame(**frame_kwargs(i, rng))
-            recorder.flush(timeout_s=10.0)
-        rotated = int(recorder.status().files[-1].stem.rsplit("-", 1)[1])
-    assert rotated >= 20, rotated
-    assert thread_count() <= before + 4, (before, thread_count(), rotated)
+
+        def log(frames: range) -> tuple[int, int]:
+            for i in frames:
+                recorder.log_frame(**frame_kwargs(i, rng))
+                recorder.flush(timeout_s=10.0)
+            return thread_count(), int(recorder.status().files[-1].stem.rsplit("-", 1)[1])
+
+        # The SDK's own threads (its runtime, the one stream and its blueprint) start with the
+        # first files; after that the count must not move.
+        threads_early, file_early = log(range(6))
+        threads_late, file_late = log(range(6, 50))
+    assert file_late - file_early >= 20, (file_early, file_late)
+    assert threads_late <= threads_early + 1, (threads_early, threads_late, file_late - file_early)
 
 
 def test_max_files_deletes_the_oldest(tmp_path: Path) -> None:
