@@ -21,6 +21,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -33,6 +34,10 @@ MAV_TYPE_GROUND_ROVER = 10
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_STATE_ACTIVE = 4
 MAV_RESULT_ACCEPTED = 0
+KEEP_RECEIVED = 20_000
+"""Messages the simulator keeps for ``received`` (the newest; ~8 MB at most)."""
+KEEP_SENT_RAW = 10_000
+"""Frames it keeps for ``sent_raw`` (the first: replay tests)."""
 
 
 class SimAutopilot:
@@ -70,7 +75,9 @@ class SimAutopilot:
         self.sigcheck: StrictSignatureCheck | None = None
         self._boot_ns = time.monotonic_ns()
         self._lock = threading.Lock()
-        self._received: list[dict[str, Any]] = []
+        # The newest KEEP_RECEIVED messages (and the first KEEP_SENT_RAW frames sent): a daemon
+        # soaking on the simulator for hours must not grow with its inbox (~400 B a message).
+        self._received: deque[dict[str, Any]] = deque(maxlen=KEEP_RECEIVED)
         self._sent_raw: list[tuple[str, bytes]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -122,7 +129,8 @@ class SimAutopilot:
         return time.monotonic_ns() - self._boot_ns + 1
 
     def received(self, mtype: str | None = None) -> list[dict[str, Any]]:
-        """Copies of the messages received so far (all, or of one type), oldest first."""
+        """Copies of the messages received (all, or of one type; the newest ``KEEP_RECEIVED``),
+        oldest first."""
         with self._lock:
             return [dict(m) for m in self._received if mtype is None or m["mavpackettype"] == mtype]
 
@@ -151,7 +159,7 @@ class SimAutopilot:
     def _send(self, msg: Any) -> None:
         with self._lock:
             self._mav.send(msg)
-            if len(self._sent_raw) < 10_000:
+            if len(self._sent_raw) < KEEP_SENT_RAW:
                 self._sent_raw.append((msg.get_type(), bytes(msg.get_msgbuf())))
 
     def _motion_sample(self) -> tuple[float, float]:

@@ -203,3 +203,24 @@ def test_the_link_stays_mavlink2_when_the_sim_sends_first(mavlink_dialect_cache:
         frames = [f for f in sim.sent_raw("HEARTBEAT")]
     assert frames and all(f[0] == 0xFD for f in frames)
     assert d.MAVLINK_MSG_ID_NUTSEDGE_SPRAY_TARGET == 52100
+
+
+def test_the_simulated_autopilot_keeps_only_its_newest_messages(
+    mavlink_dialect_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A daemon soaking on the simulator for hours must not grow with the simulator's inbox."""
+    import edge.mavlink.sim_autopilot as sim_module
+
+    monkeypatch.setattr(sim_module, "KEEP_RECEIVED", 4)
+    with (
+        SimAutopilot(heartbeat_rate_hz=10, dialect_cache_dir=mavlink_dialect_cache) as sim,
+        make_link(sim, mavlink_dialect_cache) as link,
+    ):
+        link.set_pipeline_healthy(True)
+        assert wait_until(lambda: link.healthy), link.health()
+        for i in range(12):
+            assert link.send_target(target(200 + i, time.monotonic_ns())).sent
+        assert wait_until(lambda: any(m["target_id"] == 211 for m in sim.received("NUTSEDGE_SPRAY_TARGET")))
+        kept = sim.received()
+    assert len(kept) == 4, [m["mavpackettype"] for m in kept]
+    assert kept[-1]["mavpackettype"] != "NUTSEDGE_SPRAY_TARGET" or kept[-1]["target_id"] == 211
