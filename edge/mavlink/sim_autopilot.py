@@ -78,6 +78,7 @@ class SimAutopilot:
         # The newest KEEP_RECEIVED messages (and the first KEEP_SENT_RAW frames sent): a daemon
         # soaking on the simulator for hours must not grow with its inbox (~400 B a message).
         self._received: deque[dict[str, Any]] = deque(maxlen=KEEP_RECEIVED)
+        self._received_total = 0
         self._sent_raw: list[tuple[str, bytes]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -133,6 +134,15 @@ class SimAutopilot:
         oldest first."""
         with self._lock:
             return [dict(m) for m in self._received if mtype is None or m["mavpackettype"] == mtype]
+
+    def received_since(self, count: int) -> tuple[list[dict[str, Any]], int]:
+        """The messages received after the first ``count`` ever (those still kept), and how many
+        have been received in all (pass it back next time)."""
+        with self._lock:
+            total = self._received_total
+            new = min(total - count, len(self._received))
+            kept = list(self._received)
+            return [dict(m) for m in kept[len(kept) - new :]] if new > 0 else [], total
 
     def wait_for(self, mtype: str, count: int = 1, timeout_s: float = 5.0) -> list[dict[str, Any]]:
         """Wait until ``count`` messages of ``mtype`` arrived (or the time-out); return those there are."""
@@ -213,6 +223,7 @@ class SimAutopilot:
         record["received_boot_ns"] = self.time_boot_ns()
         with self._lock:
             self._received.append(record)
+            self._received_total += 1
         d = self._dialect
         if mtype == "TIMESYNC" and msg.tc1 == 0 and self.answer_timesync:
             self._send(d.MAVLink_timesync_message(self.time_boot_ns(), msg.ts1))
@@ -247,10 +258,9 @@ def main(argv: list[str]) -> int:
     with sim:
         print(f"sim autopilot listening on {args.url} (port {sim.port})", file=sys.stderr, flush=True)
         while not stop.wait(0.1):
-            got = sim.received()
-            for record in got[printed:]:
+            got, printed = sim.received_since(printed)
+            for record in got:
                 print(json.dumps(record, default=str), flush=True)
-            printed = len(got)
     return 0
 
 

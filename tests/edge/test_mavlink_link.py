@@ -222,5 +222,7 @@ def test_the_simulated_autopilot_keeps_only_its_newest_messages(
             assert link.send_target(target(200 + i, time.monotonic_ns())).sent
         assert wait_until(lambda: any(m["target_id"] == 211 for m in sim.received("NUTSEDGE_SPRAY_TARGET")))
         kept = sim.received()
+        since, total = sim.received_since(0)
     assert len(kept) == 4, [m["mavpackettype"] for m in kept]
+    assert len(since) == 4 and total >= 12  # the count goes on past what is kept
     assert kept[-1]["mavpackettype"] != "NUTSEDGE_SPRAY_TARGET" or kept[-1]["target_id"] == 211
