@@ -46,21 +46,54 @@ def _import_labelme(a: argparse.Namespace) -> int:
         paths.extend(sorted(p.glob("*.json")) if p.is_dir() else [p])
     if not paths:
         raise LibraryError(f"no labelme .json files in {a.inputs}")
-    templates, files = import_labelme(paths)
+    if a.split:
+        keep = set(_only(a) or [])
+        paths = [p for p in paths if p.stem in keep or p.name in keep or f"{p.stem}.jpg" in keep]
+        if not paths:
+            raise LibraryError(f"{a.split}: none of its {a.part!r} photos has a labelme file in {a.inputs}")
+    imp = import_labelme(
+        paths,
+        label=a.label,
+        refine=not a.no_refine,
+        patches_per_image=a.patches_per_image,
+        patch_px=a.patch_px,
+        seed=a.seed,
+    )
+    templates = imp.templates
     backgrounds = [read_rgb(p) for p in a.backgrounds] if a.backgrounds else []
+    bg_ids = [f"given{i:03d}" for i in range(len(backgrounds))] + imp.background_ids
+    backgrounds += imp.backgrounds
     sigma = library_sigma_px(templates) if templates else None
     save_library(
         a.out,
         templates,
         backgrounds,
+        background_ids=bg_ids,
         sigma_px=sigma,
-        meta={"kind": "labelme", "files": [str(p) for p in paths]},
+        meta={
+            "kind": "labelme",
+            "files": [str(p) for p in paths],
+            "label": a.label,
+            "labels_seen": dict(imp.labels_seen),
+            "refinement": imp.refinements,
+        },
     )
-    loose = sum(len(f.loose_boxes) for f in files)
+    loose = sum(len(f.loose_boxes) for f in imp.files)
     derived = sum(t.skeleton_source == "derived" for t in templates)
+    skipped = {k: v for k, v in imp.labels_seen.items() if a.label is not None and k != a.label}
+    if skipped:
+        print("skipped polygons labelled " + ", ".join(f"{k!r} ×{v}" for k, v in sorted(skipped.items())))
+    if imp.refinements:
+        refined = [r for r in imp.refinements.values() if r["method"] == "exg-otsu"]
+        kept = sorted(float(r["kept_fraction"]) for r in refined)
+        median = f"{kept[len(kept) // 2]:.0%}" if kept else "-"
+        print(
+            f"refined {len(refined)} of {len(imp.refinements)} polygons to their plant (median {median} of the "
+            "polygon kept; the rest kept the polygon, reasons in manifest.json meta.refinement)"
+        )
     print(
-        f"wrote {len(templates)} templates ({derived} with derived skeletons) from {len(files)} files to {a.out}; "
-        f"{loose} box-only labels; σ fit = {sigma} px"
+        f"wrote {len(templates)} templates ({derived} with derived skeletons) and {len(backgrounds)} backgrounds "
+        f"from {len(imp.files)} files to {a.out}; {loose} box-only labels; σ fit = {sigma} px"
     )
     return 0
 
@@ -72,12 +105,12 @@ def _import_masks(a: argparse.Namespace) -> int:
         Path(a.images),
         Path(a.masks),
         class_id=a.class_id,
-        background_class=a.background_class,
+        background_class=tuple(int(c) for c in str(a.background_class).split(",")),
         patch_px=a.patch_px,
         patches_per_image=a.patches_per_image,
         min_area_px=a.min_area_px,
         seed=a.seed,
-        only=a.only.split(",") if a.only else None,
+        only=_only(a),
     )
     sigma = library_sigma_px(templates) if templates else None
     save_library(
@@ -92,6 +125,15 @@ def _import_masks(a: argparse.Namespace) -> int:
         f"wrote {len(templates)} templates (derived skeletons) and {len(backgrounds)} backgrounds to {a.out}; σ fit = {sigma} px"
     )
     return 0
+
+
+def _only(a: argparse.Namespace) -> list[str] | None:
+    """The photos to import: ``--only`` stems, or one part of a ``nutsedge data split`` file."""
+    if a.split:
+        from train.cli_data import split_part
+
+        return split_part(a.split, a.part)
+    return a.only.split(",") if a.only else None
 
 
 def _sample(a: argparse.Namespace) -> int:
@@ -143,6 +185,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("inputs", nargs="+", help="labelme .json files or folders of them")
     s.add_argument("--out", required=True)
     s.add_argument("--backgrounds", nargs="*", help="nutsedge-free turf patch images")
+    s.add_argument("--label", help="import the polygons of this label only (required when files use several)")
+    s.add_argument(
+        "--no-refine", action="store_true", help="keep each polygon as drawn (no ExG/Otsu refinement)"
+    )
+    s.add_argument(
+        "--patches-per-image",
+        type=int,
+        default=2,
+        help="background patches cut from each photo outside its plants",
+    )
+    s.add_argument("--patch-px", type=int, default=160)
+    s.add_argument("--split", help="import only one part of this `nutsedge data split` file")
+    s.add_argument("--part", default="train")
+    s.add_argument("--seed", type=int, default=0)
     s.set_defaults(fn=_import_labelme)
     s = sub.add_parser("import-masks", help="templates from class-mask images (e.g. carrot-weed)")
     s.add_argument("--images", required=True)
@@ -154,11 +210,17 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="class value whose components become templates",
     )
-    s.add_argument("--background-class", type=int, default=0)
+    s.add_argument(
+        "--background-class",
+        default="0",
+        help="class value(s) a background patch may hold, comma-separated (e.g. 0,1: soil and crop)",
+    )
     s.add_argument("--patch-px", type=int, default=160)
     s.add_argument("--patches-per-image", type=int, default=2)
     s.add_argument("--min-area-px", type=int, default=400)
     s.add_argument("--only", help="comma-separated photo stems to import (e.g. a training split)")
+    s.add_argument("--split", help="import only one part of this `nutsedge data split` file")
+    s.add_argument("--part", default="train", help="the part of --split (default train)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True)
     s.set_defaults(fn=_import_masks)

@@ -58,11 +58,55 @@ def test_labelme_plants_skeletons_and_boxes(tmp_path: Path) -> None:
     first = f.plants[0]
     np.testing.assert_allclose(first.skeleton_px, [[80, 20, 40, 60], [40, 60, 75, 95]])
     assert first.box_xyxy_px == (32, 12, 88, 100)
-    templates, _ = import_labelme([tmp_path / "photo.json"])
+    templates = import_labelme([tmp_path / "photo.json"]).templates
     assert templates[0].skeleton_source == "labelled"
     assert templates[0].center_px == pytest.approx((40 - 28, 60 - 8), abs=0.5)  # crop starts at (28, 8)
     # The second polygon has no skeleton: one is derived, and the template says so.
     assert templates[1].skeleton_source == "derived" and len(templates[1].skeleton_px) >= 1
+
+
+def test_labelme_import_honours_labels(tmp_path: Path) -> None:
+    crop = {**OTHER, "label": "crop"}
+    path = _labelme(tmp_path, [PLANT, crop])
+    with pytest.raises(
+        LibraryError, match=r"'crop' ×1, 'nutsedge' ×1; choose the plants to import with --label"
+    ):
+        import_labelme([path])
+    imp = import_labelme([path], label="nutsedge")
+    assert [t.source for t in imp.templates] == ["photo.json#0"]
+    assert imp.labels_seen == {"nutsedge": 1, "crop": 1}
+    with pytest.raises(LibraryError, match="no polygon is labelled 'weed'"):
+        import_labelme([path], label="weed")
+
+
+def test_a_coarse_polygon_is_refined_to_its_plant_and_reported(tmp_path: Path) -> None:
+    path = _labelme(tmp_path, [PLANT])  # a 60x95 box around two bright-green 8 px leaves on dark turf
+    plain = import_labelme([path]).templates[0]
+    imp = import_labelme([path], refine=True, patches_per_image=2, patch_px=24)
+    refined = imp.templates[0]
+    report = imp.refinements[refined.template_id]
+    assert report["method"] == "exg-otsu"
+    # the polygon is mostly turf: the refined alpha keeps the leaves only
+    assert refined.mask.sum() < 0.5 * plain.mask.sum()
+    rgb = refined.rgba[:, :, :3].astype(int)
+    leaf = (rgb[:, :, 0] > 120) & (rgb[:, :, 1] > 170)
+    assert (refined.mask & leaf).sum() >= 0.9 * (plain.mask & leaf).sum()
+    assert report["kept_fraction"] == pytest.approx(refined.mask.sum() / plain.mask.sum(), abs=0.05)
+    # background patches come from the photo outside the plant's polygon (with a margin)
+    assert len(imp.backgrounds) == 2 and all(b.shape == (24, 24, 3) for b in imp.backgrounds)
+    for b in imp.backgrounds:
+        assert not ((b[:, :, 0] > 120) & (b[:, :, 1] > 170)).any()
+
+
+def test_refinement_keeps_the_polygon_when_nothing_stands_out(tmp_path: Path) -> None:
+    from train.materials.refine import refine_to_plant
+
+    flat = np.full((40, 40, 3), (60, 120, 50), np.uint8)
+    inside = np.zeros((40, 40), bool)
+    inside[5:35, 5:35] = True
+    mask, report = refine_to_plant(flat, inside)
+    assert report.method == "polygon" and "too alike" in report.reason
+    assert np.array_equal(mask, inside)
 
 
 def test_labelme_embedded_image_data(tmp_path: Path) -> None:

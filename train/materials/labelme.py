@@ -5,6 +5,9 @@ Shapes: ``polygon`` = a nutsedge template T; ``line`` / ``linestrip`` = skeleton
 a skeleton or box belongs to the polygon with the same ``group_id`` when one is set, else to
 the polygon that contains its midpoint (skeleton) or centre (box). Boxes that belong to no
 polygon are box-level labels (the raw set D_r); :func:`labelme_boxes` returns them.
+Labels: polygons carry labelme's ``label``; :func:`import_labelme` takes the plants of one label
+(and says which labels it saw). A coarse polygon can be refined to its plant (``refine``,
+train/materials/refine.py) and background patches cut from the photos outside the plants.
 Every problem names the file and the shape index.
 """
 
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import json
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +25,8 @@ import numpy as np
 import numpy.typing as npt
 
 from train.materials.library import LibraryError, Template, read_rgb
-from train.materials.masks import derive_skeleton
+from train.materials.masks import background_patches, derive_skeleton
+from train.materials.refine import Refinement, refine_to_plant, surrounding_ring
 
 SHAPE_TYPES = ("polygon", "line", "linestrip", "rectangle", "point", "circle")
 
@@ -31,6 +36,7 @@ class LabelmePlant:
     polygon_px: npt.NDArray[np.float32]
     skeleton_px: npt.NDArray[np.float32]
     box_xyxy_px: tuple[float, float, float, float] | None
+    label: str = ""
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,7 @@ def read_labelme(path: str | Path) -> LabelmeFile:
         raise LibraryError(f"{path}: missing list 'shapes'; is this a labelme file?")
     image = _load_image(path, doc)
     polys: list[tuple[Any, npt.NDArray[np.float32]]] = []
+    poly_labels: list[str] = []
     lines: list[tuple[Any, npt.NDArray[np.float32], str]] = []
     rects: list[tuple[Any, tuple[float, float, float, float], str]] = []
     for i, shape in enumerate(shapes):
@@ -100,6 +107,7 @@ def read_labelme(path: str | Path) -> LabelmeFile:
         gid = shape.get("group_id")
         if kind == "polygon":
             polys.append((gid, _points(shape, where, 3)))
+            poly_labels.append(str(shape.get("label", "")))
         elif kind in ("line", "linestrip"):
             pts = _points(shape, where, 2)
             segs = np.concatenate([pts[:-1], pts[1:]], axis=1)
@@ -130,8 +138,9 @@ def read_labelme(path: str | Path) -> LabelmeFile:
             polygon_px=poly,
             skeleton_px=np.concatenate(s, axis=0) if s else np.zeros((0, 4), np.float32),
             box_xyxy_px=b,
+            label=lab,
         )
-        for (_, poly), s, b in zip(polys, skel, boxes, strict=True)
+        for (_, poly), s, b, lab in zip(polys, skel, boxes, poly_labels, strict=True)
     )
     return LabelmeFile(path=path, image_rgb=image, plants=plants, loose_boxes=tuple(loose))
 
@@ -158,8 +167,10 @@ def template_from_polygon(
     source: str,
     skeleton_source: str = "labelled",
     margin_px: int = 2,
-) -> Template:
-    """Cut a template out of a photo: the crop of the polygon's box, alpha = polygon fill."""
+    refine: bool = False,
+) -> tuple[Template, Refinement | None]:
+    """Cut a template out of a photo: the crop of the polygon's box, alpha = polygon fill, or with
+    ``refine`` the plant's pixels inside it (train/materials/refine.py), and the refinement report."""
     h, w = image_rgb.shape[:2]
     x0 = max(int(np.floor(polygon_px[:, 0].min())) - margin_px, 0)
     y0 = max(int(np.floor(polygon_px[:, 1].min())) - margin_px, 0)
@@ -170,6 +181,11 @@ def template_from_polygon(
     poly = polygon_px - np.array([x0, y0], np.float32)
     alpha = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.fillPoly(alpha, [np.round((poly - 0.5) * 16).astype(np.int32)], 255, cv2.LINE_AA, shift=4)
+    report = None
+    if refine:
+        plant, report = _refine_in_context(image_rgb, polygon_px, (x0, y0, x1, y1))
+        if report.method != "polygon":
+            alpha = np.where(plant, alpha, 0).astype(np.uint8)
     rgba = np.dstack([image_rgb[y0:y1, x0:x1], alpha])
     if len(skeleton_px):
         seg = skeleton_px - np.array([x0, y0, x0, y0], np.float32)
@@ -177,7 +193,7 @@ def template_from_polygon(
     else:  # nobody drew the midribs: derive them from the polygon's mask, and say so
         seg, centre = derive_skeleton(alpha > 127)
         skeleton_source = "derived"
-    return Template(
+    template = Template(
         template_id=template_id,
         rgba=np.ascontiguousarray(rgba),
         polygon_px=poly.astype(np.float32),
@@ -186,6 +202,22 @@ def template_from_polygon(
         skeleton_source=skeleton_source,
         source=source,
     )
+    return template, report
+
+
+def _refine_in_context(
+    image_rgb: npt.NDArray[np.uint8], polygon_px: npt.NDArray[np.float32], crop: tuple[int, int, int, int]
+) -> tuple[npt.NDArray[np.bool_], Refinement]:
+    """Refine the polygon in a window that also holds the ground around it; returns the plant mask
+    cropped to ``crop`` (x0, y0, x1, y1) and the report."""
+    h, w = image_rgb.shape[:2]
+    pad = 12
+    x0, y0, x1, y1 = crop
+    wx0, wy0, wx1, wy1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+    inside = np.zeros((wy1 - wy0, wx1 - wx0), np.uint8)
+    cv2.fillPoly(inside, [np.round(polygon_px - 0.5 - np.array([wx0, wy0])).astype(np.int32)], 1)
+    mask, report = refine_to_plant(image_rgb[wy0:wy1, wx0:wx1], inside > 0, surrounding_ring(inside > 0))
+    return mask[y0 - wy0 : y1 - wy0, x0 - wx0 : x1 - wx0], report
 
 
 def _meeting_point(segments_px: npt.NDArray[np.float32]) -> tuple[float, float]:
@@ -198,22 +230,78 @@ def _meeting_point(segments_px: npt.NDArray[np.float32]) -> tuple[float, float]:
     return (float(near[:, 0].mean()), float(near[:, 1].mean()))
 
 
-def import_labelme(paths: list[Path], *, id_prefix: str = "lm") -> tuple[list[Template], list[LabelmeFile]]:
-    """Templates from every polygon of every file (skeleton_source "labelled" where labelled)."""
-    templates: list[Template] = []
-    files = []
-    for path in paths:
-        f = read_labelme(path)
-        files.append(f)
+@dataclass
+class LabelmeImport:
+    templates: list[Template]
+    files: list[LabelmeFile]
+    refinements: dict[str, dict[str, float | int | str]]
+    """Per template id, what the polygon refinement did (empty without refinement)."""
+    labels_seen: Counter[str]
+    backgrounds: list[npt.NDArray[np.uint8]]
+    background_ids: list[str]
+
+
+def import_labelme(
+    paths: list[Path],
+    *,
+    id_prefix: str = "lm",
+    label: str | None = None,
+    refine: bool = False,
+    patches_per_image: int = 0,
+    patch_px: int = 160,
+    seed: int = 0,
+) -> LabelmeImport:
+    """Templates from the polygons labelled ``label`` (every polygon when None and the files use
+    one label at most; several labels and no choice is an error listing them), skeleton_source
+    "labelled" where labelled. ``refine`` cuts each polygon down to its plant; ``patches_per_image``
+    background patches are cut from each photo outside every polygon of ``label`` (8 px margin)."""
+    files = [read_labelme(p) for p in paths]
+    seen: Counter[str] = Counter(pl.label for f in files for pl in f.plants)
+    if label is None and len(seen) > 1:
+        raise LibraryError(
+            "the labelme files label polygons "
+            + ", ".join(f"{k!r} ×{v}" for k, v in sorted(seen.items()))
+            + "; choose the plants to import with --label NAME"
+        )
+    if label is not None and seen[label] == 0:
+        raise LibraryError(
+            f"no polygon is labelled {label!r}; labels seen: "
+            + (", ".join(f"{k!r} ×{v}" for k, v in sorted(seen.items())) or "none")
+        )
+    rng = np.random.default_rng(seed)
+    out = LabelmeImport(
+        templates=[], files=files, refinements={}, labels_seen=seen, backgrounds=[], background_ids=[]
+    )
+    for path, f in zip(paths, files, strict=True):
+        taken = np.zeros(f.image_rgb.shape[:2], np.uint8)
         for k, plant in enumerate(f.plants):
-            templates.append(
-                template_from_polygon(
-                    f.image_rgb,
-                    plant.polygon_px,
-                    plant.skeleton_px,
-                    template_id=f"{id_prefix}{len(templates):04d}",
-                    source=f"{path.name}#{k}",
-                    skeleton_source="labelled" if len(plant.skeleton_px) else "derived",
-                )
+            if label is not None and plant.label != label:
+                continue
+            cv2.fillPoly(taken, [np.round(plant.polygon_px - 0.5).astype(np.int32)], 1)
+            t, report = template_from_polygon(
+                f.image_rgb,
+                plant.polygon_px,
+                plant.skeleton_px,
+                template_id=f"{id_prefix}{len(out.templates):04d}",
+                source=f"{path.name}#{k}",
+                skeleton_source="labelled" if len(plant.skeleton_px) else "derived",
+                refine=refine,
             )
-    return templates, files
+            out.templates.append(t)
+            if report is not None:
+                out.refinements[t.template_id] = report.to_json()
+        if patches_per_image:
+            for j, patch in enumerate(
+                background_patches(
+                    f.image_rgb,
+                    taken,
+                    background_class=0,
+                    patch_px=patch_px,
+                    max_patches=patches_per_image,
+                    rng=rng,
+                    margin_px=8,
+                )
+            ):
+                out.backgrounds.append(patch)
+                out.background_ids.append(f"{path.stem}_bg{j}")
+    return out

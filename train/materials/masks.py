@@ -131,13 +131,20 @@ def background_patches(
     image_rgb: npt.NDArray[np.uint8],
     class_mask: npt.NDArray[np.uint8],
     *,
-    background_class: int,
+    background_class: int | tuple[int, ...],
     patch_px: int,
     max_patches: int,
     rng: np.random.Generator,
+    margin_px: int = 0,
 ) -> list[npt.NDArray[np.uint8]]:
-    """Non-overlapping square crops that contain only ``background_class`` pixels."""
-    bad = (class_mask != background_class).astype(np.uint8)
+    """Non-overlapping square crops that contain only ``background_class`` pixels (one class or
+    several, e.g. soil and crop: the crop then stays in the background as a hard negative) and
+    no other pixel within ``margin_px``."""
+    allowed = (background_class,) if isinstance(background_class, int) else background_class
+    bad = np.asarray(~np.isin(class_mask, allowed), dtype=np.uint8)
+    if margin_px > 0:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1,) * 2)
+        bad = np.asarray(cv2.dilate(bad, kernel), dtype=np.uint8)
     integral = cv2.integral(bad)
     h, w = class_mask.shape
     if h < patch_px or w < patch_px:
@@ -163,7 +170,7 @@ def import_mask_folder(
     masks_dir: Path,
     *,
     class_id: int,
-    background_class: int = 0,
+    background_class: int | tuple[int, ...] = 0,
     patch_px: int = 160,
     patches_per_image: int = 2,
     min_area_px: int = 400,
@@ -204,6 +211,7 @@ def import_mask_folder(
                 patch_px=patch_px,
                 max_patches=patches_per_image,
                 rng=rng,
+                margin_px=8,
             )
         ):
             backgrounds.append(patch)

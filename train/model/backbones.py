@@ -17,16 +17,18 @@ import torch
 from torch import nn
 from torchvision.models import mobilenet_v3_large, resnet18, resnet50, resnet101
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
-from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
+from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork, LastLevelMaxPool
 
 from train.model.config import BACKBONES, ConfigError
+from train.model.efficientnet_lite import BN_EPS, BN_MOMENTUM, FPN_BLOCKS, EfficientNetLite0, Lite0Body
 
 
 @dataclass(frozen=True, kw_only=True)
 class BuiltBackbone:
     """A backbone and what the heads need to know about it."""
 
-    module: BackboneWithFPN
+    module: nn.Module
+    """Image batch -> OrderedDict of FPN maps; has ``out_channels`` (what torchvision's heads read)."""
     level_names: tuple[str, ...]
     """Every output level (anchors need one size tuple per level)."""
     roi_level_names: tuple[str, ...]
@@ -34,10 +36,38 @@ class BuiltBackbone:
     strides_px: tuple[int, ...]
 
 
-def norm_factory(norm: str) -> Callable[[int], nn.Module]:
-    """``"batch"`` → trainable BatchNorm2d; ``"group"`` → GroupNorm with up to 32 groups dividing C."""
+class BodyWithFPN(nn.Module):
+    """A body returning a dict of maps (finest first) and an FPN over them, as torchvision's
+    BackboneWithFPN but for bodies whose blocks are not direct children (EfficientNet-Lite0)."""
+
+    def __init__(
+        self,
+        body: nn.Module,
+        in_channels: list[int],
+        out_channels: int,
+        norm_layer: Callable[[int], nn.Module] | None,
+    ) -> None:
+        super().__init__()
+        self.body = body
+        self.fpn = FeaturePyramidNetwork(
+            in_channels, out_channels, extra_blocks=LastLevelMaxPool(), norm_layer=norm_layer
+        )
+        self.out_channels = out_channels
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = self.fpn(self.body(x))
+        return out
+
+
+def norm_factory(norm: str, *, eps: float = 1e-5, momentum: float = 0.1) -> Callable[[int], nn.Module]:
+    """``"batch"`` → trainable BatchNorm2d (``eps``, ``momentum``); ``"group"`` → GroupNorm with
+    up to 32 groups dividing C."""
     if norm == "batch":
-        return nn.BatchNorm2d
+
+        def batch_norm(channels: int) -> nn.Module:
+            return nn.BatchNorm2d(channels, eps=eps, momentum=momentum)
+
+        return batch_norm
     if norm == "group":
 
         def group_norm(channels: int) -> nn.Module:
@@ -84,6 +114,11 @@ def build_backbone(*, name: str, norm: str, fpn_channels: int) -> BuiltBackbone:
             extra_blocks=LastLevelMaxPool(),
             norm_layer=fpn_norm,
         )
+    elif name == "efficientnet_lite0_fpn":
+        # Lite0's own BN constants, so that its ImageNet statistics mean what they meant.
+        body = Lite0Body(norm=norm_factory(norm, eps=BN_EPS, momentum=BN_MOMENTUM))
+        in_channels = [EfficientNetLite0.block_channels(b) for b in FPN_BLOCKS]
+        module = BodyWithFPN(body, in_channels, fpn_channels, fpn_norm)
     else:
         raise ConfigError(f"model.backbone: must be one of {BACKBONES}, got {name!r}")
     names, strides = _probe_levels(module)

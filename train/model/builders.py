@@ -27,6 +27,7 @@ from torchvision.ops import MultiScaleRoIAlign
 
 from train.model.backbones import build_backbone, default_anchor_sizes_px
 from train.model.config import ConfigError, ModelConfig
+from train.model.efficientnet_lite import LITE_MEAN, LITE_STD
 from train.model.roi_heads import NutsedgeRoIHeads
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -41,12 +42,19 @@ class FixedSizeTransform(GeneralizedRCNNTransform):  # torchvision is untyped (A
     """Normalise and batch, never resize: images arrive at the configured size (the data loader
     and the edge resize outside the model, which is also what exports cleanly, DESIGN.md)."""
 
-    def __init__(self, *, width_px: int, height_px: int) -> None:
+    def __init__(
+        self,
+        *,
+        width_px: int,
+        height_px: int,
+        mean: tuple[float, float, float] = IMAGENET_MEAN,
+        std: tuple[float, float, float] = IMAGENET_STD,
+    ) -> None:
         super().__init__(
             min_size=min(width_px, height_px),
             max_size=max(width_px, height_px),
-            image_mean=list(IMAGENET_MEAN),
-            image_std=list(IMAGENET_STD),
+            image_mean=list(mean),
+            image_std=list(std),
         )
         self.width_px = width_px
         self.height_px = height_px
@@ -119,9 +127,21 @@ def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
         )
     else:
         model = FasterRCNN(bb.module, num_classes=None, **common)
-    model.transform = FixedSizeTransform(width_px=cfg.input_width_px, height_px=cfg.input_height_px)
+    mean, std = input_normalisation(cfg.backbone)
+    model.transform = FixedSizeTransform(
+        width_px=cfg.input_width_px, height_px=cfg.input_height_px, mean=mean, std=std
+    )
     model.roi_heads = _swap_roi_heads(model.roi_heads, cfg)
     return model
+
+
+def input_normalisation(backbone: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(mean, std) the backbone's pretrained weights expect of RGB in [0, 1]: Lite's [-1, 1]
+    for EfficientNet-Lite0, ImageNet's statistics otherwise. Part of the graph (the export
+    normalises inside the model), so the edge never needs to know."""
+    if backbone == "efficientnet_lite0_fpn":
+        return LITE_MEAN, LITE_STD
+    return IMAGENET_MEAN, IMAGENET_STD
 
 
 def _swap_roi_heads(old: Any, cfg: ModelConfig) -> NutsedgeRoIHeads:

@@ -11,8 +11,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-BACKBONES = ("resnet18_fpn", "resnet50_fpn", "resnet101_fpn", "mobilenet_v3_large_fpn")
-"""resnet50/101 are the paper's (section IV); mobilenet_v3_large is the cart's; resnet18 is for tests."""
+BACKBONES = (
+    "resnet18_fpn",
+    "resnet50_fpn",
+    "resnet101_fpn",
+    "mobilenet_v3_large_fpn",
+    "efficientnet_lite0_fpn",
+)
+"""resnet50/101 are the paper's (section IV); mobilenet_v3_large and efficientnet_lite0 (ImageNet
+weights through ``[init] backbone_weights_path``) are the cart's; resnet18 is for tests."""
 ARCHITECTURES = ("mask_rcnn", "faster_rcnn")
 MASK_LOSSES = ("kl", "ce")
 NORMS = ("batch", "group")

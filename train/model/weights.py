@@ -35,7 +35,7 @@ class LoadReport:
     missing_allowed: tuple[str, ...]
 
 
-def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
+def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     if not path.is_file():
         raise InitWeightsError(f"{path}: no such weights file (nothing is downloaded; copy the file there)")
     try:
@@ -60,7 +60,7 @@ def load_initial_weights(
 ) -> LoadReport:
     """Copy the fitting tensors of ``path`` into ``model``; raise InitWeightsError on any misfit."""
     p = Path(path)
-    src = _read_state_dict(p)
+    src = read_state_dict(p)
     dst = model.state_dict()
     loaded: list[str] = []
     skipped: list[str] = []

@@ -216,8 +216,15 @@ def synth_dataset(
     ]
     ctx = mp.get_context("spawn")
     made, plants = 0, 0
-    with ctx.Pool(min(cfg.n_workers, max(len(jobs), 1))) as pool:
-        pool_paths = pool.map(_make_pool_member, jobs)
+    quiet = None if progress else open(os.devnull, "w")  # noqa: SIM115 (closed with the bars)
+    with (
+        ctx.Pool(min(cfg.n_workers, max(len(jobs), 1))) as pool,
+        Progress(len(jobs), "backgrounds (texture synthesis)", stream=quiet) as bg_bar,
+    ):
+        pool_paths = []
+        for path in pool.imap(_make_pool_member, jobs):
+            pool_paths.append(path)
+            bg_bar.update(1)
     if todo:
         with (
             ctx.Pool(
@@ -225,13 +232,15 @@ def synth_dataset(
                 initializer=_init_worker,
                 initargs=(str(lib_dir), str(out_dir), cfg, pool_paths),
             ) as pool,
-            Progress(len(todo), "synth", stream=None if progress else open(os.devnull, "w")) as bar,
+            Progress(len(todo), "synth", stream=quiet) as bar,
         ):
             for n in pool.imap_unordered(_synth_one, todo, chunksize=2):
                 if n >= 0:
                     made += 1
                     plants += n
                 bar.update(1)
+    if quiet is not None:
+        quiet.close()
     summary = merge_dataset(out_dir)
     summary.update({"made_now": made, "plants_made_now": plants})
     return summary

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from train.model.builders import build_model, parameter_groups
+from train.model.efficientnet_lite import Lite0LoadReport, load_lite0_imagenet, resolve_weights_path
 from train.model.weights import load_initial_weights
 from train.training.checkpoint import (
     CheckpointError,
@@ -96,6 +97,32 @@ def _ignore_stop_signals(_worker_id: int) -> None:
     dies of them makes the main process raise instead of checkpointing."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def non_finite_message(run_dir: Path, stage: str, step: int, logged: dict[str, float]) -> str:
+    """What a non-finite loss or gradient means, where the last good weights are, what to change."""
+    last = latest_checkpoint(run_dir)
+    where = (
+        f"the last good checkpoint is {last} (resume with --resume {run_dir})"
+        if last
+        else "no checkpoint yet"
+    )
+    parts = ", ".join(f"{k} {v:.4g}" for k, v in logged.items())
+    return (
+        f"stage {stage!r} step {step}: non-finite training values ({parts}); stopped before the optimiser "
+        f"step, so no weight was changed; {where}. Try a lower stages.lr or a longer warmup_steps, a "
+        'smaller train.grad_clip_norm, precision = "fp32", or check the data for huge or degenerate '
+        "boxes (`nutsedge data check`)"
+    )
+
+
+def load_backbone_weights(model: nn.Module, spec: str) -> Lite0LoadReport:
+    """ImageNet weights into the EfficientNet-Lite0 body of ``model`` (``[init] backbone_weights_path``)."""
+    body = getattr(getattr(model, "backbone", None), "body", None)
+    net = getattr(body, "net", None)
+    if net is None:
+        raise TrainingError("init.backbone_weights_path: the model has no EfficientNet-Lite0 body")
+    return load_lite0_imagenet(net, resolve_weights_path(spec))
 
 
 def seed_everything(seed: int) -> None:
@@ -266,6 +293,14 @@ def train_run(
     run_dir.mkdir(parents=True, exist_ok=True)
     seed_everything(cfg.seed + ctx.rank)
     model = build_model(cfg.model)
+    if cfg.init.backbone_weights_path:
+        report = load_backbone_weights(model, cfg.init.backbone_weights_path)
+        if ctx.is_main:
+            print(
+                f"nutsedge train: backbone from {cfg.init.backbone_weights_path}: {len(report.loaded)} tensors "
+                f"loaded; unused (classifier head): {', '.join(report.unused) or 'none'}",
+                flush=True,
+            )
     if cfg.init.weights_path:
         load_initial_weights(model, cfg.init.weights_path, ignore_prefixes=cfg.init.ignore_prefixes)
     model.to(device)
@@ -383,8 +418,7 @@ def train_run(
                     )
                     if not math.isfinite(logged["loss"]):
                         raise TrainingError(
-                            f"stage {stage.name!r} step {pos.global_step + 1}: loss is {logged['loss']} ({logged}); "
-                            "lower the lr or check the data"
+                            non_finite_message(run_dir, stage.name, pos.global_step + 1, logged)
                         )
                     opt.zero_grad(set_to_none=True)
                     if scaler is not None:
@@ -393,9 +427,19 @@ def train_run(
                     else:
                         total_loss.backward()
                     if cfg.train.grad_clip_norm > 0:
-                        torch.nn.utils.clip_grad_norm_(
+                        grad_norm = torch.nn.utils.clip_grad_norm_(
                             [p for p in model.parameters() if p.requires_grad], cfg.train.grad_clip_norm
                         )
+                        if not math.isfinite(float(grad_norm)):
+                            # The weights are still the last good ones: nothing is stepped.
+                            raise TrainingError(
+                                non_finite_message(
+                                    run_dir,
+                                    stage.name,
+                                    pos.global_step + 1,
+                                    {**logged, "grad_norm": float(grad_norm)},
+                                )
+                            )
                     if scaler is not None:
                         scaler.step(opt)
                         scaler.update()
