@@ -1,7 +1,8 @@
 """``nutsedge eval MODEL.onnx --data DATASET.json``: the paper's metrics for a model on a test set.
 
     nutsedge eval edge/models/nutsedge_edge.onnx --data data/ds-test/annotations.json \\
-        [--out eval.json] [--review-dir DIR] [--limit N] [--threads 2]
+        [--out eval.json] [--review-dir DIR] [--limit N] [--threads 2] [--category NAME]
+    nutsedge eval baseline:exg-otsu --data data/cw/test.json      # the colour-index baseline
 """
 
 from __future__ import annotations
@@ -19,24 +20,37 @@ def main(argv: list[str]) -> int:
         prog="nutsedge eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument(
-        "model", help="ONNX model with the nutsedge contract (export a checkpoint with `nutsedge export`)"
+        "model",
+        help="ONNX model with the nutsedge contract (export a checkpoint with `nutsedge export`), or a "
+        "baseline: 'baseline:exg-otsu' (colour index + Otsu + connected components) or 'baseline:green'",
     )
+    p.add_argument("--category", help="the dataset category to evaluate (when it has several)")
     p.add_argument("--data", required=True, help="COCO dataset JSON (train/coco.py contract)")
     p.add_argument("--out", help="write the table and per-image rows as JSON here")
     p.add_argument("--review-dir", help="write the inconsistent cases R_c as a review folder (III-C.2)")
     p.add_argument("--limit", type=int, default=0, help="only the first N images")
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args(argv)
-    from train.evaluate import evaluate_onnx, format_table, write_result
+    from train.evaluate import evaluate, evaluate_onnx, format_table, write_result
 
-    if Path(a.model).suffix != ".onnx":
+    baselines = ("baseline:exg-otsu", "baseline:green")
+    if a.model.startswith("baseline:") and a.model not in baselines:
+        print(f"nutsedge eval: {a.model}: unknown baseline; one of {', '.join(baselines)}", file=sys.stderr)
+        return 2
+    if not a.model.startswith("baseline:") and Path(a.model).suffix != ".onnx":
         print(
             f"nutsedge eval: {a.model}: give an .onnx file (export a checkpoint first: `nutsedge export CKPT --out m.onnx`)",
             file=sys.stderr,
         )
         return 2
     try:
-        result = evaluate_onnx(a.model, a.data, threads=a.threads, limit=a.limit)
+        if a.model.startswith("baseline:"):
+            from edge.sim.green import ExgOtsuDetector, GreenThresholdDetector
+
+            det = ExgOtsuDetector() if a.model == "baseline:exg-otsu" else GreenThresholdDetector()
+            result = evaluate(det.infer, a.data, limit=a.limit, category=a.category)
+        else:
+            result = evaluate_onnx(a.model, a.data, threads=a.threads, limit=a.limit, category=a.category)
     except (ModelError, DatasetError, ValueError, OSError) as exc:
         print(f"nutsedge eval: {exc}", file=sys.stderr)
         return 2

@@ -79,10 +79,11 @@ def evaluate(
     *,
     params: EvalParams | None = None,
     limit: int = 0,
+    category: str | None = None,
 ) -> EvalResult:
     """Run ``infer`` on every image of the set and compute the paper's metrics."""
     params = params or EvalParams()
-    records = load_coco(dataset_json)
+    records = load_coco(dataset_json, category=category)
     if limit:
         records = records[:limit]
     if not records:
@@ -90,6 +91,8 @@ def evaluate(
     evals, rows = [], []
     inputs: list[tuple[Path, list[HumanPlant], list[ModelPlant]]] = []
     centre_err: list[float] = []
+    mask_iou: list[float] = []
+    derived = 0
     tp = fp = fn = 0
     t_infer = 0.0
     for rec in records:
@@ -118,6 +121,7 @@ def evaluate(
             for t in truth:
                 assert t.mask is not None
                 nutsedge |= t.mask
+        derived += sum(inst.extra.get("skeleton_source") == "derived" for inst in rec.instances)
         human = _human(rec)
         inputs.append((rec.path, human, model))
         ev = evaluate_image(
@@ -139,6 +143,8 @@ def evaluate(
             iou = box_iou_matrix(tb, pb)
             for i, t in enumerate(truth):
                 j = int(np.argmax(iou[i]))
+                if iou[i, j] >= 0.5 and t.mask is not None:
+                    mask_iou.append(predicted_mask_iou(t.mask, model[j]))
                 d = model[j].decoded
                 if iou[i, j] >= 0.5 and d is not None and d.centre_px is not None and t.centre_px is not None:
                     centre_err.append(
@@ -161,8 +167,28 @@ def evaluate(
         "p50": None if not centre_err else round(float(np.percentile(ce, 50)), 2),
         "p95": None if not centre_err else round(float(np.percentile(ce, 95)), 2),
     }
+    table["mask_iou"] = {"n": len(mask_iou), "mean": round(float(np.mean(mask_iou)), 4) if mask_iou else None}
+    if derived:
+        table["labels"] = (
+            f"{derived} plants have skeletons and centres derived from their masks (real photos): "
+            "C_s, the S-IoU weights and the centre error are measured against derived, not labelled, ones"
+        )
     table["inference_s_per_image"] = round(t_infer / len(records), 4)
     return EvalResult(table=table, images=rows, evals=evals, inputs=inputs)
+
+
+def predicted_mask_iou(true_mask: np.ndarray, plant: ModelPlant, threshold: float = 0.5) -> float:
+    """IoU of a true mask [H, W] and the model's P_o ≥ ``threshold`` pasted at its offset."""
+    h, w = true_mask.shape
+    pred = np.zeros((h, w), bool)
+    u0, v0 = plant.prob_offset_uv_px
+    ph, pw = plant.prob.shape
+    uu0, vv0 = max(u0, 0), max(v0, 0)
+    uu1, vv1 = min(u0 + pw, w), min(v0 + ph, h)
+    if uu1 > uu0 and vv1 > vv0:
+        pred[vv0:vv1, uu0:uu1] = plant.prob[vv0 - v0 : vv1 - v0, uu0 - u0 : uu1 - u0] >= threshold
+    union = int((pred | true_mask).sum())
+    return float((pred & true_mask).sum()) / union if union else 0.0
 
 
 def evaluate_onnx(
@@ -196,8 +222,11 @@ def format_table(table: dict[str, Any]) -> str:
         f"{'recall@0.5':<17} {f(det.get('recall'))}",
         f"{'centre err p50':<17} {f(ce.get('p50'))} px (n={ce.get('n')})",
         f"{'centre err p95':<17} {f(ce.get('p95'))} px",
+        f"{'mask IoU':<17} {f(table.get('mask_iou', {}).get('mean'))} (n={table.get('mask_iou', {}).get('n')})",
         f"{'images':<17} {table.get('n_images')}",
     ]
+    if table.get("labels"):
+        lines.append(f"note: {table['labels']}")
     return "\n".join(lines)
 
 

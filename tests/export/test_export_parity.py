@@ -164,3 +164,30 @@ def test_parity_detects_a_changed_graph(exported: Any, tiny: Any, tmp_path: Path
     )
     assert not report.ok, report.summary()
     assert all("mask probability differs" in f.failures[0] for f in report.frames), report.summary()
+
+
+def test_the_efficientnet_lite0_backbone_exports_with_parity(tmp_path: Path, tiny: Any) -> None:
+    """The pretrained cart backbone (TF-"same" padding computed from shapes) exports and agrees."""
+    import dataclasses
+
+    from export.pipeline import export_model
+    from train.model.builders import build_model
+    from train.model.efficientnet_lite import LITE_MEAN
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    cfg = tiny.config
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn"))
+    report = export_model(
+        model=build_model(cfg.model).eval(),
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=tmp_path / "lite0.onnx",
+        evaluation={"recall": 0.5},
+        code_version="test",
+    )
+    assert report.parity.ok, report.parity.summary()
+    assert all(f.n_torch > 0 for f in report.parity.frames)
+    assert read_metadata(report.path)["nutsedge.backbone"] == "efficientnet_lite0_fpn"
+    # the Lite normalisation is inside the graph: the edge feeds it the same uint8-derived input
+    assert tuple(build_model(cfg.model).transform.image_mean) == LITE_MEAN

@@ -308,3 +308,60 @@ def test_the_carrot_weed_photos_import(tmp_path: Path) -> None:
     recs = load_coco(out)
     assert len(recs) == 39 and all((r.width, r.height) == (1200, 900) for r in recs)
     assert sum(len(r.instances) for r in recs) >= 39
+
+
+def test_real_photo_sets_evaluate_with_the_colour_baseline_and_flag_derived_labels(
+    mask_folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from train.cli_eval import main as eval_main
+
+    ds = tmp_path / "all.json"
+    assert (
+        data_main(
+            [
+                "import-masks",
+                "--images",
+                str(mask_folder / "images"),
+                "--masks",
+                str(mask_folder / "masks"),
+                "--class",
+                "2",
+                "--min-area-px",
+                "50",
+                "--out",
+                str(ds),
+            ]
+        )
+        == 0
+    )
+    out = tmp_path / "eval.json"
+    assert eval_main(["baseline:exg-otsu", "--data", str(ds), "--out", str(out)]) == 0
+    table = json.loads(out.read_text())["table"]
+    # Green discs on soil: the colour index finds every weed (the small crop disc is under its area floor).
+    assert table["detection"]["recall"] == 1.0
+    assert table["mask_iou"]["n"] == 12 and table["mask_iou"]["mean"] > 0.5
+    assert "derived from their masks" in table["labels"]
+    assert "note: 12 plants have skeletons and centres derived" in capsys.readouterr().out
+    assert eval_main(["baseline:magic", "--data", str(ds)]) == 2
+    assert "unknown baseline" in capsys.readouterr().err
+
+
+def test_predicted_mask_iou_pastes_the_map_at_its_offset() -> None:
+    from train.evaluate import predicted_mask_iou
+    from train.metrics import ModelPlant
+
+    truth = np.zeros((20, 30), bool)
+    truth[5:15, 10:20] = True
+    prob = np.ones((10, 10), np.float32)
+    plant = ModelPlant(
+        box_xyxy_px=(10, 5, 20, 15), score=1.0, prob=prob, prob_offset_uv_px=(10, 5), decoded=None
+    )
+    assert predicted_mask_iou(truth, plant) == 1.0
+    shifted = ModelPlant(
+        box_xyxy_px=(15, 5, 25, 15), score=1.0, prob=prob, prob_offset_uv_px=(15, 5), decoded=None
+    )
+    assert predicted_mask_iou(truth, shifted) == pytest.approx(50 / 150)
+    outside = ModelPlant(
+        box_xyxy_px=(25, 15, 35, 25), score=1.0, prob=prob, prob_offset_uv_px=(25, 15), decoded=None
+    )
+    assert predicted_mask_iou(truth, outside) == 0.0

@@ -28,6 +28,8 @@ def test_dataset_views_and_contract(library: Path, tmp_path: Path) -> None:
     summary = synth_dataset(library, tmp_path, SynthConfig(n_images=4, workers=2, **CFG), progress=False)
     assert summary["images"] == 4 and summary["annotations"] > 4
     full = load_coco(tmp_path / "annotations.json")
+    for view in ("annotations.json", "coco_sb.json", "coco_sp.json"):  # the library's fitted σ travels along
+        assert json.loads((tmp_path / view).read_text())["info"]["sigma_px"] == 4.0
     sb = json.loads((tmp_path / "coco_sb.json").read_text())
     sp = json.loads((tmp_path / "coco_sp.json").read_text())
     assert {im["annotation_level"] for im in sb["images"]} == {"mask"}

@@ -13,7 +13,9 @@ from train.training.config import config_from_dict, load_config, parse_config
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "path", sorted([*CONFIGS.glob("*.toml"), *CONFIGS.glob("carrot_weed/*.toml")]), ids=lambda p: p.name
+)
 def test_example_configs_parse_and_round_trip(path: Path) -> None:
     cfg = load_config(path)
     assert cfg.stages and all(Path(p).is_absolute() for s in cfg.stages for p in s.train_json)
@@ -77,3 +79,18 @@ def test_missing_file_and_bad_toml(tmp_path: Path) -> None:
     bad.write_text("[model\nbackbone = 1")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(bad)
+
+
+def test_sigma_comes_from_the_library_unless_the_config_sets_it(tmp_path: Path) -> None:
+    (tmp_path / "ds.json").write_text('{"info": {"sigma_px": 7.5}, "images": [], "annotations": []}')
+    (tmp_path / "plain.json").write_text('{"images": [], "annotations": []}')
+    stage = '[[stages]]\ntrain_json = "{}"\n'
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(stage.format("ds.json"))
+    assert load_config(cfg).train.sigma_px == 7.5
+    cfg.write_text("[train]\nsigma_px = 12.0\n" + stage.format("ds.json"))
+    assert load_config(cfg).train.sigma_px == 12.0
+    cfg.write_text(stage.format("plain.json"))
+    assert load_config(cfg).train.sigma_px == 12.0  # nothing recorded: the paper's default
+    resolved = load_config(tmp_path / "c.toml")
+    assert config_from_dict(resolved.to_dict()) == resolved

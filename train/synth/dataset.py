@@ -250,6 +250,16 @@ def _label_files(out_dir: Path) -> Iterator[Path]:
     yield from sorted((out_dir / "labels").glob("[0-9]*.json"))
 
 
+def _library_sigma(out_dir: Path) -> float | None:
+    """σ fitted for the library this dataset was made from (its manifest), if recorded."""
+    try:
+        lib = json.loads((out_dir / "synth_config.json").read_text())["library"]
+        sigma = json.loads((Path(lib) / "manifest.json").read_text()).get("sigma_px")
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+    return round(float(sigma), 3) if isinstance(sigma, (int, float)) and sigma > 0 else None
+
+
 def merge_dataset(out_dir: str | Path) -> dict[str, Any]:
     """Build annotations.json, coco_sb.json (D_sb) and coco_sp.json (D_sp) from the label files."""
     out_dir = Path(out_dir)
@@ -258,7 +268,10 @@ def merge_dataset(out_dir: str | Path) -> dict[str, Any]:
         rec = json.loads(path.read_text())
         images.append(rec["image"])
         anns.extend(rec["annotations"])
-    info = {"description": "nutsedge synthetic dataset (paper III-A)", "version": 1}
+    info: dict[str, Any] = {"description": "nutsedge synthetic dataset (paper III-A)", "version": 1}
+    sigma = _library_sigma(out_dir)
+    if sigma is not None:
+        info["sigma_px"] = sigma  # the library's fit of eq. (3); training uses it unless its config sets σ
     full = {"info": info, "images": images, "annotations": anns, "categories": [CATEGORY]}
     sb_images = [{**im, "annotation_level": "mask"} for im in images]
     sb_anns = [{k: v for k, v in a.items() if k not in ("skeleton", "center_px")} for a in anns]

@@ -14,9 +14,10 @@ are resolved against the TOML file's folder.
 
 from __future__ import annotations
 
+import json
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,9 @@ class TrainConfig:
     keep_checkpoints: int = 2
     flip: bool = True
     sigma_px: float = DEFAULT_SIGMA_PX
-    """σ of eq. (3) in dataset pixels for skeleton-level images."""
+    """σ of eq. (3) in dataset pixels for skeleton-level images. Left out of the TOML, it is the σ
+    the material library fitted (``info.sigma_px`` of the first stage's dataset JSON that records
+    one, written by ``nutsedge synth``), else the paper's 12 px."""
     grad_clip_norm: float = 10.0
     """0 disables clipping."""
 
@@ -169,6 +172,20 @@ def _parse_stage(t: Mapping[str, Any], i: int, base: Path) -> StageConfig:
     return cfg
 
 
+def dataset_sigma_px(stages: tuple[StageConfig, ...]) -> float | None:
+    """The library-fitted σ recorded in the first stage dataset JSON that has one (``info.sigma_px``)."""
+    for stage in stages:
+        for path in stage.train_json:
+            try:
+                info = json.loads(Path(path).read_text()).get("info", {})
+            except (OSError, ValueError):
+                continue
+            sigma = info.get("sigma_px") if isinstance(info, dict) else None
+            if isinstance(sigma, (int, float)) and not isinstance(sigma, bool) and sigma > 0:
+                return float(sigma)
+    return None
+
+
 def parse_config(doc: Mapping[str, Any], *, base_dir: Path) -> RunConfig:
     """Validate a parsed TOML document into a :class:`RunConfig`."""
     check_unknown(doc, {"seed", "model", "init", "train", "stages"}, "(top level)")
@@ -181,6 +198,11 @@ def parse_config(doc: Mapping[str, Any], *, base_dir: Path) -> RunConfig:
         raise ConfigError("stages: at least one [[stages]] table is required")
     stages = tuple(_parse_stage(s, i, base_dir) for i, s in enumerate(stages_raw))
     init = _parse_init(doc.get("init", {}), base_dir)
+    train = _parse_train(doc.get("train", {}))
+    if "sigma_px" not in doc.get("train", {}):
+        sigma = dataset_sigma_px(stages)
+        if sigma is not None:
+            train = replace(train, sigma_px=sigma)
     if init.backbone_weights_path and model.backbone != "efficientnet_lite0_fpn":
         raise ConfigError(
             f"init.backbone_weights_path: only model.backbone = 'efficientnet_lite0_fpn' takes ImageNet "
@@ -194,7 +216,7 @@ def parse_config(doc: Mapping[str, Any], *, base_dir: Path) -> RunConfig:
         seed=take(doc, "seed", "", int, 0),
         model=model,
         init=init,
-        train=_parse_train(doc.get("train", {})),
+        train=train,
         stages=stages,
     )
 
