@@ -139,3 +139,20 @@ def test_cli_trains_resumes_and_reports_bad_configs(
     assert train_main(["--config", str(toml), "--run-dir", str(run)]) == 2
     assert "model.backbone: must be one of" in capsys.readouterr().err
     assert train_main([]) == 2
+
+
+def test_a_non_finite_loss_stops_before_the_step_and_names_the_last_good_checkpoint(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from train.training.loop import TrainingError
+
+    cfg = tiny_run(tmp_path, epochs=(3, 1), checkpoint_every=1)
+    wild = replace(cfg.stages[0], lr=1e30, warmup_steps=0)  # AdamW moves every weight by ~lr: overflow
+    cfg = replace(cfg, stages=(wild, cfg.stages[1]), train=replace(cfg.train, grad_clip_norm=0.0))
+    with pytest.raises(TrainingError, match="non-finite training values") as err:
+        train_run(cfg, tmp_path / "run", progress=False)
+    last = latest_checkpoint(tmp_path / "run")
+    assert last is not None and str(last) in str(err.value)
+    assert "no weight was changed" in str(err.value) and "--resume" in str(err.value)
+    saved = load_checkpoint(last)["model"]
+    assert all(torch.isfinite(v).all() for v in saved.values() if v.is_floating_point())

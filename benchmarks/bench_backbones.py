@@ -1,0 +1,109 @@
+"""Edge latency of the pretrained EfficientNet-Lite0 body against the shipped MobileNetV3 model, in one run.
+
+    .venv/bin/python benchmarks/bench_backbones.py [--runs 40] [--models A.onnx B.onnx ...]
+
+What the cart pays per frame: ``edge.inference.InferenceEngine.infer`` (letterbox resize +
+onnxruntime + mask paste) at 2 threads on 1200×800 frames, score threshold 0 so every model
+pastes all its detections (latency depends on the weights only through that count). Rows:
+
+- ``shipped``: edge/models/nutsedge_edge.onnx (MobileNetV3-Large-FPN, 640×427), the baseline;
+- ``lite0_427``: configs/edge_shipped.toml with the EfficientNet-Lite0-FPN body, random weights,
+  exported here with fp32 weights (the same heads, the same 640×427 input);
+- any ``--models`` given (e.g. edge/models/carrot_weed.onnx).
+
+The models run interleaved, frame by frame, so a noisy machine slows them alike; the ratio to
+``shipped`` is the figure to trust, the load average at start and end is recorded beside it.
+Goal (issues 12 and 16): p50 ≤ 50 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import report
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "edge" / "models" / "nutsedge_edge.onnx"
+GOAL_P50_MS = 50.0
+
+
+def _export_lite0(out: Path) -> Path:
+    import torch
+
+    from export.pipeline import export_model
+    from train.model.builders import build_model
+    from train.training.config import load_config
+
+    torch.manual_seed(0)
+    cfg = load_config(REPO / "configs" / "edge_shipped.toml")
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn"))
+    export_model(
+        model=build_model(cfg.model).eval(),
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=out,
+        evaluation={"note": "random weights, latency only"},
+        code_version="bench",
+    )
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--runs", type=int, default=40)
+    p.add_argument("--models", nargs="*", default=[], help="more ONNX files to time beside the shipped one")
+    a = p.parse_args()
+    from edge.inference import InferenceEngine
+    from export.scenes import scene_frame
+
+    load_start = os.getloadavg()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_backbones_"))
+    models = {"shipped": SHIPPED, "lite0_427": _export_lite0(tmp / "lite0_427.onnx")}
+    models.update({Path(m).stem: Path(m) for m in a.models})
+    engines = {k: InferenceEngine(model_path=v, threads=2, score_threshold=0.0) for k, v in models.items()}
+    frames = [scene_frame((800, 1200), seed=10 + i, n_plants=6).rgb for i in range(8)]
+    times: dict[str, list[float]] = {k: [] for k in engines}
+    dets: dict[str, list[int]] = {k: [] for k in engines}
+    for k, e in engines.items():  # warm-up
+        e.infer(frames[0])
+    for i in range(a.runs):
+        for k, e in engines.items():
+            t0 = time.perf_counter()
+            res = e.infer(frames[i % len(frames)])
+            times[k].append((time.perf_counter() - t0) * 1e3)
+            dets[k].append(len(res.instances))
+    base = float(np.median(times["shipped"]))
+    rows = []
+    for k, ts in times.items():
+        p50 = float(np.median(ts))
+        rows.append(
+            {
+                "model": k,
+                "input": "x".join(str(v) for v in engines[k].contract.input_hw[::-1]),
+                "p50_ms": round(p50, 1),
+                "p95_ms": round(float(np.percentile(ts, 95)), 1),
+                "ratio_to_shipped": round(p50 / base, 2),
+                "detections_mean": round(float(np.mean(dets[k])), 1),
+                "goal_p50_ms": GOAL_P50_MS,
+            }
+        )
+    report(
+        "backbones",
+        rows,
+        {"load_average_start": load_start, "load_average_end": os.getloadavg(), "runs": a.runs, "threads": 2},
+    )
+    print(f"load average start {load_start}, end {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

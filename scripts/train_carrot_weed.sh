@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Rebuild the real-photo model (edge/models/carrot_weed.onnx) from the 39 carrot/weed photos in
+# ../shared/data/carrot-weed (Lameski et al., ICT Innovations 2017; non-commercial use only):
+#   photos -> COCO (class 2 = weed) -> split by photo (12 held out, stratified by lighting)
+#   -> D_r (boxes of the 27 library photos) and a material library from the same 27 photos
+#   -> 500 synthetic 1200x900 images -> two-stage KL Mask R-CNN, EfficientNet-Lite0 from ImageNet
+#   -> fp16 ONNX with parity check -> evaluation on the 12 held-out photos beside the colour baseline.
+# BASELINES=1 also trains the MobileNetV3-from-scratch baseline and the no-D_r ablation.
+# Data go to data/cw and runs to runs/ (both ignored by git). Re-running resumes every step.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+SRC=${SRC:-../shared/data/carrot-weed}
+D=data/cw
+export OMP_WAIT_POLICY=PASSIVE
+mkdir -p "$D" runs
+[ -f $D/all.json ] || $BIN/nutsedge data import-masks --images $SRC/images --masks $SRC/masks --class 2 --label weed --out $D/all.json
+[ -f $D/split.json ] || $BIN/nutsedge data split $D/all.json --test 12 --seed 0 --out $D
+[ -f $D/dr.json ] || $BIN/nutsedge data import-masks --images $SRC/images --masks $SRC/masks --class 2 --label weed \
+  --level box --split $D/split.json --part train --out $D/dr.json
+[ -f $D/lib/manifest.json ] || $BIN/nutsedge materials import-masks --images $SRC/images --masks $SRC/masks --class 2 \
+  --background-class 0,1 --patch-px 192 --patches-per-image 3 --split $D/split.json --part train --out $D/lib
+$BIN/nutsedge synth images --library $D/lib --out $D/synth -n 500 --seed 0 --size 1200x900 --density 2,5
+
+train() {  # train CONFIG_NAME (resumes when the run has a checkpoint)
+  local run=runs/cw-$1
+  if ls "$run"/checkpoints/step_*.pt >/dev/null 2>&1; then
+    $BIN/nutsedge train --resume "$run"
+  else
+    $BIN/nutsedge train --config configs/carrot_weed/$1.toml --run-dir "$run"
+  fi
+}
+if [ "${BASELINES:-0}" = 1 ]; then
+  # Side by side, one core each: the same CPU budget (as the model card measured them).
+  train lite0 & train mbv3_scratch & wait
+  train lite0_synth_only
+else
+  train lite0
+fi
+$BIN/nutsedge export runs/cw-lite0 --out runs/models/cw_lite0.onnx
+$BIN/nutsedge eval runs/models/cw_lite0.onnx --data $D/test.json --out runs/eval-cw-lite0.json
+$BIN/nutsedge export runs/cw-lite0 --out edge/models/carrot_weed.onnx --fp16-weights --eval-json runs/eval-cw-lite0-card.json
+$BIN/nutsedge eval baseline:exg-otsu --data $D/test.json --out runs/eval-cw-exg.json
