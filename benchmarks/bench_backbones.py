@@ -73,7 +73,7 @@ def main() -> int:
     frames = [scene_frame((800, 1200), seed=10 + i, n_plants=6).rgb for i in range(8)]
     times: dict[str, list[float]] = {k: [] for k in engines}
     dets: dict[str, list[int]] = {k: [] for k in engines}
-    for k, e in engines.items():  # warm-up
+    for e in engines.values():  # warm-up
         e.infer(frames[0])
     for i in range(a.runs):
         for k, e in engines.items():
