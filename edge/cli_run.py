@@ -1,6 +1,6 @@
 """``nutsedge run``, ``nutsedge config`` and ``nutsedge doctor``: the cart operator's commands.
 
-nutsedge run [--config FILE] [--set section.key=value ...] [--link URL] [--rerun SPEC]
+nutsedge run [--config FILE] [--set section.key=value ...] [--link URL] [--baud N] [--rerun SPEC]
              [--source SRC] [--max-frames N]
 nutsedge config --default          print the commented default configuration
 nutsedge config --check FILE       validate a file and print what it resolves to
@@ -44,6 +44,9 @@ def run_main(argv: list[str]) -> int:
     p.add_argument(
         "--link", help="pymavlink connection string of the autopilot (default: simulated on loopback)"
     )
+    p.add_argument(
+        "--baud", type=int, help="serial line speed for a serial --link (link.baud, default 57600)"
+    )
     p.add_argument("--rerun", help="save:PATH | serve[:ADDR] | connect:URL | off | default")
     p.add_argument("--source", help="camera source (sim:FIELD, /dev/video0, file, folder, ...)")
     p.add_argument("--max-frames", type=int, help="stop after N frames")
@@ -52,6 +55,8 @@ def run_main(argv: list[str]) -> int:
     extra = []
     if a.link:
         extra.append(f"link.url={json.dumps(a.link)}")
+    if a.baud is not None:
+        extra.append(f"link.baud={a.baud}")
     if a.rerun:
         extra.append(f"rerun.spec={json.dumps(a.rerun)}")
     if a.source:
@@ -123,16 +128,23 @@ def config_main(argv: list[str]) -> int:
     return 0
 
 
+OK, WARN, FAIL = "ok", "WARN", "FAIL"
+
+
 def doctor_main(argv: list[str]) -> int:
-    """Check each part the daemon needs and say what is wrong; exit 0 only if all are fine."""
+    """Check each part the daemon needs and say what is wrong.
+
+    Each line is ``ok``, ``WARN`` (the daemon runs, but not as well as it could: an uncalibrated
+    camera) or ``FAIL`` (the daemon would not start, or would not spray); exit 0 unless one FAILs.
+    """
     p = argparse.ArgumentParser(prog="nutsedge doctor")
     _add_config_args(p)
     p.add_argument("--link-timeout-s", type=float, default=3.0)
     a = p.parse_args(argv)
-    results: list[tuple[str, bool, str]] = []
+    results: list[tuple[str, str, str]] = []
     try:
         cfg = _load(a, [])
-        results.append(("config", True, a.config or "built-in defaults"))
+        results.append(("config", OK, a.config or "built-in defaults"))
     except ConfigError as exc:
         print(f"FAIL config: {exc}")
         return 2
@@ -142,24 +154,25 @@ def doctor_main(argv: list[str]) -> int:
 
     try:
         cam = build_camera(cfg)
-        results.append(
-            (
-                "calibration",
-                cam.is_calibrated,
-                cam.describe().splitlines()[0]
-                if cam.is_calibrated
-                else "UNCALIBRATED nominal camera: run `nutsedge calib`",
+        if cam.is_calibrated:
+            results.append(("calibration", OK, cam.describe().splitlines()[0]))
+        else:
+            results.append(
+                (
+                    "calibration",
+                    WARN,
+                    "UNCALIBRATED nominal camera (targets may be off by cm): run `nutsedge calib`",
+                )
             )
-        )
     except Exception as exc:
-        results.append(("calibration", False, str(exc)))
+        results.append(("calibration", FAIL, str(exc)))
         cam = None
     try:
         model = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
-        results.append(("model", True, f"{model} v{eng.contract.version}, input {eng.contract.input_hw}"))
+        results.append(("model", OK, f"{model} v{eng.contract.version}, input {eng.contract.input_hw}"))
     except ModelError as exc:
-        results.append(("model", False, str(exc)))
+        results.append(("model", FAIL, str(exc)))
     if cam is not None:
         try:
             src = open_source(cfg.camera.source, camera=cam, fps=cfg.camera.fps, realtime=False)
@@ -172,41 +185,45 @@ def doctor_main(argv: list[str]) -> int:
             results.append(
                 (
                     "camera",
-                    ok,
+                    OK if ok else FAIL,
                     f"{cfg.camera.source}: " + ("frame ok" if ok else "no frame of the configured size"),
                 )
             )
         except CameraError as exc:
-            results.append(("camera", False, str(exc)))
-    if cfg.link.url == "sim":
-        results.append(("link", True, "simulated autopilot (loopback)"))
-    else:
-        from edge.mavlink.link import MavLink
-
-        try:
-            link = MavLink(
-                url=cfg.link.url,
-                signing_key_path=Path(cfg.link.signing_key) if cfg.link.signing_key else None,
-            ).start()
-            link.set_pipeline_healthy(True)
-            deadline = time.monotonic() + a.link_timeout_s
-            while not link.healthy and time.monotonic() < deadline:
-                time.sleep(0.1)
-                link.set_pipeline_healthy(True)
-            h = link.health()
-            link.close()
-            results.append(
-                ("link", h.healthy, cfg.link.url + ("" if h.healthy else ": " + "; ".join(h.reasons)))
-            )
-        except Exception as exc:
-            results.append(("link", False, f"{cfg.link.url}: {exc}"))
+            results.append(("camera", FAIL, str(exc)))
+    results.append(_doctor_link(cfg, a.link_timeout_s))
     runs = Path(cfg.run.runs_dir)
     runs.mkdir(parents=True, exist_ok=True)
     free_gb = shutil.disk_usage(runs).free / 1e9
-    results.append(("disk", free_gb > 1.0, f"{free_gb:.1f} GB free under {runs}"))
-    for name, ok, msg in results:
-        print(f"{'ok  ' if ok else 'FAIL'} {name}: {msg}")
-    return 0 if all(ok for name, ok, _ in results if name != "calibration") else 1
+    results.append(("disk", OK if free_gb > 1.0 else FAIL, f"{free_gb:.1f} GB free under {runs}"))
+    for name, status, msg in results:
+        print(f"{status:<4} {name}: {msg}")
+    return 1 if any(status == FAIL for _, status, _ in results) else 0
+
+
+def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:
+    """Open the configured link and wait up to ``timeout_s`` for the autopilot to be healthy."""
+    if cfg.link.url == "sim":
+        return ("link", OK, "simulated autopilot (loopback)")
+    from edge.mavlink.link import MavLink
+
+    where = cfg.link.url + (f" at {cfg.link.baud} baud" if cfg.link.url.startswith("/dev/") else "")
+    try:
+        link = MavLink(
+            url=cfg.link.url,
+            baud=cfg.link.baud,
+            signing_key_path=Path(cfg.link.signing_key) if cfg.link.signing_key else None,
+        ).start()
+        link.set_pipeline_healthy(True)
+        deadline = time.monotonic() + timeout_s
+        while not link.healthy and time.monotonic() < deadline:
+            time.sleep(0.1)
+            link.set_pipeline_healthy(True)
+        h = link.health()
+        link.close()
+        return ("link", OK if h.healthy else FAIL, where + ("" if h.healthy else ": " + "; ".join(h.reasons)))
+    except Exception as exc:  # any failure to open is reported, never raised: doctor reports all parts
+        return ("link", FAIL, f"{where}: {exc}")
 
 
 def main(argv: list[str]) -> int:

@@ -72,8 +72,13 @@ fallback_speed_mps = 1.0
 spray_radius_m = 0.03
 
 [link]
-# pymavlink connection string, or "sim" to start the simulated autopilot on loopback.
+# The autopilot: "sim" (a simulated autopilot on loopback), "udpout:HOST:PORT",
+# "udpin:HOST:PORT" (e.g. "udpin:0.0.0.0:14550"), "udp:HOST:PORT", "tcp:HOST:PORT",
+# "tcpin:HOST:PORT", or a serial port "/dev/ttyACM0", "/dev/ttyUSB0", "/dev/serial/by-id/...".
 url = "sim"
+# Serial ports only: the line speed, bits/s (ArduPilot's TELEM ports default to 57600; a USB
+# CDC port such as /dev/ttyACM0 ignores it).
+baud = 57600
 # "targets" (NUTSEDGE_SPRAY_TARGET messages) or "relay" (COMMAND_LONG per nozzle, ArduPilot).
 mode = "targets"
 # Relay mode: how many nozzles (relay instances 0..N-1) span targets.reach_y_m.
@@ -106,6 +111,46 @@ log_json = true
 
 class ConfigError(ValueError):
     """A configuration key has a wrong type or value; the message names the key path."""
+
+
+LINK_URL_FORMS = (
+    '"sim" (the simulated autopilot on loopback)',
+    "udpout:HOST:PORT (send to an autopilot or router at HOST:PORT)",
+    "udpin:HOST:PORT (listen, e.g. udpin:0.0.0.0:14550)",
+    "udp:HOST:PORT (pymavlink's older name of udpin)",
+    "tcp:HOST:PORT (connect)",
+    "tcpin:HOST:PORT (listen)",
+    "/dev/DEVICE (a serial port, e.g. /dev/ttyACM0 or /dev/serial/by-id/...; speed from link.baud)",
+)
+"""The connection strings ``link.url`` accepts (a subset of pymavlink's that can send targets)."""
+
+_NETWORK_SCHEMES = ("udpout", "udpin", "udp", "tcp", "tcpin")
+MIN_BAUD = 1200
+MAX_BAUD = 4_000_000
+
+
+def link_url_problem(url: str) -> str | None:
+    """What is wrong with a ``link.url`` connection string, or None when it has an accepted form.
+
+    Only the form is checked: whether the host answers or the device exists is for
+    ``nutsedge doctor`` and the start of ``nutsedge run``.
+    """
+    if url == "sim":
+        return None
+    if url.startswith("/dev/"):
+        name = url.removeprefix("/dev/")
+        if not name or name.endswith("/") or any(c in url for c in " ,:"):
+            return "a serial port is a device path such as /dev/ttyACM0 (its speed is link.baud)"
+        return None
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme not in _NETWORK_SCHEMES:
+        return "not a connection string this daemon can use"
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or any(c.isspace() for c in host):
+        return f"{scheme}: needs HOST:PORT"
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        return f"{scheme}: the port must be a number in [1, 65535]"
+    return None
 
 
 @dataclass(frozen=True)
@@ -151,6 +196,7 @@ class TargetsConfig:
 @dataclass(frozen=True)
 class LinkConfig:
     url: str = "sim"
+    baud: int = 57600
     mode: str = "targets"
     relay_nozzles: int = 8
     signing_key: str = ""
@@ -263,7 +309,17 @@ def _validate(cfg: Config) -> Config:
     _check(1 <= lk.system_id <= 255, "link.system_id", lk.system_id, "in [1, 255]")
     _check(1 <= lk.relay_nozzles <= 16, "link.relay_nozzles", lk.relay_nozzles, "in [1, 16]")
     _check(lk.heartbeat_timeout_s > 0, "link.heartbeat_timeout_s", lk.heartbeat_timeout_s, "> 0")
-    _check(lk.url != "", "link.url", lk.url, 'a pymavlink connection string or "sim"')
+    problem = link_url_problem(lk.url)
+    if problem:
+        raise ConfigError(
+            f"link.url: {problem}, got {lk.url!r}; accepted forms: " + "; ".join(LINK_URL_FORMS)
+        )
+    _check(
+        MIN_BAUD <= lk.baud <= MAX_BAUD,
+        "link.baud",
+        lk.baud,
+        f"a serial line speed in [{MIN_BAUD}, {MAX_BAUD}]",
+    )
     _check(1 <= r.jpeg_quality <= 100, "rerun.jpeg_quality", r.jpeg_quality, "in [1, 100]")
     _check(0 < r.image_scale <= 1, "rerun.image_scale", r.image_scale, "in (0, 1]")
     _check(r.image_every_n >= 1, "rerun.image_every_n", r.image_every_n, ">= 1")

@@ -223,6 +223,7 @@ class Daemon:
             self.link = MavLink(
                 url=url,
                 system_id=cfg.link.system_id,
+                baud=cfg.link.baud,
                 signing_key_path=key_path,
                 heartbeat_timeout_s=cfg.link.heartbeat_timeout_s,
             ).start()

@@ -251,7 +251,8 @@ class MavLink:
             raise LinkError(
                 f"cannot open MAVLink connection {self.url!r}: {err}",
                 "check the connection string (udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
-                "or a serial device with --baud) and that the port exists and is free",
+                "or a serial device such as /dev/ttyACM0 with link.baud / --baud) and that the port exists "
+                "and is free",
             ) from err
         _, self._sigcheck = attach_dialect(
             conn, self._dialect, system_id=self.system_id, component_id=self.component_id, key=self._key

@@ -58,3 +58,64 @@ def test_config_cli(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     bad.write_text("[camera]\nfps = 0\n")
     assert nutsedge(["config", "--check", str(bad)]) == 2
     assert "camera.fps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        "sim",
+        "udpout:192.168.1.10:14550",
+        "udpin:0.0.0.0:14550",
+        "udp:127.0.0.1:14550",
+        "tcp:127.0.0.1:5760",
+        "tcpin:0.0.0.0:5760",
+        "/dev/ttyACM0",
+        "/dev/serial/by-id/usb-ArduPilot_fmuv3_1E0031-if00",
+    ],
+)
+def test_every_accepted_link_url_form_is_valid(url: str) -> None:
+    assert load_config(None, [f'link.url="{url}"']).link.url == url
+
+
+@pytest.mark.parametrize(
+    ("url", "why"),
+    [
+        ("bogus", "not a connection string"),
+        ("bogus:xyz", "not a connection string"),
+        ("udpout:127.0.0.1", "needs HOST:PORT"),
+        ("tcp:127.0.0.1:http", r"the port must be a number in \[1, 65535\]"),
+        ("udpin:0.0.0.0:0", r"the port must be a number"),
+        ("/dev/ttyACM0,57600", r"a serial port is a device path .*its speed is link.baud"),
+        ("ttyACM0", "not a connection string"),
+    ],
+)
+def test_a_bad_link_url_is_refused_with_the_accepted_forms(url: str, why: str) -> None:
+    with pytest.raises(
+        ConfigError, match=rf"link.url: (\w+: )?{why}.*got '{url}'; accepted forms: .*udpout:HOST:PORT.*/dev/"
+    ) as e:
+        load_config(None, [f'link.url="{url}"'])
+    assert str(e.value).count(";") >= 6, "every accepted form is listed"
+
+
+def test_config_check_and_doctor_refuse_a_bogus_link_url(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    bad = tmp_path / "cart.toml"
+    bad.write_text('[link]\nurl = "bogus"\n')
+    assert nutsedge(["config", "--check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "link.url" in err and "'bogus'" in err and "/dev/ttyACM0" in err and "tcp:HOST:PORT" in err
+    assert nutsedge(["doctor", "--config", str(bad)]) == 2
+    out = capsys.readouterr().out
+    assert out.startswith("FAIL config: link.url") and "udpin:HOST:PORT" in out
+
+
+def test_baud_reaches_the_config_from_run_flag_and_file(tmp_path: Path) -> None:
+    from edge.cli_run import run_main
+
+    f = tmp_path / "cart.toml"
+    f.write_text('[link]\nurl = "/dev/ttyAMA0"\nbaud = 921600\n')
+    assert load_config(f).link.baud == 921600
+    assert Config().link.baud == 57600
+    # --baud is checked like the key: a bad one stops `nutsedge run` before anything starts.
+    assert run_main(["--config", str(f), "--baud", "7"]) == 2

@@ -70,7 +70,8 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "targets.association_radius_m": ["0", "-0.04"],
     "targets.fallback_speed_mps": ["-1.0"],
     "targets.spray_radius_m": ["0", "-0.03"],
-    "link.url": ['""'],
+    "link.url": ['""', '"bogus"', '"udpout:127.0.0.1"', '"tcp::5760"', '"udpin:0.0.0.0:99999"', '"/dev/"'],
+    "link.baud": ["0", "-57600", "300", "10000000"],
     "link.mode": ['"sprinkler"', '"Targets"'],
     "link.system_id": ["0", "256"],
     "link.heartbeat_timeout_s": ["0", "-3"],
@@ -88,7 +89,7 @@ STARTUP_CHECKED: dict[str, tuple[str, str]] = {
     "camera.source": ('"/nonexistent/video0.mp4"', r"^camera: .*no such file, folder or device"),
     "camera.calibration": ('"/nonexistent/camera.yaml"', r"^camera calibration: "),
     "model.path": ('"/nonexistent/model.onnx"', r"^model: .*no such model file"),
-    "link.url": ('"bogus:xyz"', r"^link bogus:xyz: "),
+    "link.url": ('"/dev/nutsedge-no-such-tty"', r"^link /dev/nutsedge-no-such-tty: .*cannot open"),
 }
 
 ANY_VALUE_OF_ITS_TYPE = {
@@ -146,6 +147,7 @@ def test_the_defaults_and_the_boundaries_are_valid() -> None:
             "model.score_threshold=1",
             "targets.min_confidence=1.0",
             "link.system_id=255",
+            "link.baud=1200",
             "rerun.jpeg_quality=100",
             "rerun.image_scale=1.0",
             "rerun.max_files=0",

@@ -1,0 +1,32 @@
+"""``nutsedge doctor`` on the built-in defaults: an uncalibrated camera is a WARN, not a FAIL."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from edge.cli import main as nutsedge
+
+
+def test_an_uncalibrated_camera_is_a_warning_and_doctor_exits_0(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    rc = nutsedge(["doctor", "--set", f'run.runs_dir="{tmp_path}"'])
+    out = capsys.readouterr().out
+    lines = {line.split(":")[0] for line in out.splitlines()}
+    assert "WARN calibration" in lines, out
+    assert not any(line.startswith("FAIL") for line in out.splitlines()), out
+    assert {"ok   config", "ok   model", "ok   camera", "ok   link"} <= lines, out
+    assert rc == 0
+
+
+def test_a_broken_part_is_a_fail_and_doctor_exits_1(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    rc = nutsedge(
+        ["doctor", "--set", f'run.runs_dir="{tmp_path}"', "--set", 'link.url="/dev/nutsedge-no-such-tty"']
+    )
+    out = capsys.readouterr().out
+    assert "FAIL link: /dev/nutsedge-no-such-tty at 57600 baud: cannot open" in out, out
+    assert rc == 1
