@@ -5,6 +5,10 @@ nutsedge run [--config FILE] [--set section.key=value ...] [--link URL] [--baud 
 nutsedge config --default          print the commented default configuration
 nutsedge config --check FILE       validate a file and print what it resolves to
 nutsedge doctor [--config FILE]    check camera, model, calibration, link and disk
+
+``nutsedge run`` exits 0 after a clean stop (SIGTERM, end of the source, --max-frames), 2 for a
+file to fix (config, camera calibration, signing key), 3 for a missing or broken model, 4 when the
+camera or the link cannot be opened (may come back: deploy/nutsedge.service restarts only on this).
 """
 
 from __future__ import annotations
@@ -79,7 +83,7 @@ def run_main(argv: list[str]) -> int:
         summary = daemon.run()
     except StartupError as exc:
         print(f"nutsedge run: not started, nothing sprayed: {exc}", file=sys.stderr)
-        return 3
+        return exc.exit_code
     print(_summary_text(summary))
     return 0
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_TOML = """\
-# nutsedge on-cart daemon configuration (`nutsedge run --config FILE`).
-# Every key is optional; these are the defaults.
+# nutsedge on-cart daemon configuration (`nutsedge run --config FILE`), as written by
+# `nutsedge config --default > FILE`. Every key is optional; these are the defaults.
 
 [camera]
 # Where frames come from: "sim:default" (the bundled demo field) or "sim:PATH/field.json",

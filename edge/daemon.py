@@ -49,8 +49,25 @@ STATS_WINDOW = 10_000
 """Frames the latency percentiles of the summary are taken over."""
 
 
+EXIT_CONFIG = 2
+"""A file the operator must fix: the config, the camera calibration, the signing key."""
+EXIT_MODEL = 3
+"""The model file is missing or does not hold the nutsedge contract."""
+EXIT_UNAVAILABLE = 4
+"""The camera or the link could not be opened (unplugged, not up yet): a restart may help.
+deploy/nutsedge.service lists EXIT_CONFIG and EXIT_MODEL in ``RestartPreventExitStatus=`` and
+restarts on this one."""
+
+
 class StartupError(RuntimeError):
-    """Something the daemon needs is missing or broken; nothing was sprayed."""
+    """Something the daemon needs is missing or broken; nothing was sprayed.
+
+    ``exit_code`` says whether retrying can help (``EXIT_UNAVAILABLE``) or a person must fix a
+    file first (``EXIT_CONFIG``, ``EXIT_MODEL``)."""
+
+    def __init__(self, message: str, *, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 @dataclass
@@ -138,6 +155,7 @@ class Daemon:
         self.journal: TargetJournal | None = None
         self.odometer = Odometer()
         self.notifier = Notifier()
+        self._camera_reported_ok = True  # READY=1 says "processing frames"
         self.associator = Associator(radius_m=config.targets.association_radius_m)
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -150,7 +168,7 @@ class Daemon:
         try:
             self.camera = build_camera(cfg)
         except Exception as exc:
-            raise StartupError(f"camera calibration: {exc}") from exc
+            raise StartupError(f"camera calibration: {exc}", exit_code=EXIT_CONFIG) from exc
         model_path = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
         threshold = None if cfg.model.score_threshold == "model" else float(cfg.model.score_threshold)
         if self._engine_override is not None:
@@ -161,7 +179,7 @@ class Daemon:
                     model_path=model_path, threads=cfg.model.threads, score_threshold=threshold
                 )
             except ModelError as exc:
-                raise StartupError(f"model: {exc}") from exc
+                raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
         # One pass over a simulated field with the simulated sprayer: one clock for both (issue 8).
         if cfg.camera.source.startswith("sim:") and cfg.link.url == "sim" and cfg.sim.laps == 1:
             self.cart_motion = self._cart_motion_override or CartMotion(
@@ -181,7 +199,7 @@ class Daemon:
                 sim_laps=cfg.sim.laps,
             )
         except CameraError as exc:
-            raise StartupError(f"camera: {exc}") from exc
+            raise StartupError(f"camera: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
         self.field = source.field if isinstance(source, SimCamera) else None
         reopen = None
         if not cfg.camera.source.startswith("sim:") and not Path(cfg.camera.source).is_dir():
@@ -205,7 +223,7 @@ class Daemon:
             try:
                 key = load_signing_key(key_path) if key_path else None
             except LinkError as exc:
-                raise StartupError(f"link.signing_key: {exc}") from exc
+                raise StartupError(f"link.signing_key: {exc}", exit_code=EXIT_CONFIG) from exc
             if self.cart_motion is not None:
                 lo, hi = cfg.targets.reach_y_m
                 self.sim = ScoringSprayer(
@@ -228,7 +246,7 @@ class Daemon:
                 heartbeat_timeout_s=cfg.link.heartbeat_timeout_s,
             ).start()
         except Exception as exc:
-            raise StartupError(f"link {url}: {exc}") from exc
+            raise StartupError(f"link {url}: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
         if cfg.link.mode == "relay":
             # ArduPilot sprayer: per-nozzle relay commands timed from ground speed instead of
             # target messages; nozzles evenly across the sprayer's reach at the cart origin.
@@ -293,24 +311,36 @@ class Daemon:
             return False
         frame = self.grabber.latest(timeout_s=1.0)
         camera_ok = self.grabber.healthy(max_age_s=max(2.0, 3.0 / self.cfg.camera.fps))
+        # A camera that is not healthy stops the heartbeat and every target (the link refuses them).
         self.link.set_pipeline_healthy(camera_ok)
+        self._report_camera(camera_ok)
         if frame is None:
             if self.grabber.ended:
                 self.request_stop("end of source")
                 return False
             LOG.warning("no frame from the camera", extra={"event": "camera_stall"})
+            # The loop is alive while the grabber reconnects the camera (targets stay off), so it
+            # feeds the watchdog: only a loop that hangs (model, decoder, a stuck call) trips it.
+            # A lost autopilot does not stop it either: the link refuses targets by itself and a
+            # restart would not bring the autopilot back.
+            self.notifier.watchdog_if_due()
             return True
         self._process(frame)
-        # The watchdog is fed by a loop that processes frames, whatever the link says: a lost
-        # autopilot already stops spraying (the link refuses targets) and a restart would not
-        # bring it back; a hung camera or model would be restarted.
-        if camera_ok:
-            self.notifier.watchdog_if_due()
+        self.notifier.watchdog_if_due()
         max_frames = self.cfg.run.max_frames
         if max_frames and self.stats.frames >= max_frames:
             self.request_stop("max_frames")
             return False
         return True
+
+    def _report_camera(self, camera_ok: bool) -> None:
+        """STATUS= for systemd (``systemctl status``) on each change of the camera's health."""
+        if camera_ok == self._camera_reported_ok:
+            return
+        self._camera_reported_ok = camera_ok
+        self.notifier.status(
+            "processing frames" if camera_ok else "camera lost: reconnecting, no targets until it is back"
+        )
 
     def _speed_mps(self) -> float:
         assert self.link is not None

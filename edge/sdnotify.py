@@ -7,8 +7,8 @@ in ``systemctl status``. ``STOPPING=1`` says a shutdown has begun. Every call is
 $NOTIFY_SOCKET is unset (not started by systemd), and never raises: a failed send is logged and
 returns False (systemd then acts on the missing message, which is the safe side).
 
-The daemon sends ``WATCHDOG=1`` from its healthy loop only (``watchdog_if_due``), so a loop
-that hangs, or stops being healthy, is restarted by systemd.
+The daemon sends ``WATCHDOG=1`` from each pass of its frame loop (``watchdog_if_due``), also while
+it reconnects a lost camera, so only a loop that hangs is restarted by systemd.
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ class Notifier:
 
     def watchdog_if_due(self, now_s: float | None = None) -> bool:
         """Send WATCHDOG=1 when half the watchdog interval has passed since the last one (sd_watchdog_enabled(3)
-        recommends pinging at half the interval). Call it from the healthy path of the loop only."""
+        recommends pinging at half the interval). Call it from the loop, once a pass."""
         if self.watchdog_s is None or self.socket_path is None:
             return False
         now = time.monotonic() if now_s is None else now_s

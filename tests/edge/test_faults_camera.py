@@ -7,6 +7,9 @@ not healthy) until it is back.
 
 from __future__ import annotations
 
+import contextlib
+import socket
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +24,8 @@ from _fault_rig import (
     step_until,
     wait_until,
 )
+
+from edge.sdnotify import Notifier
 
 DEVICE = 'camera.source="/dev/video-scripted"'
 FAST_RETRY = ("camera.retry_initial_s=0.05", "camera.retry_max_s=0.1")
@@ -117,3 +122,48 @@ def test_a_lost_camera_stops_the_heartbeat_and_targets_until_it_returns(
     targets_at = heartbeat_times_ns(received, sim_minus_mono_ns)
     assert not [t for t in targets_at if settled_ns < t < quiet_to_ns], "targets while lost"
     assert_journal_matches_autopilot(tmp_path, received)
+
+
+def test_the_loop_feeds_the_watchdog_while_it_reconnects_the_camera(
+    edge_model: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A camera outage longer than WatchdogSec is the daemon's own reconnect, not a systemd kill:
+    WATCHDOG=1 keeps coming from the loop while no frame does, STATUS= says the camera is lost
+    (and back), and no target leaves meanwhile."""
+    sock_path = str(tmp_path / "notify.sock")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    listener.bind(sock_path)
+    listener.settimeout(0.1)
+    got: list[tuple[float, bytes]] = []
+    stop = threading.Event()
+
+    def receive() -> None:
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                got.append((time.monotonic(), listener.recv(4096)))
+
+    receiver = threading.Thread(target=receive, daemon=True)
+    receiver.start()
+    d = make_daemon(edge_model, tmp_path / "run", DEVICE, *FAST_RETRY)
+    d.notifier = Notifier(socket_path=sock_path, env={"WATCHDOG_USEC": "1000000"})  # WatchdogSec=1
+    try:
+        with scripted_camera(monkeypatch, d, [(3, "good"), (1, "raise")], down_s=4.0) as cam:
+            d.start()
+            assert step_until(d, lambda: cam.returned_at is not None, timeout_s=15)
+            assert step_until(d, lambda: d.stats.frames > 3, timeout_s=10)
+    finally:
+        d.close()
+        stop.set()
+        receiver.join(timeout=2)
+        listener.close()
+    assert cam.lost_at is not None and cam.returned_at is not None
+    lost, back = cam.lost_at, cam.returned_at
+    assert back - lost >= 3.0, "the outage must outlast the watchdog interval several times"
+    pings = [t for t, m in got if m == b"WATCHDOG=1" and lost + 0.5 < t < back]
+    assert len(pings) >= 2, f"{len(pings)} watchdog pings in a {back - lost:.1f} s camera outage"
+    statuses = [m.decode() for _, m in got if m.startswith(b"STATUS=")]
+    lost_at_status = [i for i, s in enumerate(statuses) if "camera lost" in s]
+    assert lost_at_status, statuses
+    assert any("processing frames" in s for s in statuses[lost_at_status[0] :]), statuses
+    j = journal(tmp_path / "run")
+    assert not [e for e in j.entries if lost + 1.0 < e["t_mono_ns"] / 1e9 < back], "targets while lost"
