@@ -7,11 +7,18 @@
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from edge.inference import ModelError
 from train.coco import DatasetError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from train.evaluate import EvalResult
 
 
 def main(argv: list[str]) -> int:
@@ -26,8 +33,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--review-dir", help="write the inconsistent cases R_c as a review folder (III-C.2)")
     p.add_argument("--limit", type=int, default=0, help="only the first N images")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     a = p.parse_args(argv)
-    from train.evaluate import evaluate_onnx, format_table, write_result
+    from train.evaluate import format_table, write_result
 
     if Path(a.model).suffix != ".onnx":
         print(
@@ -36,7 +44,9 @@ def main(argv: list[str]) -> int:
         )
         return 2
     try:
-        result = evaluate_onnx(a.model, a.data, threads=a.threads, limit=a.limit)
+        result = _evaluate_with_progress(
+            a.model, a.data, threads=a.threads, limit=a.limit, show=not a.no_progress
+        )
     except (ModelError, DatasetError, ValueError, OSError) as exc:
         print(f"nutsedge eval: {exc}", file=sys.stderr)
         return 2
@@ -51,6 +61,26 @@ def main(argv: list[str]) -> int:
             items.extend(review_inputs(ev, image_path=path, human=human, model=model))
         print(f"review: {write_review(Path(a.review_dir), items)}")
     return 0
+
+
+def _evaluate_with_progress(model: str, data: str, *, threads: int, limit: int, show: bool) -> EvalResult:
+    """``evaluate`` over the edge's InferenceEngine, with a progress line (one tick an image)."""
+    from edge.inference import InferenceEngine, InferenceResult
+    from train.coco import load_coco
+    from train.evaluate import evaluate
+    from train.progress import Progress
+
+    engine = InferenceEngine(model_path=model, threads=threads)
+    n = len(load_coco(data))
+    total = min(n, limit) if limit else n
+    with Progress(total, "eval", stream=None if show else io.StringIO()) as bar:
+
+        def infer(rgb: np.ndarray) -> InferenceResult:
+            result = engine.infer(rgb)
+            bar.update(1, detections=len(result.instances))
+            return result
+
+        return evaluate(infer, data, limit=limit)
 
 
 if __name__ == "__main__":

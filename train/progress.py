@@ -8,14 +8,19 @@ from typing import TextIO
 
 
 class Progress:
-    """``with Progress(total, "synth") as p: p.update(1, loss=0.3)`` prints a line every 0.5 s."""
+    """``with Progress(total, "synth") as p: p.update(1, loss=0.3)`` rewrites one line every 0.5 s on
+    a terminal; into a file or a pipe (a log) it appends a whole line every 10 s instead, with no
+    carriage returns."""
 
-    def __init__(self, total: int, label: str, *, stream: TextIO | None = None, min_interval_s: float = 0.5):
+    def __init__(
+        self, total: int, label: str, *, stream: TextIO | None = None, min_interval_s: float | None = None
+    ):
         self.total = total
         self.label = label
         self.stream = stream or sys.stderr
         self.count = 0
-        self.min_interval_s = min_interval_s
+        self.tty = is_tty(self.stream)
+        self.min_interval_s = default_interval_s(self.tty) if min_interval_s is None else min_interval_s
         self._t0 = time.monotonic()
         self._last = 0.0
 
@@ -24,7 +29,8 @@ class Progress:
 
     def __exit__(self, *exc: object) -> None:
         self._print(force=True)
-        self.stream.write("\n")
+        if self.tty:
+            self.stream.write("\n")
         self.stream.flush()
 
     @property
@@ -48,7 +54,23 @@ class Progress:
             f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
             for k, v in getattr(self, "_fields", {}).items()
         )
-        self.stream.write(
-            f"\r{self.label} [{bar}] {self.count}/{self.total} {self.rate_per_s:.2f}/s {extra}".rstrip() + " "
-        )
+        line = f"{self.label} [{bar}] {self.count}/{self.total} {self.rate_per_s:.2f}/s {extra}".rstrip()
+        self.stream.write(f"\r{line} " if self.tty else f"{line}\n")
         self.stream.flush()
+
+
+TTY_INTERVAL_S = 0.5
+LOG_INTERVAL_S = 10.0
+"""How often a progress line is written: rewritten in place on a terminal, appended to a log."""
+
+
+def is_tty(stream: TextIO) -> bool:
+    """Whether ``stream`` is a terminal (a closed or fake stream counts as not one)."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def default_interval_s(tty: bool) -> float:
+    return TTY_INTERVAL_S if tty else LOG_INTERVAL_S

@@ -2,6 +2,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from edge.cli import main as nutsedge
@@ -192,3 +193,45 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     )
     assert "no manifest" in capsys.readouterr().err
     assert nutsedge(["no-such-command"]) == 2
+
+
+def test_coco_box_of_an_occluded_plant_is_its_visible_extent() -> None:
+    """COCO's bbox is what can be seen: a square plant whose lower half a plant pasted above it
+    hides gets the box of its visible half; the plant on top keeps its polygon's box B_T (eq. (2))."""
+    from train.synth.dataset import image_record
+    from train.synth.recombine import PastedPlant, SyntheticImage
+
+    def square(x0: int, y0: int, x1: int, y1: int) -> npt.NDArray[np.bool_]:
+        m = np.zeros((100, 120), bool)
+        m[y0:y1, x0:x1] = True
+        return m
+
+    def plant(mask: npt.NDArray[np.bool_], full: int, box: tuple[float, float, float, float]) -> PastedPlant:
+        x0, y0, x1, y1 = box
+        return PastedPlant(
+            template_id="t",
+            mask=mask,
+            full_area_px=full,
+            box_xyxy_px=box,
+            polygon_px=np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float32),
+            skeleton_px=np.array([[x0, y0, x1, y1]], np.float32),
+            center_px=((x0 + x1) / 2, (y0 + y1) / 2),
+            theta_rad=0.0,
+        )
+
+    lower_full = square(10, 10, 50, 50)
+    upper = square(0, 30, 120, 100)  # hides rows 30..49 of the lower plant
+    lower = plant(lower_full & ~upper, int(lower_full.sum()), (9.6, 9.7, 50.4, 50.2))
+    top = plant(upper, int(upper.sum()), (0.0, 30.0, 120.0, 100.0))
+    img = SyntheticImage(rgb=np.zeros((100, 120, 3), np.uint8), plants=(lower, top), value_scale=1.0)
+    assert 0.4 < lower.occluded_fraction < 0.6
+    anns = image_record(0, img, "0.png")["annotations"]
+    assert anns[0]["bbox"] == pytest.approx([10.0, 10.0, 40.0, 20.0]), "the hidden half is not in the box"
+    assert anns[1]["bbox"] == pytest.approx([0.0, 30.0, 120.0, 70.0])
+    # Unoccluded: B_T exactly (sub-pixel polygon extent), as before.
+    alone = SyntheticImage(
+        rgb=img.rgb,
+        plants=(plant(lower_full, int(lower_full.sum()), (9.6, 9.7, 50.4, 50.2)),),
+        value_scale=1.0,
+    )
+    assert image_record(0, alone, "0.png")["annotations"][0]["bbox"] == pytest.approx([9.6, 9.7, 40.8, 40.5])

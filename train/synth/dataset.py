@@ -30,7 +30,7 @@ import numpy as np
 from train.coco import CATEGORY, rle_encode
 from train.materials.library import Library, load_library, read_rgb, write_image
 from train.progress import Progress
-from train.synth.recombine import RecombineParams, SyntheticImage, recombine
+from train.synth.recombine import PastedPlant, RecombineParams, SyntheticImage, recombine
 from train.synth.texture import synthesize_texture
 
 POOL_OVERSIZE = 1.25
@@ -103,6 +103,22 @@ def crop_background(pool: list[np.ndarray], size_wh: tuple[int, int], rng: np.ra
     return np.ascontiguousarray(crop)
 
 
+def coco_box_xyxy_px(p: PastedPlant) -> tuple[float, float, float, float]:
+    """COCO's box is the visible extent: for a plant partly hidden by plants pasted above it, the
+    extent of its visible pixels (inside its polygon's box B_T, eq. (2)); otherwise B_T itself."""
+    if int(p.mask.sum()) >= p.full_area_px:
+        return p.box_xyxy_px
+    rows = np.flatnonzero(p.mask.any(axis=1))
+    cols = np.flatnonzero(p.mask.any(axis=0))
+    bx0, by0, bx1, by1 = p.box_xyxy_px
+    return (
+        max(bx0, float(cols[0])),
+        max(by0, float(rows[0])),
+        min(bx1, float(cols[-1] + 1)),
+        min(by1, float(rows[-1] + 1)),
+    )
+
+
 def image_record(index: int, img: SyntheticImage, file_name: str) -> dict[str, Any]:
     """The per-image label file: the image and every plant with all it is known about."""
     h, w = img.rgb.shape[:2]
@@ -111,7 +127,7 @@ def image_record(index: int, img: SyntheticImage, file_name: str) -> dict[str, A
         area = int(p.mask.sum())
         if area == 0:
             continue  # entirely hidden by plants above it
-        x0, y0, x1, y1 = p.box_xyxy_px
+        x0, y0, x1, y1 = coco_box_xyxy_px(p)
         anns.append(
             {
                 "id": index * 1000 + k,

@@ -431,6 +431,8 @@ def train_run(
                             total=total,
                             losses=logged,
                             images=global_batch,
+                            # --max-steps counts this call's steps (on --resume: from where it resumed)
+                            steps_left=stop_after_steps - ran if stop_after_steps > 0 else None,
                         )
                     if on_step is not None:
                         on_step(pos.global_step, logged)
