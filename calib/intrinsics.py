@@ -6,7 +6,6 @@ Views where the board is not found are listed, not fatal; too few views is a
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -38,10 +37,8 @@ class IntrinsicsResult:
         self, *, pose_from: CameraModel | None = None, height_m: float = NOMINAL_HEIGHT_M
     ) -> CameraModel:
         """A camera model with these intrinsics and the pose of ``pose_from`` (else nominal)."""
-        if pose_from is None:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                pose_from = default_camera(self.image_size_wh, height_m)
+        if pose_from is None:  # only its nominal pose is used: no "not calibrated" warning here
+            pose_from = default_camera(self.image_size_wh, height_m, warn=False)
         return CameraModel(
             camera_matrix=self.camera_matrix,
             distortion=self.distortion,

@@ -359,12 +359,15 @@ def default_camera(
     camera_xy_cart_m: tuple[float, float] = (0.0, 0.0),
     ground_z_cart_m: float = 0.0,
     yaw_deg: float = 0.0,
+    warn: bool = True,
 ) -> CameraModel:
     """The nominal, uncalibrated model: a downward camera ``height_m`` above the ground.
 
     Nominal lens (``nominal_camera_matrix``), no distortion, default mount (image up = cart
     forward, image right = cart right; ``calib.frames``). With the defaults the cart origin
-    lies on the ground under the camera. Warns loudly (``UncalibratedCameraWarning``).
+    lies on the ground under the camera. Warns loudly (``UncalibratedCameraWarning`` and the
+    log) unless ``warn`` is False: for a caller that only borrows its nominal pose while it
+    calibrates (``calib.intrinsics``).
     """
     if height_m <= 0:
         raise CalibrationError(f"height_m: must be > 0, got {height_m}", key="height_m")
@@ -378,5 +381,6 @@ def default_camera(
         ),
         ground_z_cart_m=ground_z_cart_m,
     )
-    warn_if_uncalibrated(model, source="default_camera")
+    if warn:
+        warn_if_uncalibrated(model, source="default_camera")
     return model

@@ -74,7 +74,9 @@ def main(argv: list[str]) -> int:
         import torch
     except ImportError:
         print(
-            'nutsedge export: needs torch; install the train extra: pip install ".[train]"', file=sys.stderr
+            "nutsedge export: needs torch; install the train extra: pip install 'nutsedge[train]' "
+            "(in a checkout: pip install -e '.[train]')",
+            file=sys.stderr,
         )
         return 2
     torch.set_num_threads(max(args.threads, 1))

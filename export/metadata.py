@@ -100,7 +100,29 @@ def write_metadata(path: Path, metadata: dict[str, str]) -> None:
         prop = model.metadata_props.add()
         prop.key, prop.value = key, value
     model.producer_name = "nutsedge export"
+    model.model_version = onnx_model_version()
+    model.doc_string = onnx_doc_string(metadata)
     onnx.save(model, str(path))
+
+
+def onnx_model_version(now: datetime.datetime | None = None) -> int:
+    """ONNX's integer ``model_version``: the export's UTC time as YYYYMMDDHHMMSS (non-zero, and a
+    later export has a larger one). The full identity is ``nutsedge.version`` in the metadata."""
+    t = now or datetime.datetime.now(datetime.UTC)
+    return int(t.strftime("%Y%m%d%H%M%S"))
+
+
+def onnx_doc_string(metadata: dict[str, str]) -> str:
+    """One paragraph a person reads in Netron or ``onnx.load(...).doc_string``."""
+    get = metadata.get
+    return (
+        f"nutsedge weed detector {get('nutsedge.version', '?')}: "
+        f"{get('nutsedge.architecture', 'Mask R-CNN')} ({get('nutsedge.backbone', '?')} backbone, "
+        f"{get('nutsedge.mask_loss', '?')} mask loss), input {get('nutsedge.input_hw', '?')} (H, W) "
+        f"RGB in [0, 1], classes {get('nutsedge.class_names', '?')}. Outputs boxes, scores, labels and "
+        "per-RoI mask probabilities, pasted outside the graph. metadata_props hold the contract that "
+        "nutsedge's edge reads (edge/model_contract.py); exported by `nutsedge export`."
+    )
 
 
 def read_metadata(path: Path) -> dict[str, str]:

@@ -11,14 +11,32 @@ written first), 2 for a bad config / dataset / checkpoint, 1 for a failure durin
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import sys
 from pathlib import Path
 
+TORCH_MISSING = (
+    "torch is not installed here (an `edge` install has none); training needs the `train` extra: "
+    "pip install 'nutsedge[train]' (in a checkout: pip install -e '.[train]' or `make setup`)"
+)
+
+
+def torch_installed() -> bool:
+    """Whether torch can be imported, without importing it (which takes seconds)."""
+    try:
+        return importlib.util.find_spec("torch") is not None
+    except (ImportError, ValueError):  # a broken or blocked install
+        return False
+
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nutsedge train", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="nutsedge train",
+        description=__doc__.split("\n\n")[0],
+        epilog=None if torch_installed() else f"NOTE: {TORCH_MISSING}",
+    )
     p.add_argument("--config", type=Path, help="training TOML (see configs/)")
     p.add_argument("--run-dir", type=Path, help="output folder (default: runs/<config name>)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR")
@@ -35,10 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         import torch  # noqa: F401  # checked here so a cart without the extra gets a clear message
     except ImportError:
-        print(
-            "nutsedge train: torch is not installed; install the training extra: pip install '.[train]'",
-            file=sys.stderr,
-        )
+        print(f"nutsedge train: {TORCH_MISSING}", file=sys.stderr)
         return 2
     from train.coco import DatasetError
     from train.model.config import ConfigError

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import cv2
@@ -13,6 +14,7 @@ from calib.boards import BoardDetection, ChessboardSpec
 from calib.camera_file import load_camera, save_camera
 from calib.capture import SteadyViewSelector, collect_steady_views, iter_capture
 from calib.cli import main
+from calib.model import UncalibratedCameraWarning
 
 BOARD_ARGS = ["--chessboard", "9x6", "--square-m", "0.03"]
 
@@ -62,26 +64,34 @@ def test_video_capture_keeps_steady_views(tmp_path: Path, chessboard_views: Synt
     assert list(kept) == ["frame000002", "frame000007", "frame000012"]
 
 
-def test_cli_intrinsics_on_the_shared_photos(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_intrinsics_on_the_shared_photos(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
     if not CHESSBOARD_PHOTOS.is_dir():
         pytest.skip(f"{CHESSBOARD_PHOTOS} is absent: the real chessboard photos are not on this machine")
     out = tmp_path / "camera.yaml"
-    rc = main(
-        [
-            "intrinsics",
-            "--images",
-            str(CHESSBOARD_PHOTOS),
-            "--chessboard",
-            "9x6",
-            "--square-m",
-            "0.025",
-            "-o",
-            str(out),
-        ]
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rc = main(
+            [
+                "intrinsics",
+                "--images",
+                str(CHESSBOARD_PHOTOS),
+                "--chessboard",
+                "9x6",
+                "--square-m",
+                "0.025",
+                "-o",
+                str(out),
+            ]
+        )
     assert rc == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
     assert "RMS reprojection error" in text and "left14.jpg" in text
+    # Calibrating is not running uncalibrated: no "CAMERA NOT CALIBRATED" while doing it.
+    assert "NOT CALIBRATED" not in captured.err + caplog.text
+    assert not [w for w in caught if issubclass(w.category, UncalibratedCameraWarning)]
     model = load_camera(out)
     assert model.intrinsics_calibrated and not model.pose_calibrated
     assert model.camera_matrix[0, 0] == pytest.approx(536.0, abs=3.0)

@@ -86,6 +86,11 @@ def test_resize_on_the_input_path_is_found() -> None:
 
 def test_metadata_round_trips_through_the_edge_contract(exported: Any, tiny: Any) -> None:
     meta = read_metadata(exported.path)
+    import onnx
+
+    proto = onnx.load(str(exported.path), load_external_data=False)
+    assert proto.model_version >= 20_000_101_000_000, proto.model_version  # YYYYMMDDHHMMSS of the export
+    assert meta["nutsedge.version"] in proto.doc_string and "metadata_props" in proto.doc_string
     contract = parse_metadata(meta)
     assert contract == parse_metadata(
         exported.contract.to_metadata() | {"nutsedge.parity": meta["nutsedge.parity"]}
