@@ -35,7 +35,7 @@ from edge.journal import JournalEntry, TargetJournal
 from edge.mavlink.link import MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import Nozzle, RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
-from edge.recording import Recorder, parse_rerun_spec
+from edge.recording import Recorder, RecorderLogHandler, parse_rerun_spec
 from edge.sdnotify import Notifier
 from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.nozzles import NozzleBar
@@ -152,6 +152,7 @@ class Daemon:
         self.relay: RelaySprayer | None = None
         self.grabber: FrameGrabber | None = None
         self.recorder: Recorder | None = None
+        self._log_handler: RecorderLogHandler | None = None
         self.journal: TargetJournal | None = None
         self.odometer = Odometer()
         self.notifier = Notifier()
@@ -269,6 +270,9 @@ class Daemon:
             max_files=cfg.rerun.max_files or None,
         )
         self.recorder.log_camera(self.camera)
+        # The Python log lines (this loop, the link, the camera) go to the recording's log view too.
+        self._log_handler = RecorderLogHandler(self.recorder)
+        logging.getLogger().addHandler(self._log_handler)
         self.link.set_pipeline_healthy(True)
         deadline = time.monotonic() + 5.0
         while not self.link.healthy and time.monotonic() < deadline and not self._stop.is_set():
@@ -523,6 +527,9 @@ class Daemon:
         if self.journal is not None:
             self.journal.close()
             summary["journal"] = str(self.journal.path)
+        if self._log_handler is not None:
+            logging.getLogger().removeHandler(self._log_handler)
+            self._log_handler = None
         if self.recorder is not None:
             self.recorder.close()
             summary["recording"] = [str(p) for p in self.recorder.paths]
