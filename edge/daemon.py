@@ -30,6 +30,7 @@ from calib.camera_file import load_camera
 from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
 from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
 from edge.config import Config
+from edge.field import Field
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
 from edge.journal import JournalEntry, TargetJournal
 from edge.mavlink.link import MavLink, SendResult, SprayTarget
@@ -153,6 +154,8 @@ class Daemon:
         self.grabber: FrameGrabber | None = None
         self.recorder: Recorder | None = None
         self._log_handler: RecorderLogHandler | None = None
+        self._field_to_map_m: float | None = None
+        self.field: Field | None = None
         self.journal: TargetJournal | None = None
         self.odometer = Odometer()
         self.notifier = Notifier()
@@ -373,20 +376,26 @@ class Daemon:
         image_wh = (frame.image_rgb.shape[1], frame.image_rgb.shape[0])
         self.odometer.advance(time.monotonic_ns(), self._speed_mps())
         s_capture = self.odometer.at(frame.t_mono_ns)
+        grounded = [k for k, g in enumerate(ground) if np.all(np.isfinite(g))]
         sightings = [
             Sighting(
-                x_cart_m=float(g[0]),
-                y_cart_m=float(g[1]),
-                confidence=inst.score,
+                x_cart_m=float(ground[k][0]),
+                y_cart_m=float(ground[k][1]),
+                confidence=result.instances[k].score,
                 radius_m=self.cfg.targets.spray_radius_m,
                 frame_index=frame.index,
                 t_capture_ns=frame.t_mono_ns,
-                truncated=box_touches_edge(inst.box_xyxy_px, image_wh),
+                truncated=box_touches_edge(result.instances[k].box_xyxy_px, image_wh),
             )
-            for g, inst in zip(ground, result.instances, strict=True)
-            if np.all(np.isfinite(g))
+            for k in grounded
         ]
         updates = self.associator.update(sightings, s_capture)
+        # Each detection's track (target) id, -1 for one not on the ground: its colour in Rerun.
+        track_ids = np.full(len(result.instances), -1, np.int64)
+        for u in updates:
+            if u.sighting >= 0:
+                track_ids[grounded[u.sighting]] = u.track.target_id
+        self._log_field_map_once(frame.t_mono_ns, s_capture)
         sent_ids, targets_xy = self._send(frame, updates, s_capture)
         t3 = time.perf_counter()
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
@@ -424,6 +433,22 @@ class Daemon:
             if self.grabber
             else {},
             link_state="healthy" if self.link.healthy else "; ".join(self.link.health().reasons),
+            track_ids=track_ids,
+            cart_odom_m=s_capture,
+        )
+
+    def _log_field_map_once(self, t_capture_ns: int, s_capture_m: float) -> None:
+        """With the simulator's one shared cart: the field's true plants on the Rerun map, whose
+        x is the odometry (m travelled), so ``field x - map x`` is fixed at the first frame."""
+        if self._field_to_map_m is not None or self.field is None or self.cart_motion is None:
+            return
+        assert self.recorder is not None
+        self._field_to_map_m = self.cart_motion.position_m(t_capture_ns) - s_capture_m
+        off = self._field_to_map_m
+        self.recorder.log_field_map(
+            plants_xy_m=[(p.center_m[0] - off, p.center_m[1]) for p in self.field.plants],
+            x_range_m=(-off, self.field.length_m - off),
+            y_range_m=(-self.field.width_m / 2, self.field.width_m / 2),
         )
 
     def _send(
@@ -565,6 +590,9 @@ class Daemon:
             margin_m=0.05,
         )
         score, sprays = score_sprayer(self.sim, field_map=self.field, region=region)
+        if self.recorder is not None and self._field_to_map_m is not None and sprays:
+            off = self._field_to_map_m
+            self.recorder.log_sprays([(sp.x0_m - off, sp.x1_m - off, sp.y0_m, sp.y1_m) for sp in sprays])
         write_score(
             self.run_dir, score=score, sprays=sprays, targets=self.sim.targets(), field_map=self.field
         )

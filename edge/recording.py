@@ -19,22 +19,34 @@ flush succeeds.
 
 Entity paths (stable, DESIGN.md):
 
+    /                   AnnotationContext: class id -> name and colour (1 = nutsedge); ViewCoordinates FRD
+    camera              Transform3D (camera pose in the cart frame) + Pinhole (K and resolution of the
+                        *logged* image), so everything under camera/ is the camera's 2D space, drawn
+                        in the 3D view on the image plane of the frustum (2D and 3D linked)
     camera/image        EncodedImage (JPEG, ``jpeg_quality``) or raw Image, every ``image_every_n``
-    camera/detections   Boxes2D, labels "nutsedge 0.93"
+    camera/detections   Boxes2D with class_ids, labels "nutsedge #12 0.93" (#track id when known)
     camera/masks        LineStrips2D: outline of each instance's mask / P_o at half its peak
     camera/skeletons    LineStrips2D: the decoded leaf segments (paper III-B.4)
     camera/centres      Points2D: plant centres (spray points)
     world               ViewCoordinates FRD (cart frame: x forward, y right, z down, metres)
-    world/camera        Transform3D (camera pose in the cart frame) + Pinhole (K, image size)
     world/footprint     LineStrips3D: the image's outline on the ground, when given
-    world/targets       Points3D on the ground plane z = ground_z_cart_m, radius = spray radius
+    world/targets       Points3D on the ground plane z = ground_z_cart_m, radius = spray radius,
+                        labels "#id", colour from the target id
+    field               ViewCoordinates FRD: the strip as a map, x = metres travelled (odometry)
+    field/cart          Transform3D: the cart's pose on the map at each capture
+    field/cart/footprint  LineStrips3D: the camera's footprint, carried by the cart
+    field/targets/<id>  Points3D, one entity per target (latest position sent), so all stay drawn
+    field/plants        Points3D: the field's true plants (simulator only), field/sprays Boxes3D:
+                        what the simulated sprayer sprayed (logged at the end of the run)
     metrics/latency_ms/<stage>, metrics/fps, metrics/drops/<reason>, metrics/recorder/<counter>
                         Scalars
     link/state          TextLog, on every change
     log                 TextLog (``log_text``, ``RecorderLogHandler``)
 
 Everything under ``camera/`` is in pixels of the *logged* image: frame pixels × ``image_scale``
-(the overlays are scaled with the image so they line up in the 2D view).
+(the overlays and the pinhole are scaled with the image so they line up in the 2D and 3D views).
+A plant's box, outline, skeleton, centre and target share one colour, from its track (target) id,
+the same in every frame.
 Timelines: ``frame`` (sequence = frame index) and ``capture_time`` (timestamp of the capture).
 """
 
@@ -92,9 +104,15 @@ PATH_MASKS = "camera/masks"
 PATH_SKELETONS = "camera/skeletons"
 PATH_CENTRES = "camera/centres"
 PATH_WORLD = "world"
-PATH_CAMERA_3D = "world/camera"
+PATH_CAMERA_3D = "camera"
+"""The pinhole: the parent of camera/image and the overlays (Rerun links 2D and 3D through it)."""
 PATH_FOOTPRINT = "world/footprint"
 PATH_TARGETS = "world/targets"
+PATH_FIELD = "field"
+PATH_FIELD_CART = "field/cart"
+PATH_FIELD_TARGETS = "field/targets"
+PATH_FIELD_PLANTS = "field/plants"
+PATH_FIELD_SPRAYS = "field/sprays"
 PATH_LATENCY = "metrics/latency_ms"
 PATH_FPS = "metrics/fps"
 PATH_DROPS = "metrics/drops"
@@ -284,9 +302,25 @@ def mask_outlines_px(
 
 
 def plant_colours(indices: npt.ArrayLike) -> npt.NDArray[np.uint8]:
-    """RGB [N, 3] colour of each plant index (cycled palette)."""
+    """RGB [N, 3] colour of each plant index or track id (cycled palette); a negative one (no
+    track) is grey."""
     idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-    return _PALETTE[idx % len(_PALETTE)]
+    out = _PALETTE[idx % len(_PALETTE)]
+    out[idx < 0] = _NO_TRACK_RGB
+    return out
+
+
+_NO_TRACK_RGB = np.array([160, 160, 160], np.uint8)
+NUTSEDGE_RGB = (50, 205, 50)
+"""The class colour in the annotation context (instances take their track's colour)."""
+
+
+def _owner_colours(owner: npt.ArrayLike, track_ids: npt.NDArray[np.int64] | None) -> npt.NDArray[np.uint8]:
+    """Colours of items owned by detection ``owner`` [K]: by that detection's track id if known."""
+    own = np.asarray(owner, np.int64).reshape(-1)
+    if track_ids is None or len(track_ids) == 0:
+        return plant_colours(own)
+    return plant_colours(np.where(own < len(track_ids), track_ids[np.minimum(own, len(track_ids) - 1)], -1))
 
 
 def encode_jpeg(image_rgb: npt.NDArray[np.uint8], quality: int) -> bytes:
@@ -359,6 +393,24 @@ class _Frame:
     fps: float | None
     drops: Mapping[str, int] | None
     link_state: str | None
+    track_ids: npt.ArrayLike | None = None
+    cart_odom_m: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class _FieldMap:
+    """The strip's truth in the map frame (simulator): plant centres [P, 2] m and the strip's extent."""
+
+    plants_xy_m: FloatArray
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Sprays:
+    """Sprayed rectangles [S, 4] (x0, x1, y0, y1) m in the map frame."""
+
+    rects_m: FloatArray
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -426,14 +478,21 @@ def default_blueprint() -> rrb.Blueprint:
                 row_shares=[3, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial3DView(origin=PATH_WORLD, name="ground, cart frame FRD (m): targets and camera"),
+                rrb.Spatial3DView(
+                    origin="/",
+                    contents=[f"{PATH_WORLD}/**", f"{PATH_CAMERA_3D}/**"],
+                    name="cart frame FRD (m): camera frustum with the image, targets on the ground",
+                ),
+                rrb.Spatial3DView(
+                    origin=PATH_FIELD, name="map of the strip (odometry, m): cart, targets, plants, sprays"
+                ),
                 rrb.TimeSeriesView(origin=PATH_LATENCY, name="latency per stage (ms)"),
                 rrb.TimeSeriesView(
                     origin="metrics",
                     contents=[f"{PATH_FPS}/**", f"{PATH_DROPS}/**", f"{PATH_RECORDER}/**"],
                     name="fps, drops",
                 ),
-                row_shares=[2, 1, 1],
+                row_shares=[2, 2, 1, 1],
             ),
             column_shares=[3, 2],
         ),
@@ -563,6 +622,8 @@ class Recorder:
         self._files: list[Path] = []
         self._closed = False
         self._link_state: str | None = None
+        self._field_map: _FieldMap | None = None
+        self._logged_target_ids: set[int] = set()
         self._queue: queue.Queue[object] = queue.Queue(maxsize=queue_frames)
         # Text and camera packets go to their own small queue so a frame backlog never drops them first.
         self._side: queue.Queue[object] = queue.Queue(maxsize=256)
@@ -598,6 +659,8 @@ class Recorder:
         fps: float | None = None,
         drops: Mapping[str, int] | None = None,
         link_state: str | None = None,
+        track_ids: npt.ArrayLike | None = None,
+        cart_odom_m: float | None = None,
     ) -> bool:
         """Queue one frame's record; True if queued, False if dropped (off, closed, queue full).
 
@@ -608,6 +671,9 @@ class Recorder:
         centres_px [N, 2]: plant centres (u, v) frame px.
         targets_cart_m [M, 2] (x, y) cart frame, target_ids [M], target_radius_m scalar or [M].
         latency_ms: per stage; drops: cumulative counts per reason; link_state: e.g. "up", "no heartbeat".
+        track_ids [N]: the track (target) id of each detection, -1 when it has none: its colour and label.
+        cart_odom_m: the cart's odometry (m travelled) at capture: its pose on the ``field`` map, where
+        the targets are drawn too.
         """
         if self._thread is None:
             return False
@@ -631,6 +697,8 @@ class Recorder:
             fps=fps,
             drops=drops,
             link_state=link_state,
+            track_ids=track_ids,
+            cart_odom_m=cart_odom_m,
         )
         try:
             self._queue.put_nowait(packet)
@@ -644,6 +712,27 @@ class Recorder:
     def log_text(self, level: str, message: str) -> bool:
         """Queue a line for the ``log`` entity (TextLog); False if dropped."""
         return self._put_side(_Text(level=level.upper(), message=message, wall_ns=time.time_ns()))
+
+    def log_field_map(
+        self,
+        *,
+        plants_xy_m: npt.ArrayLike,
+        x_range_m: tuple[float, float],
+        y_range_m: tuple[float, float],
+    ) -> bool:
+        """The strip's true plants [P, 2] (x, y) m and its extent, in the map (odometry) frame:
+        drawn static under ``field/`` (and again in every new file)."""
+        return self._put_side(
+            _FieldMap(
+                plants_xy_m=np.asarray(plants_xy_m, np.float64).reshape(-1, 2),
+                x_range_m=(float(x_range_m[0]), float(x_range_m[1])),
+                y_range_m=(float(y_range_m[0]), float(y_range_m[1])),
+            )
+        )
+
+    def log_sprays(self, rects_m: npt.ArrayLike) -> bool:
+        """What was sprayed: rectangles [S, 4] (x0, x1, y0, y1) m in the map frame (``field/sprays``)."""
+        return self._put_side(_Sprays(rects_m=np.asarray(rects_m, np.float64).reshape(-1, 4)))
 
     def log_camera(self, camera: RecordedCamera | CameraModel) -> bool:
         """Set (or replace) the camera drawn in 3D (a ``calib`` CameraModel is converted with
@@ -860,6 +949,13 @@ class Recorder:
                 self._camera = item
                 if state["open"]:
                     self._guard("logging the camera", partial(self._log_static, rec))
+            elif isinstance(item, _FieldMap):
+                self._field_map = item
+                if state["open"]:
+                    self._guard("logging the field map", partial(self._log_field_map, rec, item))
+            elif isinstance(item, _Sprays):
+                if sink_ready():
+                    self._guard("logging the sprays", partial(self._log_sprays, rec, item))
             elif isinstance(item, _Flush):
                 if state["open"]:
                     self._guard("flushing", partial(rec.flush, timeout_sec=item.timeout_s))
@@ -909,13 +1005,27 @@ class Recorder:
     def _log_static(self, rec: rr.RecordingStream) -> None:
         import rerun as rr
 
+        rec.log("/", rr.ViewCoordinates.FRD, static=True)
+        rec.log(
+            "/",
+            rr.AnnotationContext(
+                [
+                    rr.AnnotationInfo(id=i, label=name, color=NUTSEDGE_RGB if name == "nutsedge" else None)
+                    for i, name in enumerate(self.class_names)
+                ]
+            ),
+            static=True,
+        )
         rec.log(PATH_WORLD, rr.ViewCoordinates.FRD, static=True)
+        rec.log(PATH_FIELD, rr.ViewCoordinates.FRD, static=True)
         if self._link_state is not None:
             rec.log(PATH_LINK, rr.TextLog(f"link {self._link_state}", level="INFO"))
+        if self._field_map is not None:
+            self._log_field_map(rec, self._field_map)
         cam = self._camera
         if cam is None:
             return
-        k = np.asarray(cam.camera_matrix_px, np.float64)
+        k, resolution_wh = self._logged_pinhole(cam)
         rot = np.asarray(cam.rotation_cart_from_cam, np.float64)
         pos = np.asarray(cam.camera_position_cart_m, np.float64).reshape(3)
         height_m = float(cam.ground_z_cart_m - pos[2])
@@ -924,7 +1034,7 @@ class Recorder:
             PATH_CAMERA_3D,
             rr.Pinhole(
                 image_from_camera=k,
-                resolution=list(cam.image_size_wh),
+                resolution=list(resolution_wh),
                 camera_xyz=rr.ViewCoordinates.RDF,
                 image_plane_distance=height_m if height_m > 0 else None,
             ),
@@ -933,7 +1043,49 @@ class Recorder:
         if cam.footprint_cart_m is not None and len(cam.footprint_cart_m) >= 3:
             xy = np.asarray(cam.footprint_cart_m, np.float64).reshape(-1, 2)
             ring = np.column_stack([xy, np.full(len(xy), cam.ground_z_cart_m)])
-            rec.log(PATH_FOOTPRINT, rr.LineStrips3D([np.vstack([ring, ring[:1]])]), static=True)
+            strip = rr.LineStrips3D([np.vstack([ring, ring[:1]])])
+            rec.log(PATH_FOOTPRINT, strip, static=True)
+            rec.log(f"{PATH_FIELD_CART}/footprint", strip, static=True)
+
+    def _logged_pinhole(self, cam: RecordedCamera) -> tuple[FloatArray, tuple[int, int]]:
+        """K [3, 3] and resolution (w, h) of the image as logged (frame × ``image_scale``, the
+        size ``cv2.resize`` gives it), so the pinhole and camera/image agree."""
+        s = self.image_scale
+        w, h = cam.image_size_wh
+        size = (max(1, round(w * s)), max(1, round(h * s)))
+        k = np.asarray(cam.camera_matrix_px, np.float64).copy()
+        k[0, :] *= size[0] / w
+        k[1, :] *= size[1] / h
+        return k, size
+
+    def _ground_z_m(self) -> float:
+        return self._camera.ground_z_cart_m if self._camera is not None else 0.0
+
+    def _log_field_map(self, rec: rr.RecordingStream, fm: _FieldMap) -> None:
+        import rerun as rr
+
+        z = self._ground_z_m()
+        (x0, x1), (y0, y1) = fm.x_range_m, fm.y_range_m
+        outline = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z], [x0, y0, z]])
+        rec.log(f"{PATH_FIELD}/strip", rr.LineStrips3D([outline], colors=[[120, 120, 120]]), static=True)
+        xyz = np.column_stack([fm.plants_xy_m, np.full(len(fm.plants_xy_m), z)])
+        rec.log(
+            PATH_FIELD_PLANTS,
+            rr.Points3D(xyz, radii=0.01, colors=[[255, 255, 255]], labels=None),
+            static=True,
+        )
+
+    def _log_sprays(self, rec: rr.RecordingStream, sp: _Sprays) -> None:
+        import rerun as rr
+
+        r = sp.rects_m
+        z = self._ground_z_m()
+        centres = np.column_stack([(r[:, 0] + r[:, 1]) / 2, (r[:, 2] + r[:, 3]) / 2, np.full(len(r), z)])
+        half = np.column_stack([(r[:, 1] - r[:, 0]) / 2, (r[:, 3] - r[:, 2]) / 2, np.full(len(r), 0.001)])
+        rec.log(
+            PATH_FIELD_SPRAYS,
+            rr.Boxes3D(centers=centres, half_sizes=half, colors=[[0, 150, 255]], fill_mode="solid"),
+        )
 
     def _log_text(self, rec: rr.RecordingStream, t: _Text) -> None:
         import rerun as rr
@@ -945,6 +1097,7 @@ class Recorder:
         import rerun as rr
 
         s = self.image_scale
+        tracks = None if f.track_ids is None else np.asarray(f.track_ids, np.int64).reshape(-1)
         rec.set_time(TIMELINE_FRAME, sequence=f.frame_index)
         rec.set_time(TIMELINE_CAPTURE, timestamp=np.datetime64(f.capture_wall_ns, "ns"))
         if f.image_rgb is not None and f.frame_index % self.image_every_n == 0:
@@ -969,24 +1122,33 @@ class Recorder:
                 f"{self.class_names[c] if 0 <= c < len(self.class_names) else c} {sc:.2f}"
                 for c, sc in zip(cls.tolist(), scores.reshape(-1).tolist(), strict=True)
             ]
+            if tracks is not None and len(tracks) == n:
+                labels = [
+                    f"{lab.rsplit(' ', 1)[0]} #{t} {lab.rsplit(' ', 1)[1]}" if t >= 0 else lab
+                    for lab, t in zip(labels, tracks.tolist(), strict=True)
+                ]
             rec.log(
                 PATH_DETECTIONS,
                 rr.Boxes2D(
                     array=boxes,
                     array_format=rr.Box2DFormat.XYXY,
                     labels=labels,
-                    colors=plant_colours(np.arange(n)),
+                    class_ids=cls,
+                    colors=_owner_colours(np.arange(n), tracks),
                 ),
             )
         if f.masks is not None:
             outlines, owner = mask_outlines_px(f.masks, s)
-            rec.log(PATH_MASKS, rr.LineStrips2D(outlines, colors=plant_colours(owner), radii=0.6))
+            rec.log(PATH_MASKS, rr.LineStrips2D(outlines, colors=_owner_colours(owner, tracks), radii=0.6))
         if f.skeletons_px is not None:
             strips, plant = skeleton_strips_px(f.skeletons_px, s)
-            rec.log(PATH_SKELETONS, rr.LineStrips2D(strips, colors=plant_colours(plant), radii=1.0))
+            rec.log(PATH_SKELETONS, rr.LineStrips2D(strips, colors=_owner_colours(plant, tracks), radii=1.0))
         if f.centres_px is not None:
             uv = scale_uv_px(f.centres_px, s)
-            rec.log(PATH_CENTRES, rr.Points2D(uv, radii=3.0, colors=plant_colours(np.arange(len(uv)))))
+            colours = _owner_colours(np.arange(len(uv)), tracks)
+            rec.log(PATH_CENTRES, rr.Points2D(uv, radii=3.0, colors=colours))
+        if f.cart_odom_m is not None:
+            rec.log(PATH_FIELD_CART, rr.Transform3D(translation=[float(f.cart_odom_m), 0.0, 0.0]))
         if f.targets_cart_m is not None:
             self._log_targets(rec, f)
         for stage, ms in (f.latency_ms or {}).items():
@@ -1010,17 +1172,25 @@ class Recorder:
 
         xy = np.asarray(f.targets_cart_m, np.float64).reshape(-1, 2)
         m = len(xy)
-        ground_z = self._camera.ground_z_cart_m if self._camera is not None else 0.0
+        ground_z = self._ground_z_m()
         xyz = np.column_stack([xy, np.full(m, ground_z)])
         radii = np.broadcast_to(
             np.asarray(f.target_radius_m if f.target_radius_m is not None else 0.02, np.float64), (m,)
         )
         ids = [] if f.target_ids is None else [int(i) for i in np.asarray(f.target_ids).reshape(-1)]
-        labels = [f"#{i}" for i in ids] if len(ids) == m else None
-        rec.log(
-            PATH_TARGETS,
-            rr.Points3D(xyz, radii=radii, labels=labels, colors=plant_colours(np.arange(m))),
-        )
+        have_ids = len(ids) == m
+        labels = [f"#{i}" for i in ids] if have_ids else None
+        colours = plant_colours(ids) if have_ids else plant_colours(np.arange(m))
+        rec.log(PATH_TARGETS, rr.Points3D(xyz, radii=radii, labels=labels, colors=colours))
+        if f.cart_odom_m is None or not have_ids:
+            return
+        # On the map: one entity per target, so every target sent stays drawn where it was sent.
+        for k, tid in enumerate(ids):
+            on_map = [xyz[k, 0] + float(f.cart_odom_m), xyz[k, 1], ground_z]
+            rec.log(
+                f"{PATH_FIELD_TARGETS}/{tid}",
+                rr.Points3D([on_map], radii=[radii[k]], labels=[f"#{tid}"], colors=colours[k : k + 1]),
+            )
 
 
 class RecorderLogHandler(logging.Handler):

@@ -23,6 +23,7 @@ forgotten once the cart has left it behind (``forget_behind_m`` behind the nozzl
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -118,6 +119,8 @@ class Update:
     track: Track
     is_new: bool
     moved: bool
+    sighting: int = -1
+    """Index of the sighting (in ``Associator.update``'s list) this update came from."""
 
 
 class Associator:
@@ -168,7 +171,8 @@ class Associator:
                 if i in taken or any(u.track is self.tracks[j] for u in updates):
                     continue
                 taken.add(i)
-                updates.append(self._merge(self.tracks[j], pts[i], sightings[i]))
+                merged = self._merge(self.tracks[j], pts[i], sightings[i])
+                updates.append(dataclasses.replace(merged, sighting=i))
         for i, s in enumerate(sightings):
             if i in taken:
                 continue
@@ -185,7 +189,7 @@ class Associator:
             )
             self._next_id += 1
             self.tracks.append(t)
-            updates.append(Update(track=t, is_new=True, moved=False))
+            updates.append(Update(track=t, is_new=True, moved=False, sighting=i))
         return updates
 
     def _merge(self, t: Track, xy_odom: npt.NDArray[np.float64], s: Sighting) -> Update:

@@ -259,7 +259,8 @@ def test_saved_recording_verifies_and_reads_back(tmp_path: Path) -> None:
     assert [t[0] for t in column(data[PATH_LINK], "TextLog:text")] == ["link up", "link no heartbeat"]
     assert ["WARNING"] in column(data[PATH_LOG], "TextLog:level")
     # the 3D camera: K and the pose, static
-    assert column(data[PATH_CAMERA_3D], "Pinhole:resolution")[0] == [[1200.0, 800.0]]
+    # the pinhole is that of the logged image (image_scale 0.5), so 2D and 3D line up
+    assert column(data[PATH_CAMERA_3D], "Pinhole:resolution")[0] == [[600.0, 400.0]]
     # the default blueprint travels with the file
     from rerun.chunk import RrdReader
 
@@ -493,7 +494,10 @@ def test_log_camera_takes_a_calib_camera_model(tmp_path: Path) -> None:
     assert recorder.paths == (path,)
     data = read_rrd(path)
     w, h = model.image_size_wh
-    assert column(data[PATH_CAMERA_3D], "Pinhole:resolution")[0] == [[float(w), float(h)]]
+    scale = recorder.image_scale  # the pinhole is the logged image's: frame size x image_scale
+    assert column(data[PATH_CAMERA_3D], "Pinhole:resolution")[0] == [[round(w * scale), round(h * scale)]]
+    k = np.array(column(data[PATH_CAMERA_3D], "Pinhole:image_from_camera")[0][0]).reshape(3, 3).T
+    assert k[0, 0] == pytest.approx(model.camera_matrix[0, 0] * scale, rel=1e-5)
     translation = column(data[PATH_CAMERA_3D], "Transform3D:translation")[0][0]
     assert translation == pytest.approx(list(model.camera_position_cart_m))
     ring = column(data["world/footprint"], "LineStrips3D:strips")[0][0]

@@ -5,18 +5,21 @@ logs every frame, and the Python log lines in the ``log`` entity (the daemon ins
 
 from __future__ import annotations
 
+import json
 import logging
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import cv2
+import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
 from edge.config import load_config
 from edge.daemon import Daemon
 
-FRAMES = 5
+FRAMES = 12
 PER_FRAME = (
     "/camera/image",
     "/camera/detections",
@@ -26,6 +29,7 @@ PER_FRAME = (
     "/world/targets",
     "/metrics/fps",
     "/metrics/latency_ms/onnxruntime",
+    "/field/cart",
 )
 
 
@@ -64,9 +68,50 @@ def test_a_run_reads_back_with_its_entities_and_log_lines(
     for entity in PER_FRAME:
         assert rows[entity] == FRAMES, (entity, rows[entity], sorted(rows))
     assert rows["/world"] >= 1 and "ViewCoordinates:xyz" in values["/world"]
-    pinhole = values["/world/camera"]
-    assert pinhole["Pinhole:resolution"][0] == [[float(cfg.camera.width_px), float(cfg.camera.height_px)]]
+    # The image is a child of the pinhole, and the pinhole has the logged image's resolution, so
+    # the 3D view draws the image in the frustum and 2D and 3D are linked.
+    pinhole = values["/camera"]
+    logged_wh = [
+        round(cfg.camera.width_px * cfg.rerun.image_scale),
+        round(cfg.camera.height_px * cfg.rerun.image_scale),
+    ]
+    assert pinhole["Pinhole:resolution"][0] == [[float(v) for v in logged_wh]]
     assert "Transform3D:translation" in pinhole
+    jpeg = values["/camera/image"]["EncodedImage:blob"][0][0]
+    decoded = cv2.imdecode(np.frombuffer(bytes(jpeg), np.uint8), cv2.IMREAD_COLOR)
+    assert [decoded.shape[1], decoded.shape[0]] == logged_wh
+    # Class ids and their names: an annotation context at the root, class ids on every box.
+    context = values["/"]["AnnotationContext:context"][0][0]
+    assert any(c["class_description"]["info"]["label"] == "nutsedge" for c in context), context
+    assert values["/camera/detections"]["Boxes2D:class_ids"]
+    # One colour per track, the same in every frame: box colour and "#id" label agree across frames.
+    colour_of: dict[str, set[int]] = {}
+    for labels, colours in zip(
+        values["/camera/detections"]["Boxes2D:labels"],
+        values["/camera/detections"]["Boxes2D:colors"],
+        strict=True,
+    ):
+        for label, colour in zip(labels or [], colours or [], strict=True):
+            if "#" in label:
+                colour_of.setdefault(label.split()[1], set()).add(colour)
+    assert colour_of, "no detection carried its track id"
+    assert all(len(c) == 1 for c in colour_of.values()), colour_of
+    assert any(
+        len([1 for lab in ls or [] if "#" in lab]) for ls in values["/camera/detections"]["Boxes2D:labels"]
+    )
+    # The map: the cart's pose per frame, the field's plants, one entity per target sent.
+    journal_ids = {
+        int(json.loads(line)["target_id"])
+        for line in (tmp_path / "run" / "targets.jsonl").read_text().splitlines()
+        if json.loads(line)["event"] == "sent"
+    }
+    map_ids = {int(e.rsplit("/", 1)[1]) for e in rows if e.startswith("/field/targets/")}
+    assert map_ids == journal_ids
+    xs = [t[0][0] for t in values["/field/cart"]["Transform3D:translation"]]
+    assert xs == sorted(xs) and xs[-1] > xs[0], xs  # the cart drives forward along the strip
+    assert rows["/field/plants"] == 1 and len(values["/field/plants"]["Points3D:positions"][0]) > 0
+    if summary.get("spray_score", {}).get("hit"):
+        assert rows["/field/sprays"] == 1
     assert rows["/world/footprint"] == 1
     texts = [t for batch in values["/log"]["TextLog:text"] for t in batch]
     assert "nutsedge.daemon: started" in texts, texts

@@ -115,3 +115,16 @@ def test_a_track_whose_first_send_was_dropped_is_offered_again() -> None:
     u1.track.sent_xy_odom_m = (u1.track.x_odom_m, u1.track.y_m)  # this time it went out
     (u2,) = a.update([s(0.30, 0.0, 2)], 0.2)
     assert not u2.moved
+
+
+def test_each_update_names_the_sighting_it_came_from() -> None:
+    """The daemon colours each detection by its track through ``Update.sighting``."""
+    a = Associator(radius_m=0.04)
+    a.update([s(0.6, 0.1, 0), s(0.5, -0.2, 0)], odometer_at_capture_m=0.0)
+    frame = [s(0.3, 0.0, 1), s(0.398, -0.199, 1), s(0.505, 0.102, 1)]  # new, then the two known ones
+    updates = a.update(frame, odometer_at_capture_m=0.1)
+    assert sorted(u.sighting for u in updates) == [0, 1, 2]
+    for u in updates:
+        seen = frame[u.sighting]
+        assert abs(u.track.y_m - seen.y_cart_m) < 0.01
+        assert u.is_new == (u.sighting == 0)
