@@ -44,6 +44,8 @@ def test_sim_autopilot_process_receives_a_target_and_exits_0_on_sigterm(
             deadline = time.monotonic() + 30  # a process start (imports, dialect) on a loaded machine
             while not (link.healthy and link.motion() is not None) and time.monotonic() < deadline:
                 time.sleep(0.05)  # healthy (heartbeat, time fix) can come before the first motion report
+                # A start slower than the pipeline's 3 s TTL (a loaded machine) must not expire it.
+                link.set_pipeline_healthy(True)
             assert link.healthy, link.health()
             motion = link.motion()
             assert motion is not None and abs(motion.ground_speed_mps - 0.7) < 1e-6
