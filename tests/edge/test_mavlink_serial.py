@@ -160,3 +160,27 @@ def test_nutsedge_run_sends_over_a_serial_link_with_baud(
         # Every target the daemon reports as sent arrived at the far end of the line.
         assert wait_until(lambda: len(sim.received("NUTSEDGE_SPRAY_TARGET")) == summary["targets_sent"])
         assert sim.received("HEARTBEAT"), "the daemon's heartbeat never crossed the serial line"
+
+
+def test_doctor_checks_a_serial_link_at_its_baud(
+    modem: NullModem, mavlink_dialect_cache: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from edge.cli import main as nutsedge
+
+    with SimAutopilot(url=modem.b, heartbeat_rate_hz=10, dialect_cache_dir=mavlink_dialect_cache):
+        rc = nutsedge(
+            [
+                "doctor",
+                "--set",
+                f'link.url="{modem.a}"',
+                "--set",
+                "link.baud=115200",
+                "--set",
+                f'run.runs_dir="{tmp_path}"',
+                "--link-timeout-s",
+                "20",
+            ]
+        )
+    out = capsys.readouterr().out
+    assert f"ok   link: {modem.a} at 115200 baud" in out, out
+    assert rc == 0, out
