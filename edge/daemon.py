@@ -30,12 +30,13 @@ from calib.camera_file import load_camera
 from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
 from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
 from edge.config import Config
+from edge.field import Field
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
 from edge.journal import JournalEntry, TargetJournal
 from edge.mavlink.link import MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import Nozzle, RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
-from edge.recording import Recorder, parse_rerun_spec
+from edge.recording import Recorder, RecorderLogHandler, parse_rerun_spec
 from edge.sdnotify import Notifier
 from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.nozzles import NozzleBar
@@ -49,8 +50,25 @@ STATS_WINDOW = 10_000
 """Frames the latency percentiles of the summary are taken over."""
 
 
+EXIT_CONFIG = 2
+"""A file the operator must fix: the config, the camera calibration, the signing key."""
+EXIT_MODEL = 3
+"""The model file is missing or does not hold the nutsedge contract."""
+EXIT_UNAVAILABLE = 4
+"""The camera or the link could not be opened (unplugged, not up yet): a restart may help.
+deploy/nutsedge.service lists EXIT_CONFIG and EXIT_MODEL in ``RestartPreventExitStatus=`` and
+restarts on this one."""
+
+
 class StartupError(RuntimeError):
-    """Something the daemon needs is missing or broken; nothing was sprayed."""
+    """Something the daemon needs is missing or broken; nothing was sprayed.
+
+    ``exit_code`` says whether retrying can help (``EXIT_UNAVAILABLE``) or a person must fix a
+    file first (``EXIT_CONFIG``, ``EXIT_MODEL``)."""
+
+    def __init__(self, message: str, *, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 @dataclass
@@ -135,9 +153,13 @@ class Daemon:
         self.relay: RelaySprayer | None = None
         self.grabber: FrameGrabber | None = None
         self.recorder: Recorder | None = None
+        self._log_handler: RecorderLogHandler | None = None
+        self._field_to_map_m: float | None = None
+        self.field: Field | None = None
         self.journal: TargetJournal | None = None
         self.odometer = Odometer()
         self.notifier = Notifier()
+        self._camera_reported_ok = True  # READY=1 says "processing frames"
         self.associator = Associator(radius_m=config.targets.association_radius_m)
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -150,7 +172,7 @@ class Daemon:
         try:
             self.camera = build_camera(cfg)
         except Exception as exc:
-            raise StartupError(f"camera calibration: {exc}") from exc
+            raise StartupError(f"camera calibration: {exc}", exit_code=EXIT_CONFIG) from exc
         model_path = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
         threshold = None if cfg.model.score_threshold == "model" else float(cfg.model.score_threshold)
         if self._engine_override is not None:
@@ -161,7 +183,7 @@ class Daemon:
                     model_path=model_path, threads=cfg.model.threads, score_threshold=threshold
                 )
             except ModelError as exc:
-                raise StartupError(f"model: {exc}") from exc
+                raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
         # One pass over a simulated field with the simulated sprayer: one clock for both (issue 8).
         if cfg.camera.source.startswith("sim:") and cfg.link.url == "sim" and cfg.sim.laps == 1:
             self.cart_motion = self._cart_motion_override or CartMotion(
@@ -181,7 +203,7 @@ class Daemon:
                 sim_laps=cfg.sim.laps,
             )
         except CameraError as exc:
-            raise StartupError(f"camera: {exc}") from exc
+            raise StartupError(f"camera: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
         self.field = source.field if isinstance(source, SimCamera) else None
         reopen = None
         if not cfg.camera.source.startswith("sim:") and not Path(cfg.camera.source).is_dir():
@@ -205,7 +227,7 @@ class Daemon:
             try:
                 key = load_signing_key(key_path) if key_path else None
             except LinkError as exc:
-                raise StartupError(f"link.signing_key: {exc}") from exc
+                raise StartupError(f"link.signing_key: {exc}", exit_code=EXIT_CONFIG) from exc
             if self.cart_motion is not None:
                 lo, hi = cfg.targets.reach_y_m
                 self.sim = ScoringSprayer(
@@ -223,11 +245,12 @@ class Daemon:
             self.link = MavLink(
                 url=url,
                 system_id=cfg.link.system_id,
+                baud=cfg.link.baud,
                 signing_key_path=key_path,
                 heartbeat_timeout_s=cfg.link.heartbeat_timeout_s,
             ).start()
         except Exception as exc:
-            raise StartupError(f"link {url}: {exc}") from exc
+            raise StartupError(f"link {url}: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
         if cfg.link.mode == "relay":
             # ArduPilot sprayer: per-nozzle relay commands timed from ground speed instead of
             # target messages; nozzles evenly across the sprayer's reach at the cart origin.
@@ -250,6 +273,9 @@ class Daemon:
             max_files=cfg.rerun.max_files or None,
         )
         self.recorder.log_camera(self.camera)
+        # The Python log lines (this loop, the link, the camera) go to the recording's log view too.
+        self._log_handler = RecorderLogHandler(self.recorder)
+        logging.getLogger().addHandler(self._log_handler)
         self.link.set_pipeline_healthy(True)
         deadline = time.monotonic() + 5.0
         while not self.link.healthy and time.monotonic() < deadline and not self._stop.is_set():
@@ -292,24 +318,36 @@ class Daemon:
             return False
         frame = self.grabber.latest(timeout_s=1.0)
         camera_ok = self.grabber.healthy(max_age_s=max(2.0, 3.0 / self.cfg.camera.fps))
+        # A camera that is not healthy stops the heartbeat and every target (the link refuses them).
         self.link.set_pipeline_healthy(camera_ok)
+        self._report_camera(camera_ok)
         if frame is None:
             if self.grabber.ended:
                 self.request_stop("end of source")
                 return False
             LOG.warning("no frame from the camera", extra={"event": "camera_stall"})
+            # The loop is alive while the grabber reconnects the camera (targets stay off), so it
+            # feeds the watchdog: only a loop that hangs (model, decoder, a stuck call) trips it.
+            # A lost autopilot does not stop it either: the link refuses targets by itself and a
+            # restart would not bring the autopilot back.
+            self.notifier.watchdog_if_due()
             return True
         self._process(frame)
-        # The watchdog is fed by a loop that processes frames, whatever the link says: a lost
-        # autopilot already stops spraying (the link refuses targets) and a restart would not
-        # bring it back; a hung camera or model would be restarted.
-        if camera_ok:
-            self.notifier.watchdog_if_due()
+        self.notifier.watchdog_if_due()
         max_frames = self.cfg.run.max_frames
         if max_frames and self.stats.frames >= max_frames:
             self.request_stop("max_frames")
             return False
         return True
+
+    def _report_camera(self, camera_ok: bool) -> None:
+        """STATUS= for systemd (``systemctl status``) on each change of the camera's health."""
+        if camera_ok == self._camera_reported_ok:
+            return
+        self._camera_reported_ok = camera_ok
+        self.notifier.status(
+            "processing frames" if camera_ok else "camera lost: reconnecting, no targets until it is back"
+        )
 
     def _speed_mps(self) -> float:
         assert self.link is not None
@@ -338,20 +376,26 @@ class Daemon:
         image_wh = (frame.image_rgb.shape[1], frame.image_rgb.shape[0])
         self.odometer.advance(time.monotonic_ns(), self._speed_mps())
         s_capture = self.odometer.at(frame.t_mono_ns)
+        grounded = [k for k, g in enumerate(ground) if np.all(np.isfinite(g))]
         sightings = [
             Sighting(
-                x_cart_m=float(g[0]),
-                y_cart_m=float(g[1]),
-                confidence=inst.score,
+                x_cart_m=float(ground[k][0]),
+                y_cart_m=float(ground[k][1]),
+                confidence=result.instances[k].score,
                 radius_m=self.cfg.targets.spray_radius_m,
                 frame_index=frame.index,
                 t_capture_ns=frame.t_mono_ns,
-                truncated=box_touches_edge(inst.box_xyxy_px, image_wh),
+                truncated=box_touches_edge(result.instances[k].box_xyxy_px, image_wh),
             )
-            for g, inst in zip(ground, result.instances, strict=True)
-            if np.all(np.isfinite(g))
+            for k in grounded
         ]
         updates = self.associator.update(sightings, s_capture)
+        # Each detection's track (target) id, -1 for one not on the ground: its colour in Rerun.
+        track_ids = np.full(len(result.instances), -1, np.int64)
+        for u in updates:
+            if u.sighting >= 0:
+                track_ids[grounded[u.sighting]] = u.track.target_id
+        self._log_field_map_once(frame.t_mono_ns, s_capture)
         sent_ids, targets_xy = self._send(frame, updates, s_capture)
         t3 = time.perf_counter()
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
@@ -389,6 +433,22 @@ class Daemon:
             if self.grabber
             else {},
             link_state="healthy" if self.link.healthy else "; ".join(self.link.health().reasons),
+            track_ids=track_ids,
+            cart_odom_m=s_capture,
+        )
+
+    def _log_field_map_once(self, t_capture_ns: int, s_capture_m: float) -> None:
+        """With the simulator's one shared cart: the field's true plants on the Rerun map, whose
+        x is the odometry (m travelled), so ``field x - map x`` is fixed at the first frame."""
+        if self._field_to_map_m is not None or self.field is None or self.cart_motion is None:
+            return
+        assert self.recorder is not None
+        self._field_to_map_m = self.cart_motion.position_m(t_capture_ns) - s_capture_m
+        off = self._field_to_map_m
+        self.recorder.log_field_map(
+            plants_xy_m=[(p.center_m[0] - off, p.center_m[1]) for p in self.field.plants],
+            x_range_m=(-off, self.field.length_m - off),
+            y_range_m=(-self.field.width_m / 2, self.field.width_m / 2),
         )
 
     def _send(
@@ -492,6 +552,9 @@ class Daemon:
         if self.journal is not None:
             self.journal.close()
             summary["journal"] = str(self.journal.path)
+        if self._log_handler is not None:
+            logging.getLogger().removeHandler(self._log_handler)
+            self._log_handler = None
         if self.recorder is not None:
             self.recorder.close()
             summary["recording"] = [str(p) for p in self.recorder.paths]
@@ -527,6 +590,9 @@ class Daemon:
             margin_m=0.05,
         )
         score, sprays = score_sprayer(self.sim, field_map=self.field, region=region)
+        if self.recorder is not None and self._field_to_map_m is not None and sprays:
+            off = self._field_to_map_m
+            self.recorder.log_sprays([(sp.x0_m - off, sp.x1_m - off, sp.y0_m, sp.y1_m) for sp in sprays])
         write_score(
             self.run_dir, score=score, sprays=sprays, targets=self.sim.targets(), field_map=self.field
         )

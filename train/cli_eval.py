@@ -8,11 +8,20 @@
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from edge.inference import ModelError
 from train.coco import DatasetError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    import numpy as np
+
+    from train.evaluate import EvalResult
 
 
 def main(argv: list[str]) -> int:
@@ -30,8 +39,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--review-dir", help="write the inconsistent cases R_c as a review folder (III-C.2)")
     p.add_argument("--limit", type=int, default=0, help="only the first N images")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     a = p.parse_args(argv)
-    from train.evaluate import evaluate, evaluate_onnx, format_table, write_result
+    from train.evaluate import format_table, write_result
 
     baselines = ("baseline:exg-otsu", "baseline:green")
     if a.model.startswith("baseline:") and a.model not in baselines:
@@ -44,13 +54,9 @@ def main(argv: list[str]) -> int:
         )
         return 2
     try:
-        if a.model.startswith("baseline:"):
-            from edge.sim.green import ExgOtsuDetector, GreenThresholdDetector
-
-            det = ExgOtsuDetector() if a.model == "baseline:exg-otsu" else GreenThresholdDetector()
-            result = evaluate(det.infer, a.data, limit=a.limit, category=a.category)
-        else:
-            result = evaluate_onnx(a.model, a.data, threads=a.threads, limit=a.limit, category=a.category)
+        result = _evaluate_with_progress(
+            a.model, a.data, threads=a.threads, limit=a.limit, category=a.category, show=not a.no_progress
+        )
     except (ModelError, DatasetError, ValueError, OSError) as exc:
         print(f"nutsedge eval: {exc}", file=sys.stderr)
         return 2
@@ -65,6 +71,35 @@ def main(argv: list[str]) -> int:
             items.extend(review_inputs(ev, image_path=path, human=human, model=model))
         print(f"review: {write_review(Path(a.review_dir), items)}")
     return 0
+
+
+def _evaluate_with_progress(
+    model: str, data: str, *, threads: int, limit: int, category: str | None, show: bool
+) -> EvalResult:
+    """``evaluate`` over the edge's InferenceEngine (or a baseline detector), with a progress
+    line (one tick an image)."""
+    from edge.inference import InferenceEngine, InferenceResult
+    from train.coco import load_coco
+    from train.evaluate import evaluate
+    from train.progress import Progress
+
+    detect: Callable[[np.ndarray], InferenceResult]
+    if model.startswith("baseline:"):
+        from edge.sim.green import ExgOtsuDetector, GreenThresholdDetector
+
+        detect = (ExgOtsuDetector() if model == "baseline:exg-otsu" else GreenThresholdDetector()).infer
+    else:
+        detect = InferenceEngine(model_path=model, threads=threads).infer
+    n = len(load_coco(data, decode_masks=False, category=category))
+    total = min(n, limit) if limit else n
+    with Progress(total, "eval", stream=None if show else io.StringIO()) as bar:
+
+        def infer(rgb: np.ndarray) -> InferenceResult:
+            result = detect(rgb)
+            bar.update(1, detections=len(result.instances))
+            return result
+
+        return evaluate(infer, data, limit=limit, category=category)
 
 
 if __name__ == "__main__":
