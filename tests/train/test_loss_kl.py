@@ -116,3 +116,18 @@ def test_no_rois_gives_zero_loss_still_in_the_graph(loss: object) -> None:
     out.backward()
     out2 = loss(logits, [], [], [], [])
     assert float(out2.detach()) == 0.0
+
+
+def test_kl_is_finite_for_targets_a_rounding_pushed_past_one_or_zero() -> None:
+    """roi_align of a binary mask can give 1 + 1e-7; the NaN it caused stopped two real runs."""
+    p = torch.tensor([1.0 + 1e-7, -1e-8, 1.0, 0.0])
+    logits = torch.tensor([3.0, -3.0, 3.0, -3.0])
+    kl = bernoulli_kl_with_logits(logits, p)
+    assert torch.isfinite(kl).all()
+    assert torch.allclose(kl, bernoulli_kl_with_logits(logits, p.clamp(0, 1)))
+    masks = torch.zeros(1, 40, 40)
+    masks[0, 7:31, 5:29] = 1.0
+    boxes = torch.tensor([[5.3, 7.1, 28.7, 30.9], [0.0, 0.0, 39.0, 39.0]])
+    tgt = project_targets_on_boxes(masks, boxes, torch.tensor([0, 0]), 28)
+    logit = torch.full((2, 28, 28), 2.0)
+    assert torch.isfinite(bernoulli_kl_with_logits(logit, tgt)).all()

@@ -36,7 +36,9 @@ def bernoulli_kl_with_logits(logits: torch.Tensor, p_target: torch.Tensor) -> to
     logits: FloatTensor[...]; p_target: FloatTensor[...] in [0, 1]. Computed in float32.
     """
     x = logits.float()
-    p = p_target.to(x.dtype)
+    # Targets resampled into an RoI by bilinear roi_align can overshoot [0, 1] by rounding
+    # (1 + 1e-7): xlogy(1 - p, 1 - p) of a negative is NaN. Seen on real training batches.
+    p = p_target.to(x.dtype).clamp(0.0, 1.0)
     bce = F.binary_cross_entropy_with_logits(x, p, reduction="none")
     neg_entropy = torch.xlogy(p, p) + torch.xlogy(1.0 - p, 1.0 - p)
     return bce + neg_entropy
