@@ -4,7 +4,7 @@
 #   photos -> COCO (class 2 = weed) -> split by photo (12 held out, stratified by lighting)
 #   -> D_r (boxes of the 27 library photos) and a material library from the same 27 photos
 #   -> 500 synthetic 1200x900 images -> two-stage KL Mask R-CNN, EfficientNet-Lite0 from ImageNet
-#   -> fp16 ONNX with parity check -> evaluation on the 12 held-out photos beside the colour baseline.
+#   -> ONNX with parity check, threshold chosen on the library photos -> evaluation on the 12 held-out photos beside the colour baseline.
 # BASELINES=1 also trains the MobileNetV3-from-scratch baseline and the no-D_r ablation.
 # Data go to data/cw and runs to runs/ (both ignored by git). Re-running resumes every step.
 set -euo pipefail
@@ -37,7 +37,20 @@ if [ "${BASELINES:-0}" = 1 ]; then
 else
   train lite0
 fi
+# The shipped threshold: the best F1 on the 27 library photos (never on the test photos).
 $BIN/nutsedge export runs/cw-lite0 --out runs/models/cw_lite0.onnx
-$BIN/nutsedge eval runs/models/cw_lite0.onnx --data $D/test.json --out runs/eval-cw-lite0.json
-$BIN/nutsedge export runs/cw-lite0 --out edge/models/carrot_weed.onnx --fp16-weights --eval-json runs/eval-cw-lite0-card.json
+T=$($BIN/python scripts/score_sweep.py runs/models/cw_lite0.onnx $D/train.json | tail -n 1 | awk '{print $NF}')
+$BIN/nutsedge export runs/cw-lite0 --out runs/models/cw_lite0_t.onnx --score-threshold "$T"
+$BIN/nutsedge eval runs/models/cw_lite0_t.onnx --data $D/test.json --out runs/eval-cw-lite0.json
+$BIN/python - "$T" <<'PY'
+import json, sys
+t = json.load(open("runs/eval-cw-lite0.json"))["table"]
+card = {"test_set": "carrot-weed, 12 held-out photos (split seed 0); derived skeletons and centres",
+        "score_threshold": float(sys.argv[1]), "threshold_chosen_on": "the library photos (best F1)",
+        "precision": t["detection"]["precision"], "recall": t["detection"]["recall"],
+        "mask_iou": t["mask_iou"]["mean"], **{k: t[k] for k in ("r_iou_mean", "c_s_mean", "r_a", "r_fn", "r_fp")}}
+json.dump(card, open("runs/eval-cw-lite0-card.json", "w"), indent=1)
+PY
+# fp32: the fp16-weight export of this model fails the parity check (CARROT_WEED_CARD.md).
+$BIN/nutsedge export runs/cw-lite0 --out edge/models/carrot_weed.onnx --score-threshold "$T" --eval-json runs/eval-cw-lite0-card.json
 $BIN/nutsedge eval baseline:exg-otsu --data $D/test.json --out runs/eval-cw-exg.json
