@@ -158,6 +158,7 @@ def doctor_main(argv: list[str]) -> int:
         model = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
         results.append(("model", True, f"{model} v{eng.contract.version}, input {eng.contract.input_hw}"))
+        results.append(("model outputs", *_model_self_test(eng, cfg)))
     except ModelError as exc:
         results.append(("model", False, str(exc)))
     if cam is not None:
@@ -207,6 +208,40 @@ def doctor_main(argv: list[str]) -> int:
     for name, ok, msg in results:
         print(f"{'ok  ' if ok else 'FAIL'} {name}: {msg}")
     return 0 if all(ok for name, ok, _ in results if name != "calibration") else 1
+
+
+def _model_self_test(engine: Any, cfg: Config) -> tuple[bool, str]:
+    """One inference on the shipped test frame (the demo field under the configured camera
+    size, where it has plants) through the engine's own output checks."""
+    from calib.model import default_camera
+    from edge.capture import DEFAULT_FIELD, SimCamera
+    from edge.field import load_field
+    from edge.inference import ModelOutputError
+
+    size = (cfg.camera.width_px, cfg.camera.height_px)
+    sim = SimCamera(
+        field_map=load_field(DEFAULT_FIELD),
+        camera=default_camera(size, camera_xy_cart_m=(0.3, 0.0)),
+        fps=10.0,
+        speed_mps=1.0,
+        start_x_m=TEST_FRAME_X_M,
+        exposure_noise=0.0,
+        realtime=False,
+    )
+    frame = sim.read()
+    if frame is None:
+        return False, f"the shipped test frame could not be rendered from {DEFAULT_FIELD}"
+    try:
+        result = engine.infer(frame.image_rgb)
+    except ModelOutputError as exc:
+        return False, f"{exc} on the shipped test frame: this model must not spray"
+    except RuntimeError as exc:  # onnxruntime's own errors (Fail, InvalidArgument) subclass it
+        return False, f"inference failed on the shipped test frame: {exc}"
+    return True, f"{len(result.instances)} detections on the shipped test frame, all outputs valid"
+
+
+TEST_FRAME_X_M = 1.0
+"""Where on the demo field the doctor's test frame is taken (metres along the strip)."""
 
 
 def main(argv: list[str]) -> int:

@@ -30,8 +30,9 @@ from calib.camera_file import load_camera
 from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
 from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
 from edge.config import Config
-from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
+from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError, ModelHealth, ModelOutputError
 from edge.journal import JournalEntry, TargetJournal
+from edge.logs import RateLimitedLog
 from edge.mavlink.link import MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import Nozzle, RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
@@ -63,6 +64,8 @@ class RunStats:
     plants: int = 0
     sent: int = 0
     dropped: Counter[str] = field(default_factory=Counter)
+    model_output_dropped: Counter[str] = field(default_factory=Counter)
+    """Frames whose model output failed ``edge.inference.check_outputs``, by reason."""
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=STATS_WINDOW))
     """The last STATS_WINDOW frames (a daemon runs for days: bounded, so memory stays flat)."""
     stage_ms: dict[str, deque[float]] = field(default_factory=dict)
@@ -85,6 +88,7 @@ class RunStats:
             "plants": self.plants,
             "targets_sent": self.sent,
             "targets_dropped": dict(self.dropped),
+            "model_output_dropped": dict(self.model_output_dropped),
             "latency_ms_p50": round(float(np.percentile(lat, 50)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
             "stage_ms_p50": {k: round(float(np.median(v)), 2) for k, v in self.stage_ms.items() if v},
@@ -139,6 +143,8 @@ class Daemon:
         self.odometer = Odometer()
         self.notifier = Notifier()
         self.associator = Associator(radius_m=config.targets.association_radius_m)
+        self.model_health = ModelHealth()
+        self._rate_log = RateLimitedLog(LOG, interval_s=10.0)
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -292,7 +298,7 @@ class Daemon:
             return False
         frame = self.grabber.latest(timeout_s=1.0)
         camera_ok = self.grabber.healthy(max_age_s=max(2.0, 3.0 / self.cfg.camera.fps))
-        self.link.set_pipeline_healthy(camera_ok)
+        self.link.set_pipeline_healthy(camera_ok and self.model_health.healthy)
         if frame is None:
             if self.grabber.ended:
                 self.request_stop("end of source")
@@ -306,7 +312,8 @@ class Daemon:
         if camera_ok:
             self.notifier.watchdog_if_due()
         max_frames = self.cfg.run.max_frames
-        if max_frames and self.stats.frames >= max_frames:
+        taken = self.stats.frames + sum(self.stats.model_output_dropped.values())
+        if max_frames and taken >= max_frames:
             self.request_stop("max_frames")
             return False
         return True
@@ -318,7 +325,17 @@ class Daemon:
 
     def _process(self, frame: Frame) -> None:
         assert self.link is not None and self.recorder is not None
-        result = self.engine.infer(frame.image_rgb)
+        try:
+            result = self.engine.infer(frame.image_rgb)
+        except ModelOutputError as exc:
+            self._bad_model_output(frame, exc)
+            return
+        if self.model_health.add(bad=False):
+            LOG.warning(
+                "model healthy again: %d good frames in a row; targets may flow",
+                self.model_health.window,
+                extra={"event": "model_healthy"},
+            )
         t1 = time.perf_counter()
         plants = [
             decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
@@ -391,6 +408,31 @@ class Daemon:
             link_state="healthy" if self.link.healthy else "; ".join(self.link.health().reasons),
         )
 
+    def _bad_model_output(self, frame: Frame, exc: ModelOutputError) -> None:
+        """Drop a frame whose model output broke the contract: counted, logged (rate-limited),
+        and a model that keeps doing it is declared unhealthy (no heartbeat, no targets)."""
+        assert self.link is not None
+        self.stats.model_output_dropped[exc.reason] += 1
+        self._rate_log.log(
+            logging.WARNING,
+            f"model_output:{exc.reason}",
+            "frame %d dropped: %s",
+            frame.index,
+            exc,
+            extra={"event": "model_output_dropped", "reason": exc.reason},
+        )
+        if self.model_health.add(bad=True):
+            self.link.set_pipeline_healthy(False)
+            LOG.error(
+                "model declared unhealthy: %d of its last %d frames had unusable output (%s); "
+                "no targets until %d good frames in a row. Check the model file (`nutsedge doctor`)",
+                self.model_health.bad_in_window,
+                len(self.model_health.recent_bad),
+                ", ".join(f"{k} {v}" for k, v in sorted(self.stats.model_output_dropped.items())),
+                self.model_health.window,
+                extra={"event": "model_unhealthy"},
+            )
+
     def _send(
         self, frame: Frame, updates: list[Update], s_capture: float
     ) -> tuple[list[int], list[tuple[float, float]]]:
@@ -423,7 +465,9 @@ class Daemon:
             )
             age_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
             reason = ""
-            if t.confidence < cfg.min_confidence:
+            if not self.model_health.healthy:
+                reason = "model_unhealthy"
+            elif t.confidence < cfg.min_confidence:
                 reason = "low_confidence"
             elif not (cfg.reach_y_m[0] <= y <= cfg.reach_y_m[1]) or x < cfg.min_x_m:
                 reason = "out_of_reach"
@@ -485,6 +529,7 @@ class Daemon:
             self.sim.close()
         summary = self.stats.summary()
         summary["stop_reason"] = self.stop_reason
+        summary["model_healthy"] = self.model_health.healthy
         if spray_score is not None:
             summary["spray_score"] = spray_score
         summary["run_dir"] = str(self.run_dir)

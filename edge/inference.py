@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +28,106 @@ class ModelError(RuntimeError):
     """The model file is missing, corrupt or incompatible; nothing should start."""
 
 
+ABSURD_BOX_FRAMES = 2.0
+"""A box reaching more than this many frame widths (heights) outside the frame, or wider
+(taller) than this many frames, is not a plant: the model's output is broken (issue 13)."""
+
+SCORE_SLACK = 1e-5
+"""Rounding a score may show past [0, 1] (fp16 weights); anything further is broken."""
+
+ModelOutputReason = str
+"""``"non_finite"`` | ``"wrong_shape"`` | ``"absurd_box"`` | ``"bad_score"``."""
+
+
+class ModelOutputError(ValueError):
+    """One frame's model output breaks the contract (non-finite values, wrong shapes, absurd
+    boxes, scores outside [0, 1]); the frame is dropped, nothing from it is trusted.
+
+    ``reason`` is a short key for counting; the message says what was found."""
+
+    def __init__(self, reason: ModelOutputReason, detail: str) -> None:
+        super().__init__(f"model output {reason}: {detail}")
+        self.reason = reason
+
+
+def check_outputs(
+    out: dict[str, npt.NDArray[np.floating]], *, frame_wh: tuple[int, int], scale: float
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32] | None]:
+    """Validate one inference's outputs at the engine boundary and return them as
+    (boxes_xyxy_px [N, 4] in frame px, scores [N], mask_probs [N, M, M] or None).
+
+    ``scale``: the letterbox factor (input px per frame px). Raises ModelOutputError when the
+    shapes disagree (boxes not [N, 4], scores not [N], masks not [N, 1, M, M] / [N, M, M]), any
+    value is NaN or infinite, a score is outside [0, 1], or a box is inverted or absurd (see
+    :data:`ABSURD_BOX_FRAMES`). Boxes merely overshooting the frame are left to be clipped."""
+    raw_boxes = np.asarray(out["boxes"])
+    raw_scores = np.asarray(out["scores"])
+    if raw_boxes.ndim != 2 or raw_boxes.shape[1] != 4:
+        raise ModelOutputError("wrong_shape", f"boxes must be [N, 4], got {list(raw_boxes.shape)}")
+    n = raw_boxes.shape[0]
+    if raw_scores.shape != (n,):
+        raise ModelOutputError(
+            "wrong_shape", f"scores must be [{n}] like boxes, got {list(raw_scores.shape)}"
+        )
+    masks: npt.NDArray[np.float32] | None = None
+    if "mask_probs" in out:
+        raw_masks = np.asarray(out["mask_probs"])
+        shape = list(raw_masks.shape)
+        ok = (raw_masks.ndim == 4 and shape[1] == 1) or raw_masks.ndim == 3
+        if not ok or shape[0] != n or shape[-1] < 1 or shape[-2] < 1:
+            raise ModelOutputError(
+                "wrong_shape", f"mask_probs must be [{n}, 1, M, M] (one map per box), got {shape}"
+            )
+        masks = raw_masks.astype(np.float32, copy=False).reshape(n, shape[-2], shape[-1])
+        if not np.all(np.isfinite(masks)):
+            raise ModelOutputError(
+                "non_finite", f"mask_probs hold {np.count_nonzero(~np.isfinite(masks))} NaN/inf"
+            )
+    boxes = raw_boxes.astype(np.float32, copy=False)
+    scores = raw_scores.astype(np.float32, copy=False)
+    for name, arr in (("boxes", boxes), ("scores", scores)):
+        if not np.all(np.isfinite(arr)):
+            raise ModelOutputError("non_finite", f"{name} hold {np.count_nonzero(~np.isfinite(arr))} NaN/inf")
+    if n and (scores.min() < -SCORE_SLACK or scores.max() > 1 + SCORE_SLACK):
+        raise ModelOutputError(
+            "bad_score", f"scores must be in [0, 1], got {scores.min():g}..{scores.max():g}"
+        )
+    boxes_px = boxes / np.float32(scale)
+    if n:
+        fw, fh = frame_wh
+        w, h = boxes_px[:, 2] - boxes_px[:, 0], boxes_px[:, 3] - boxes_px[:, 1]
+        lo = np.array([-ABSURD_BOX_FRAMES * fw, -ABSURD_BOX_FRAMES * fh] * 2, np.float32)
+        hi = np.array([(1 + ABSURD_BOX_FRAMES) * fw, (1 + ABSURD_BOX_FRAMES) * fh] * 2, np.float32)
+        bad = (
+            (w < 0)
+            | (h < 0)
+            | (w > ABSURD_BOX_FRAMES * fw)
+            | (h > ABSURD_BOX_FRAMES * fh)
+            | np.any((boxes_px < lo) | (boxes_px > hi), axis=1)
+        )
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0])
+            raise ModelOutputError(
+                "absurd_box",
+                f"{np.count_nonzero(bad)} box(es) inverted or far beyond the {fw}x{fh} frame, "
+                f"e.g. {[round(float(c), 1) for c in boxes_px[k]]} px",
+            )
+    return boxes_px, scores, masks
+
+
+def clip_box_px(
+    box: tuple[float, float, float, float], frame_wh: tuple[int, int]
+) -> tuple[float, float, float, float]:
+    """A box x0 y0 x1 y1 (frame px) clipped to the frame [0, W] x [0, H]."""
+    fw, fh = frame_wh
+    return (
+        min(max(box[0], 0.0), float(fw)),
+        min(max(box[1], 0.0), float(fh)),
+        min(max(box[2], 0.0), float(fw)),
+        min(max(box[3], 0.0), float(fh)),
+    )
+
+
 @dataclass(frozen=True)
 class Instance:
     """One detected plant in frame pixels."""
@@ -37,6 +138,37 @@ class Instance:
     """P_o over the box (clipped to the frame), float32 [h, w] in [0, 1]."""
     offset_uv_px: tuple[int, int]
     """Frame pixel of ``prob_box[0, 0]``."""
+
+
+@dataclass
+class ModelHealth:
+    """Whether the model's outputs can be trusted, from its last ``window`` frames.
+
+    Unhealthy once ``max_bad`` of the last ``window`` frames had output that failed
+    :func:`check_outputs` (one odd frame is dropped, a model that keeps doing it is not
+    trusted); healthy again only after ``window`` good frames in a row."""
+
+    window: int = 20
+    max_bad: int = 5
+    healthy: bool = True
+    recent_bad: deque[bool] = field(default_factory=deque)
+
+    def add(self, *, bad: bool) -> bool:
+        """Note one frame; True when ``healthy`` changed."""
+        self.recent_bad.append(bad)
+        while len(self.recent_bad) > self.window:
+            self.recent_bad.popleft()
+        bad_count = sum(self.recent_bad)
+        was = self.healthy
+        if self.healthy and bad_count >= self.max_bad:
+            self.healthy = False
+        elif not self.healthy and bad_count == 0 and len(self.recent_bad) >= self.window:
+            self.healthy = True
+        return was != self.healthy
+
+    @property
+    def bad_in_window(self) -> int:
+        return sum(self.recent_bad)
 
 
 @dataclass(frozen=True)
@@ -121,21 +253,24 @@ class Detector:
         return (canvas.astype(np.float32) * np.float32(1 / 255.0)).transpose(2, 0, 1)[None].copy(), s
 
     def infer(self, frame_rgb: npt.NDArray[np.uint8]) -> InferenceResult:
+        """Detections in frame pixels; raises ModelOutputError (see :func:`check_outputs`) when
+        the model's output for this frame cannot be trusted."""
         t0 = time.perf_counter()
         x, s = self.prepare(frame_rgb)
         t1 = time.perf_counter()
         out = self.run(x)
         t2 = time.perf_counter()
         fh, fw = frame_rgb.shape[:2]
-        boxes = np.asarray(out["boxes"], np.float32).reshape(-1, 4) / np.float32(s)
-        scores = np.asarray(out["scores"], np.float32).reshape(-1)
-        masks = np.asarray(out["mask_probs"], np.float32) if "mask_probs" in out else None
+        boxes, scores, masks = check_outputs(out, frame_wh=(fw, fh), scale=s)
         instances = []
         for i in np.flatnonzero(scores >= self.score_threshold):
-            box = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))
+            raw = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))
+            box = clip_box_px(raw, (fw, fh))
+            if box[2] <= box[0] or box[3] <= box[1]:
+                continue  # wholly outside the frame: nothing of it to spray
             if masks is not None:
-                roi = masks[i].reshape(masks.shape[-2], masks.shape[-1])
-                prob, offset = box_map_from_roi(roi, box, (fh, fw))
+                # The RoI maps to the model's whole box; only its part inside the frame is pasted.
+                prob, offset = box_map_from_roi(masks[i], raw, (fh, fw))
                 if prob.size == 0:
                     continue
             else:

@@ -13,7 +13,9 @@ from __future__ import annotations
 import datetime as dt
 import json as _json
 import logging
+import math
 import sys
+import time
 from typing import IO, Any
 
 # Attributes every LogRecord has; anything else on a record came from ``extra=``.
@@ -110,3 +112,28 @@ def setup_logging(
     root.setLevel(level)
     logging.captureWarnings(True)
     return handler
+
+
+class RateLimitedLog:
+    """At most one line per ``key`` every ``interval_s`` (monotonic); the next line that gets
+    through says how many were held back (``suppressed`` in its extras). For events that can
+    repeat every frame (a broken model, rejected link frames): the first is always logged."""
+
+    def __init__(self, logger: logging.Logger, *, interval_s: float = 10.0) -> None:
+        if not interval_s > 0:
+            raise ValueError(f"interval_s: must be > 0, got {interval_s}")
+        self.logger = logger
+        self.interval_s = interval_s
+        self._next: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def log(self, level: int, key: str, msg: str, *args: Any, extra: dict[str, Any] | None = None) -> bool:
+        """Log unless ``key`` logged within ``interval_s``; True when the line was written."""
+        now = time.monotonic()
+        if now < self._next.get(key, -math.inf):
+            self._held[key] = self._held.get(key, 0) + 1
+            return False
+        self._next[key] = now + self.interval_s
+        held = self._held.pop(key, 0)
+        self.logger.log(level, msg, *args, extra={**(extra or {}), "suppressed": held})
+        return True

@@ -967,19 +967,44 @@ def box_map_from_roi(
     The box is widened to whole pixels and clipped to the frame; the part of the RoI outside the
     frame is cut off, so a plant at the border gets the visible part of its map. Bilinear, like
     torchvision's paste_masks_in_image. An empty box gives a [0, 0] map.
+
+    Only the visible part is ever computed: a box that reaches far outside the frame (a model
+    that outputs a 1e9 px box) costs no more than one the size of the frame (issue 13; the full
+    box used to be resized first, then cut: 7 GB for a 22 000 px box).
     """
     x0f, y0f, x1f, y1f = (float(c) for c in box_xyxy_px)
     fh, fw = frame_hw
+    if not all(math.isfinite(c) for c in (x0f, y0f, x1f, y1f)):
+        raise ValueError(f"box_xyxy_px must be finite, got {tuple(box_xyxy_px)}")
     bx0, by0 = math.floor(x0f), math.floor(y0f)
     bx1, by1 = math.ceil(x1f), math.ceil(y1f)
     bw, bh = bx1 - bx0, by1 - by0
     roi = np.asarray(roi_prob, dtype=np.float32)
     if bw <= 0 or bh <= 0 or roi.size == 0:
-        return np.zeros((0, 0), dtype=np.float32), (max(bx0, 0), max(by0, 0))
-    full = cv2.resize(roi, (bw, bh), interpolation=cv2.INTER_LINEAR)
+        return np.zeros((0, 0), dtype=np.float32), (min(max(bx0, 0), fw), min(max(by0, 0), fh))
     cx0, cy0 = max(bx0, 0), max(by0, 0)
     cx1, cy1 = min(bx1, fw), min(by1, fh)
     if cx1 <= cx0 or cy1 <= cy0:
-        return np.zeros((0, 0), dtype=np.float32), (cx0, cy0)
-    crop = full[cy0 - by0 : cy1 - by0, cx0 - bx0 : cx1 - bx0]
+        return np.zeros((0, 0), dtype=np.float32), (min(cx0, fw), min(cy0, fh))
+    if (cx0, cy0, cx1, cy1) == (bx0, by0, bx1, by1):  # inside the frame: one resize
+        full = cv2.resize(roi, (bw, bh), interpolation=cv2.INTER_LINEAR)
+        return np.ascontiguousarray(full, dtype=np.float32), (cx0, cy0)
+    rows = _linear_taps(roi.shape[0], bh, cy0 - by0, cy1 - by0)
+    cols = _linear_taps(roi.shape[1], bw, cx0 - bx0, cx1 - bx0)
+    tall = roi[rows[0]] * (1 - rows[2])[:, None] + roi[rows[1]] * rows[2][:, None]  # [h, M]
+    crop = tall[:, cols[0]] * (1 - cols[2])[None, :] + tall[:, cols[1]] * cols[2][None, :]
     return np.ascontiguousarray(crop, dtype=np.float32), (cx0, cy0)
+
+
+def _linear_taps(
+    src_len: int, dst_len: int, start: int, stop: int
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.float32]]:
+    """Source taps (low, high) and weights of high for destination pixels ``start:stop`` of a
+    bilinear resize from ``src_len`` to ``dst_len`` px (cv2.resize's INTER_LINEAR half-pixel
+    rule, edges clamped), so a cut of the resized map is computed without the rest of it."""
+    scale = src_len / dst_len
+    x = (np.arange(start, stop, dtype=np.float64) + 0.5) * scale - 0.5
+    x = np.clip(x, 0.0, src_len - 1)
+    lo = np.floor(x).astype(np.intp)
+    hi = np.minimum(lo + 1, src_len - 1)
+    return lo, hi, (x - lo).astype(np.float32)
