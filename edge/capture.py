@@ -35,6 +35,7 @@ import numpy.typing as npt
 
 from calib.model import CameraModel
 from edge.field import Field, load_field
+from edge.logs import RateLimitedLog
 
 LOG = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
@@ -306,14 +307,42 @@ class OpenCVSource:
         self._cap.release()
 
 
+def decode_image_file(path: Path) -> tuple[npt.NDArray[np.uint8] | None, str]:
+    """An image file -> (RGB uint8 [H, W, 3], "") or (None, why it cannot be used).
+
+    A JPEG must end with its end-of-image marker (FF D9): libjpeg decodes a truncated file
+    without an error, grey below the cut, and such a frame once produced a target (issue 13)."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        return None, f"cannot read ({exc.strerror or exc})"
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        if not data.startswith(b"\xff\xd8"):
+            return None, "not a JPEG (no start-of-image marker)"
+        if not data.rstrip(b"\0\r\n ").endswith(b"\xff\xd9"):
+            return None, "truncated JPEG (no end-of-image marker)"
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        return None, "not decodable"
+    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8), ""
+
+
 class ImageFolderSource:
-    """The images of a folder in name order; unreadable files become corrupt frames."""
+    """The images of a folder in name order (or one image file: a one-frame source); a file
+    that cannot be decoded (truncated or corrupt) becomes a corrupt frame, which the grabber
+    drops and counts, and is logged (at most every 10 s)."""
 
     def __init__(self, folder: Path, *, fps: float, realtime: bool = False):
         self.name = str(folder)
-        self._paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if folder.is_file():
+            if folder.suffix.lower() not in IMAGE_SUFFIXES:
+                raise CameraError(f"{folder}: not an image file ({', '.join(IMAGE_SUFFIXES)})")
+            self._paths = [folder]
+        else:
+            self._paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not self._paths:
             raise CameraError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+        self._rate_log = RateLimitedLog(LOG, interval_s=10.0)
         self._iter: Iterator[Path] = iter(self._paths)
         self._index = 0
         self.fps, self.realtime = fps, realtime
@@ -329,14 +358,12 @@ class ImageFolderSource:
             delay = self._t0 + self._index / self.fps - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        rgb, why = decode_image_file(path)
         t_mono, t_wall = time.monotonic_ns(), time.time_ns()
         self._index += 1
-        img = (
-            np.zeros((0, 0, 3), np.uint8)
-            if bgr is None
-            else np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8)
-        )
+        if rgb is None:
+            self._rate_log.log(logging.WARNING, "undecodable", "camera image %s dropped: %s", path, why)
+        img = np.zeros((0, 0, 3), np.uint8) if rgb is None else rgb
         return Frame(
             index=self._index - 1,
             image_rgb=img,
@@ -384,7 +411,7 @@ def open_source(
             laps=sim_laps,
         )
     p = Path(spec)
-    if p.is_dir():
+    if p.is_dir() or (p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES):
         return ImageFolderSource(p, fps=fps, realtime=realtime)
     if (
         not (spec.isdigit() or spec.startswith(("gst:", "rtsp://", "http://", "https://", "/dev/")))
@@ -463,16 +490,18 @@ class FrameGrabber:
             if self._source is None:
                 if self._reopen is None:
                     break
+                # Every reopen waits, doubling up to retry_max_s until a good frame arrives: a
+                # source that opens but yields nothing must not be reopened in a tight loop.
+                if self._stop.wait(backoff):
+                    break
+                backoff = min(backoff * 2, self.retry_max_s)
                 try:
                     self._source = self._reopen()
                     LOG.info("camera reopened", extra={"event": "camera_reopened"})
                     self.stats.reconnects += 1
-                    backoff = self.retry_initial_s
                 except Exception as exc:  # any failure to reopen is retried, never fatal
                     self.stats.last_error = str(exc)
                     LOG.warning("camera reopen failed, retrying in %.1f s: %s", backoff, exc)
-                    self._stop.wait(backoff)
-                    backoff = min(backoff * 2, self.retry_max_s)
                     continue
             grab = getattr(self._source, "grab", None)
             frame: Frame | Grabbed | None
@@ -495,6 +524,8 @@ class FrameGrabber:
                 if reason is not None:
                     self.stats.dropped[reason] += 1
                     continue
+            if isinstance(frame, Frame):
+                backoff = self.retry_initial_s  # a good frame: the camera is back
             with self._cond:
                 if self._latest is not None:
                     self.stats.replaced += 1

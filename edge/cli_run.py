@@ -1,7 +1,11 @@
 """``nutsedge run``, ``nutsedge config`` and ``nutsedge doctor``: the cart operator's commands.
 
 nutsedge run [--config FILE] [--set section.key=value ...] [--link URL] [--rerun SPEC]
-             [--source SRC] [--max-frames N]
+             [--source SRC] [--max-frames N] [--run-dir DIR [--continue]]
+
+Exit status: 0 stopped as asked (SIGTERM, end of source, max frames); 2 bad configuration or
+run folder; 3 not started (camera, model, link, calibration), nothing sprayed; 4 the target
+journal could not be written: spraying stopped at once.
 nutsedge config --default          print the commented default configuration
 nutsedge config --check FILE       validate a file and print what it resolves to
 nutsedge doctor [--config FILE]    check camera, model, calibration, link and disk
@@ -48,6 +52,12 @@ def run_main(argv: list[str]) -> int:
     p.add_argument("--source", help="camera source (sim:FIELD, /dev/video0, file, folder, ...)")
     p.add_argument("--max-frames", type=int, help="stop after N frames")
     p.add_argument("--run-dir", help="where the journal, recording and summary go (default runs/run-TIME)")
+    p.add_argument(
+        "--continue",
+        dest="continue_run",
+        action="store_true",
+        help="--run-dir holds an earlier run: append to its journal, record into new files",
+    )
     a = p.parse_args(argv)
     extra = []
     if a.link:
@@ -63,11 +73,16 @@ def run_main(argv: list[str]) -> int:
     except ConfigError as exc:
         print(f"nutsedge run: config: {exc}", file=sys.stderr)
         return 2
-    from edge.daemon import Daemon, StartupError, new_run_dir
+    from edge.daemon import Daemon, RunDirError, StartupError, new_run_dir, prepare_run_dir
     from edge.logs import setup_logging
 
-    setup_logging("INFO", json_lines=cfg.run.log_json)
     run_dir = Path(a.run_dir) if a.run_dir else new_run_dir(cfg.run.runs_dir)
+    try:
+        prepare_run_dir(run_dir, continue_run=a.continue_run)
+    except RunDirError as exc:
+        print(f"nutsedge run: {exc}", file=sys.stderr)
+        return 2
+    setup_logging("INFO", json_lines=cfg.run.log_json)
     daemon = Daemon(config=cfg, run_dir=run_dir)
     daemon.install_signal_handlers()
     try:
@@ -76,7 +91,9 @@ def run_main(argv: list[str]) -> int:
         print(f"nutsedge run: not started, nothing sprayed: {exc}", file=sys.stderr)
         return 3
     print(_summary_text(summary))
-    return 0
+    if daemon.exit_code:
+        print(f"nutsedge run: stopped spraying: {summary.get('stop_reason', '')}", file=sys.stderr)
+    return daemon.exit_code
 
 
 def _summary_text(s: dict[str, Any]) -> str:

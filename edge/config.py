@@ -30,13 +30,17 @@ calibration = ""
 default_x_m = 0.3
 width_px = 1200
 height_px = 800
-# The camera's frame rate. The loop takes the newest frame whenever it is ready (~15 fps on a
+# The camera's frame rate, 0.5 to 240 (its frame period also bounds how long a frozen camera
+# is tolerated). The loop takes the newest frame whenever it is ready (~15 fps on a
 # 2-core CPU), so a faster camera means younger frames: at 30 fps a frame waits ~17 ms on
 # average before inference takes it, at 10 fps ~50 ms.
 fps = 30.0
 # Reconnect back-off after the camera is lost, seconds (doubles up to the maximum).
 retry_initial_s = 0.5
 retry_max_s = 8.0
+# A source that gives no decodable frame of the configured size this long after start is a
+# start-up failure (exit 3), like a camera that does not open. At most 120 s.
+first_frame_timeout_s = 10.0
 
 [sim]
 # The simulated camera over a field file: cart speed, where it starts, motion blur and
@@ -59,7 +63,7 @@ score_threshold = "model"
 
 [targets]
 min_confidence = 0.5
-# A frame older than this when its targets are ready sends nothing.
+# A frame older than this when its targets are ready sends nothing (at most 10 000 ms).
 latency_budget_ms = 300.0
 # Sprayer reach across the cart, metres (cart frame y), and how far behind the nozzle bar
 # (negative x) a target is still worth sending.
@@ -80,6 +84,8 @@ mode = "targets"
 relay_nozzles = 8
 signing_key = ""
 system_id = 1
+# No autopilot heartbeat for this long stops spraying (at most 30 s: more would switch the
+# fail-safe off).
 heartbeat_timeout_s = 3.0
 
 [rerun]
@@ -95,6 +101,12 @@ image_every_n = 1
 # max_files of them (0 = keep all; 60 files: ~1.5 hours).
 rotate_mb = 64.0
 max_files = 60
+# The storage budget: the recording yields the disk to the target journal. Below min_free_mb
+# free on the recording's file system it pauses (and resumes in a new file when there is room);
+# its files together stay under max_total_mb (the oldest are deleted first). Checked before
+# each new file and every 2 s. max_total_mb must be at least rotate_mb.
+min_free_mb = 200.0
+max_total_mb = 2000.0
 
 [run]
 runs_dir = "runs"
@@ -102,6 +114,13 @@ runs_dir = "runs"
 max_frames = 0
 log_json = true
 """
+
+
+MIN_FPS, MAX_FPS = 0.5, 240.0
+MAX_FIRST_FRAME_TIMEOUT_S = 120.0
+MAX_LATENCY_BUDGET_MS = 10_000.0
+MAX_HEARTBEAT_TIMEOUT_S = 30.0
+"""Upper bounds where a larger value would switch a fail-safe off (issue 13)."""
 
 
 class ConfigError(ValueError):
@@ -118,6 +137,7 @@ class CameraConfig:
     fps: float = 30.0
     retry_initial_s: float = 0.5
     retry_max_s: float = 8.0
+    first_frame_timeout_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -166,6 +186,8 @@ class RerunConfig:
     image_every_n: int = 1
     rotate_mb: float = 64.0
     max_files: int = 60
+    min_free_mb: float = 200.0
+    max_total_mb: float = 2000.0
 
 
 @dataclass(frozen=True)
@@ -231,7 +253,13 @@ def _validate(cfg: Config) -> Config:
     c, s, m, t, lk, r, run = cfg.camera, cfg.sim, cfg.model, cfg.targets, cfg.link, cfg.rerun, cfg.run
     _check(c.width_px >= 16, "camera.width_px", c.width_px, ">= 16")
     _check(c.height_px >= 16, "camera.height_px", c.height_px, ">= 16")
-    _check(c.fps > 0, "camera.fps", c.fps, "> 0")
+    _check(MIN_FPS <= c.fps <= MAX_FPS, "camera.fps", c.fps, f"in [{MIN_FPS}, {MAX_FPS}]")
+    _check(
+        0 < c.first_frame_timeout_s <= MAX_FIRST_FRAME_TIMEOUT_S,
+        "camera.first_frame_timeout_s",
+        c.first_frame_timeout_s,
+        f"in (0, {MAX_FIRST_FRAME_TIMEOUT_S:g}]",
+    )
     _check(c.source != "", "camera.source", c.source, "a source (see `nutsedge config --default`)")
     _check(
         0 < c.retry_initial_s <= c.retry_max_s,
@@ -252,7 +280,12 @@ def _validate(cfg: Config) -> Config:
             '"model" or a number in [0, 1]',
         )
     _check(0 <= t.min_confidence <= 1, "targets.min_confidence", t.min_confidence, "in [0, 1]")
-    _check(t.latency_budget_ms > 0, "targets.latency_budget_ms", t.latency_budget_ms, "> 0")
+    _check(
+        0 < t.latency_budget_ms <= MAX_LATENCY_BUDGET_MS,
+        "targets.latency_budget_ms",
+        t.latency_budget_ms,
+        f"in (0, {MAX_LATENCY_BUDGET_MS:g}] (more would switch the stale-frame fail-safe off)",
+    )
     _check(
         t.reach_y_m[0] < t.reach_y_m[1], "targets.reach_y_m", list(t.reach_y_m), "[low, high] with low < high"
     )
@@ -262,13 +295,25 @@ def _validate(cfg: Config) -> Config:
     _check(lk.mode in ("targets", "relay"), "link.mode", lk.mode, '"targets" or "relay"')
     _check(1 <= lk.system_id <= 255, "link.system_id", lk.system_id, "in [1, 255]")
     _check(1 <= lk.relay_nozzles <= 16, "link.relay_nozzles", lk.relay_nozzles, "in [1, 16]")
-    _check(lk.heartbeat_timeout_s > 0, "link.heartbeat_timeout_s", lk.heartbeat_timeout_s, "> 0")
+    _check(
+        0 < lk.heartbeat_timeout_s <= MAX_HEARTBEAT_TIMEOUT_S,
+        "link.heartbeat_timeout_s",
+        lk.heartbeat_timeout_s,
+        f"in (0, {MAX_HEARTBEAT_TIMEOUT_S:g}] (more would switch the heartbeat fail-safe off)",
+    )
     _check(lk.url != "", "link.url", lk.url, 'a pymavlink connection string or "sim"')
     _check(1 <= r.jpeg_quality <= 100, "rerun.jpeg_quality", r.jpeg_quality, "in [1, 100]")
     _check(0 < r.image_scale <= 1, "rerun.image_scale", r.image_scale, "in (0, 1]")
     _check(r.image_every_n >= 1, "rerun.image_every_n", r.image_every_n, ">= 1")
     _check(r.rotate_mb > 0, "rerun.rotate_mb", r.rotate_mb, "> 0")
     _check(r.max_files >= 0, "rerun.max_files", r.max_files, ">= 0 (0 = keep all)")
+    _check(r.min_free_mb > 0, "rerun.min_free_mb", r.min_free_mb, "> 0 (the journal needs the disk)")
+    _check(
+        r.max_total_mb >= r.rotate_mb,
+        "rerun.max_total_mb",
+        r.max_total_mb,
+        f">= rerun.rotate_mb ({r.rotate_mb:g})",
+    )
     from edge.recording import RerunSpecError, parse_rerun_spec  # cv2 and numpy: only when validating
 
     try:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -31,7 +32,7 @@ from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
 from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
 from edge.config import Config
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError, ModelHealth, ModelOutputError
-from edge.journal import JournalEntry, TargetJournal
+from edge.journal import JournalEntry, JournalError, TargetJournal
 from edge.logs import RateLimitedLog
 from edge.mavlink.link import MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import Nozzle, RelaySprayer
@@ -50,8 +51,60 @@ STATS_WINDOW = 10_000
 """Frames the latency percentiles of the summary are taken over."""
 
 
+EXIT_JOURNAL_FAILED = 4
+"""``nutsedge run``'s exit status when the target journal could no longer be written (0: a
+normal stop, 2: bad configuration or run folder, 3: a start-up failure)."""
+RUN_FILES = ("targets.jsonl", "summary.json")
+"""What marks a folder as holding an earlier run (with any ``*.rrd``)."""
+
+
 class StartupError(RuntimeError):
     """Something the daemon needs is missing or broken; nothing was sprayed."""
+
+
+class RunDirError(ValueError):
+    """The run folder cannot be used (a file, not writable, or holding an earlier run)."""
+
+
+def prepare_run_dir(run_dir: Path, *, continue_run: bool) -> None:
+    """Create ``run_dir`` and check it is writable; refuse one that holds an earlier run unless
+    ``continue_run`` (then the journal is appended to and the recording goes on in new files).
+    Raises RunDirError saying what is wrong and what to do."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunDirError(f"--run-dir {run_dir}: exists and is not a folder; give a folder path")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / f".nutsedge-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise RunDirError(
+            f"--run-dir {run_dir}: cannot create or write there ({exc.strerror or exc}); "
+            "give a folder this user can write"
+        ) from exc
+    earlier = [name for name in RUN_FILES if (run_dir / name).exists()] + sorted(
+        p.name for p in run_dir.glob("*.rrd")
+    )
+    if earlier and not continue_run:
+        raise RunDirError(
+            f"--run-dir {run_dir}: holds an earlier run ({', '.join(earlier[:4])}); give a new "
+            "folder, or add --continue to append to that run"
+        )
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """Write JSON to ``path`` through a temporary file and a rename: the file is either the
+    old one or the whole new one, never empty or cut (a full disk). Raises OSError."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "w") as f:
+            f.write(json.dumps(obj, indent=1))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 @dataclass
@@ -145,14 +198,21 @@ class Daemon:
         self.associator = Associator(radius_m=config.targets.association_radius_m)
         self.model_health = ModelHealth()
         self._rate_log = RateLimitedLog(LOG, interval_s=10.0)
+        self.exit_code = 0
+        """0, or EXIT_JOURNAL_FAILED when the journal failed (``nutsedge run`` exits with it)."""
+        self._first_frame: Frame | None = None
+        self._rejects_logged = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
 
     def start(self) -> None:
         """Open everything; raises StartupError (nothing sprayed) when a part is not usable."""
         cfg = self.cfg
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.journal = TargetJournal(self.run_dir / "targets.jsonl")
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self.journal = TargetJournal(self.run_dir / "targets.jsonl")
+        except (OSError, JournalError) as exc:
+            raise StartupError(f"run folder {self.run_dir}: {exc}") from exc
         try:
             self.camera = build_camera(cfg)
         except Exception as exc:
@@ -190,7 +250,9 @@ class Daemon:
             raise StartupError(f"camera: {exc}") from exc
         self.field = source.field if isinstance(source, SimCamera) else None
         reopen = None
-        if not cfg.camera.source.startswith("sim:") and not Path(cfg.camera.source).is_dir():
+        source_path = Path(cfg.camera.source)
+        if not cfg.camera.source.startswith("sim:") and not (source_path.is_dir() or source_path.is_file()):
+            # A device or a stream comes back; a file or a folder that ended has ended.
 
             def reopen() -> Any:
                 return open_source(cfg.camera.source, camera=self.camera, fps=cfg.camera.fps)
@@ -254,6 +316,8 @@ class Daemon:
             image_every_n=cfg.rerun.image_every_n,
             rotate_mb=cfg.rerun.rotate_mb,
             max_files=cfg.rerun.max_files or None,
+            min_free_mb=cfg.rerun.min_free_mb,
+            max_total_mb=cfg.rerun.max_total_mb,
         )
         self.recorder.log_camera(self.camera)
         self.link.set_pipeline_healthy(True)
@@ -266,6 +330,17 @@ class Daemon:
         if self.cart_motion is not None:
             self.cart_motion.start()  # the cart starts to move as the camera starts
         self.grabber.start()
+        self._first_frame = self.grabber.latest(timeout_s=cfg.camera.first_frame_timeout_s)
+        if self._first_frame is None:
+            st = self.grabber.stats
+            drops = ", ".join(f"{k} {v}" for k, v in sorted(st.dropped.items())) or "none"
+            w, h = self.camera.image_size_wh
+            raise StartupError(
+                f"camera: {cfg.camera.source} gave no decodable {w}x{h} frame within "
+                f"{cfg.camera.first_frame_timeout_s:g} s (frames read {st.frames}, dropped: {drops}"
+                + (f"; last error: {st.last_error}" if st.last_error else "")
+                + "); check the source, its files and camera.width_px / height_px"
+            )
         self.notifier.ready("processing frames")
         LOG.info(
             "started",
@@ -296,7 +371,7 @@ class Daemon:
         assert self.grabber is not None and self.link is not None
         if self._stop.is_set():
             return False
-        frame = self.grabber.latest(timeout_s=1.0)
+        frame, self._first_frame = self._first_frame or self.grabber.latest(timeout_s=1.0), None
         camera_ok = self.grabber.healthy(max_age_s=max(2.0, 3.0 / self.cfg.camera.fps))
         self.link.set_pipeline_healthy(camera_ok and self.model_health.healthy)
         if frame is None:
@@ -305,7 +380,12 @@ class Daemon:
                 return False
             LOG.warning("no frame from the camera", extra={"event": "camera_stall"})
             return True
-        self._process(frame)
+        try:
+            self._process(frame)
+        except JournalError as exc:
+            self._journal_failed(exc)
+            return False
+        self._log_link_rejects()
         # The watchdog is fed by a loop that processes frames, whatever the link says: a lost
         # autopilot already stops spraying (the link refuses targets) and a restart would not
         # bring it back; a hung camera or model would be restarted.
@@ -317,6 +397,46 @@ class Daemon:
             self.request_stop("max_frames")
             return False
         return True
+
+    def _journal_failed(self, exc: JournalError) -> None:
+        """The journal can no longer keep its promise: stop spraying at once (the link refuses
+        every target and stops heartbeating), say why, and stop; ``close`` flushes what it can.
+        Exit status 4."""
+        assert self.link is not None
+        self.link.set_pipeline_healthy(False)
+        if self.relay is not None:
+            self.relay.close()
+        self.exit_code = EXIT_JOURNAL_FAILED
+        LOG.error(
+            "spraying stopped: %s. Free space on the run folder's disk (the recording yields to "
+            "the journal: rerun.min_free_mb) and restart with --continue",
+            exc,
+            extra={"event": "journal_failed"},
+        )
+        self.request_stop(f"journal write failed: {exc}")
+
+    def _log_link_rejects(self) -> None:
+        """Rejected incoming link frames in the log (at most every 10 s, when there are new ones)."""
+        assert self.link is not None
+        r = self.link.rejects()
+        if r.total <= self._rejects_logged:
+            return
+        if self._rate_log.log(
+            logging.WARNING,
+            "link_rejects",
+            "link frames rejected since start: unsigned %d, bad signature %d, replayed %d, "
+            "unknown message %d, bad data %d%s",
+            r.unsigned,
+            r.bad_signature,
+            r.replayed,
+            r.unknown_message,
+            r.bad_data,
+            "; link frames are being rejected: signing key mismatch?"
+            if r.bad_signature or (r.unsigned and self.cfg.link.signing_key)
+            else "",
+            extra={"event": "link_rejects", **dataclasses.asdict(r)},
+        ):
+            self._rejects_logged = r.total
 
     def _speed_mps(self) -> float:
         assert self.link is not None
@@ -402,9 +522,12 @@ class Daemon:
             target_radius_m=self.cfg.targets.spray_radius_m,
             latency_ms=timings,
             fps=self.stats.processing_fps(),
-            drops={**dict(self.grabber.stats.dropped), "replaced": self.grabber.stats.replaced}
-            if self.grabber
-            else {},
+            drops={
+                **(dict(self.grabber.stats.dropped) if self.grabber else {}),
+                "replaced": self.grabber.stats.replaced if self.grabber else 0,
+                **{f"model_{k}": v for k, v in self.stats.model_output_dropped.items()},
+                **{f"link_rejected_{k}": v for k, v in dataclasses.asdict(self.link.rejects()).items()},
+            },
             link_state="healthy" if self.link.healthy else "; ".join(self.link.health().reasons),
         )
 
@@ -519,8 +642,10 @@ class Daemon:
         self.notifier.stopping()
         if self.relay is not None:
             self.relay.close()  # closes any open valve while the link is still up
+        link_rejects = None
         if self.link is not None:
             self.link.set_pipeline_healthy(False)
+            link_rejects = dataclasses.asdict(self.link.rejects())
             self.link.close()
         if self.grabber is not None:
             self.grabber.close()
@@ -530,22 +655,40 @@ class Daemon:
         summary = self.stats.summary()
         summary["stop_reason"] = self.stop_reason
         summary["model_healthy"] = self.model_health.healthy
+        summary["exit_code"] = self.exit_code
+        if link_rejects is not None:
+            summary["link_rejects"] = link_rejects
         if spray_score is not None:
             summary["spray_score"] = spray_score
         summary["run_dir"] = str(self.run_dir)
         self.notifier.close()
         if self.journal is not None:
-            self.journal.close()
+            try:
+                self.journal.close()
+            except JournalError as exc:
+                LOG.error("%s", exc, extra={"event": "journal_failed"})
+                self.exit_code = EXIT_JOURNAL_FAILED
+                summary["exit_code"] = self.exit_code
             summary["journal"] = str(self.journal.path)
         if self.recorder is not None:
             self.recorder.close()
             summary["recording"] = [str(p) for p in self.recorder.paths]
+            paused = self.recorder.status().paused_reason
+            if paused is not None:
+                summary["recording_paused"] = paused
         if self.grabber is not None:
             summary["camera_drops"] = {
                 **dict(self.grabber.stats.dropped),
                 "replaced": self.grabber.stats.replaced,
             }
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+        try:
+            write_json_atomic(self.run_dir / "summary.json", summary)
+        except OSError as exc:
+            LOG.error(
+                "summary.json not written (%s); the summary is in this log line",
+                exc,
+                extra={"event": "summary_not_written", "summary": summary},
+            )
         LOG.info(
             "stopped",
             extra={"event": "stopped", **{k: v for k, v in summary.items() if k != "targets_dropped"}},

@@ -161,6 +161,7 @@ class TargetJournal:
         self.path = Path(path)
         self.fsync = fsync
         self._lock = threading.Lock()
+        self._failed: str | None = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             existed = self.path.exists()
@@ -198,7 +199,11 @@ class TargetJournal:
                 entry_line(e, seq=self._seq + i, t_wall_ns=wall, t_mono_ns=mono)
                 for i, e in enumerate(entries)
             )
+            if self._failed is not None:
+                raise JournalError(f"target journal {self.path}: an earlier write failed ({self._failed})")
+            size_before = -1
             try:
+                size_before = os.fstat(self._fd).st_size
                 view = memoryview(blob)
                 while view:
                     n = os.write(self._fd, view)
@@ -206,12 +211,25 @@ class TargetJournal:
                 if self.fsync:
                     os.fsync(self._fd)
             except OSError as exc:
+                self._failed = str(exc)
+                self._cut_back(size_before)
                 raise JournalError(
                     f"target journal {self.path}: write failed ({exc}); stop spraying: "
                     "targets can no longer be journalled (disk full or removed?)"
                 ) from exc
             self._seq += len(entries)
             return len(entries)
+
+    def _cut_back(self, size_bytes: int) -> None:
+        """After a failed write: cut what part of it landed, so the file ends on a whole line
+        (those lines were never acknowledged); best effort, the disk may refuse this too."""
+        if size_bytes < 0 or self._fd is None:
+            return
+        try:
+            os.ftruncate(self._fd, size_bytes)
+            os.fsync(self._fd)
+        except OSError as exc:
+            LOG.error("target journal %s: cannot cut the failed write back (%s)", self.path, exc)
 
     def _one(self, event: JournalEvent, reason: str | None, fields: dict[str, Any]) -> None:
         known = {k: fields.pop(k) for k in _ENTRY_FIELDS if k in fields}
@@ -238,6 +256,8 @@ class TargetJournal:
             try:
                 if self.fsync:
                     os.fsync(self._fd)
+            except OSError as exc:
+                raise JournalError(f"target journal {self.path}: final fsync failed ({exc})") from exc
             finally:
                 os.close(self._fd)
                 self._fd = None

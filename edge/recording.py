@@ -44,6 +44,7 @@ import contextlib
 import logging
 import math
 import queue
+import shutil
 import socket
 import threading
 import time
@@ -392,6 +393,8 @@ class RecorderStatus:
     errors: int
     last_error: str | None
     files: tuple[Path, ...]
+    paused_reason: str | None = None
+    """Why the recording is paused by its storage budget (None: it is not)."""
 
 
 @dataclass(kw_only=True)
@@ -404,12 +407,53 @@ class _Counters:
     last_ok: bool = True
     viewer_ok: bool = True
     sink_ok: bool = True
+    paused_reason: str | None = None
 
     def drop(self, reason: str) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
 
 _STOP = object()
+RESUME_MARGIN = 1.25
+"""A recording paused for free space resumes when free space is this many times the floor."""
+
+
+def storage_problem(
+    *,
+    directory: Path,
+    files: Sequence[Path],
+    min_free_bytes: int | None,
+    max_total_bytes: int | None,
+    resuming: bool,
+) -> str | None:
+    """Why a recording in ``directory`` over ``files`` breaks its storage budget (None: it does not)."""
+    if min_free_bytes is not None:
+        try:
+            free = shutil.disk_usage(directory).free
+        except OSError as exc:
+            return f"cannot read free space under {directory} ({exc})"
+        floor = min_free_bytes * (RESUME_MARGIN if resuming else 1.0)
+        if free < floor:
+            return (
+                f"{free / 1e6:.1f} MB free under {directory}, below the floor of {floor / 1e6:.1f} MB "
+                "(rerun.min_free_mb): the recording yields the disk to the target journal"
+            )
+    if max_total_bytes is not None:
+        total = _total_bytes(files)
+        if total >= max_total_bytes:
+            return (
+                f"the recording's files hold {total / 1e6:.1f} MB, at its cap of "
+                f"{max_total_bytes / 1e6:.1f} MB (rerun.max_total_mb)"
+            )
+    return None
+
+
+def _total_bytes(files: Sequence[Path]) -> int:
+    total = 0
+    for path in files:
+        with contextlib.suppress(OSError):
+            total += path.stat().st_size
+    return total
 
 
 def default_blueprint() -> rrb.Blueprint:
@@ -510,6 +554,16 @@ class Recorder:
     rotate_mb: file sinks start a new file when the current one passes this size; files are
         then named ``<stem>-000.rrd``, ``-001`` ...; None writes one file.
     max_files: keep at most this many rotated files of this recorder (oldest deleted); None keeps all.
+    min_free_mb, max_total_mb: the storage budget of file sinks (the recording yields to the
+        target journal, which shares the disk). Checked before the first file, before each
+        rotation and every ``probe_interval_s``: over ``max_total_mb`` (this recorder's files
+        together) the oldest rotated files are deleted; when that is not enough, or the file
+        system has less than ``min_free_mb`` free, the recording pauses (the file is closed,
+        frames are dropped and counted as "storage_budget", the reason is logged and kept in
+        ``status().paused_reason``) and, when rotating, resumes in a new file once there is room
+        again (``RESUME_MARGIN`` above the floor). None: no such limit.
+    Rotated files are numbered after any of the same name already in the folder (a continued
+    run never overwrites an earlier recording).
     queue_frames: frames waiting for the worker before new ones are dropped.
     """
 
@@ -531,6 +585,8 @@ class Recorder:
         serve_memory_limit: str = "256MiB",
         probe_interval_s: float = 2.0,
         blueprint: rrb.Blueprint | None = None,
+        min_free_mb: float | None = None,
+        max_total_mb: float | None = None,
     ) -> None:
         self.spec = parse_rerun_spec(spec) if isinstance(spec, str) else spec
         if jpeg_quality is not None and not 1 <= jpeg_quality <= 100:
@@ -545,6 +601,11 @@ class Recorder:
             raise ValueError(f"max_files: must be >= 1 or None, got {max_files}")
         if queue_frames < 1:
             raise ValueError(f"queue_frames: must be >= 1, got {queue_frames}")
+        for name, limit in (("min_free_mb", min_free_mb), ("max_total_mb", max_total_mb)):
+            if limit is not None and not limit > 0:
+                raise ValueError(f"{name}: must be > 0 or None, got {limit}")
+        self.min_free_bytes = None if min_free_mb is None else int(min_free_mb * 1e6)
+        self.max_total_bytes = None if max_total_mb is None else int(max_total_mb * 1e6)
         self.application_id = application_id
         self.run_dir = Path(run_dir)
         self.jpeg_quality = jpeg_quality
@@ -706,6 +767,7 @@ class Recorder:
                 errors=c.errors,
                 last_error=c.last_error,
                 files=tuple(self._files),
+                paused_reason=c.paused_reason,
             )
 
     @property
@@ -772,7 +834,14 @@ class Recorder:
         rec = rr.RecordingStream(self.application_id, recording_id=recording_id)
         blueprint = self._blueprint_arg if self._blueprint_arg is not None else default_blueprint()
         blueprints = _BlueprintPerFile(self.application_id, blueprint)
-        state = {"file_index": 0, "next_probe": 0.0, "next_sink_check": 0.0, "open": False}
+        state = {
+            "file_index": self._next_free_index(),
+            "next_probe": 0.0,
+            "next_sink_check": 0.0,
+            "next_budget_check": 0.0,
+            "open": False,
+            "paused": False,
+        }
         probe_host, probe_port = _url_host_port(self.spec.url)
 
         def open_sink() -> None:
@@ -826,6 +895,50 @@ class Recorder:
             with self._lock:
                 return bool(state["open"]) and self._counts.viewer_ok
 
+        def over_budget(*, resuming: bool = False) -> str | None:
+            """Thin first (delete the oldest rotated files over the total cap), then say what
+            is still wrong, if anything."""
+            if self.spec.mode != "save":
+                return None
+            directory = self._file_path(int(state["file_index"])).parent
+            if self.max_total_bytes is not None and self.rotate_bytes is not None:
+                self._prune_to_bytes(self.max_total_bytes - self.rotate_bytes)
+            return storage_problem(
+                directory=directory,
+                files=self.paths,
+                min_free_bytes=self.min_free_bytes,
+                max_total_bytes=self.max_total_bytes,
+                resuming=resuming,
+            )
+
+        def pause(reason: str) -> None:
+            if state["open"]:
+                self._guard("flushing", partial(rec.flush, timeout_sec=1.0))
+                self._guard("closing the sink", rec.disconnect)
+            state["open"], state["paused"] = False, True
+            with self._lock:
+                self._counts.paused_reason = reason
+            LOG.warning("recording paused: %s; spraying and the journal go on", reason)
+
+        def check_budget() -> None:
+            """Every probe_interval_s: pause when over budget, resume in a new file when not."""
+            now = time.monotonic()
+            if self.spec.mode != "save" or now < float(state["next_budget_check"]):
+                return
+            state["next_budget_check"] = now + self.probe_interval_s
+            if not state["paused"]:
+                problem = over_budget()
+                if problem is not None:
+                    pause(problem)
+                return
+            if self.rotate_bytes is not None and over_budget(resuming=True) is None:
+                state["file_index"] = int(state["file_index"]) + (1 if self._files else 0)
+                if self._guard("reopening the file", open_sink):
+                    state["paused"] = False
+                    with self._lock:
+                        self._counts.paused_reason = None
+                    LOG.warning("recording resumed in %s: the storage budget has room again", self._files[-1])
+
         def check_file_sink() -> None:
             """The SDK's file sink reports a failed write only by a flush that times out."""
             ok = self._guard(
@@ -837,6 +950,10 @@ class Recorder:
 
         def handle(item: object) -> None:
             if isinstance(item, _Frame):
+                check_budget()
+                if state["paused"]:
+                    self._count_drop("storage_budget")
+                    return
                 if not sink_ready():
                     self._count_drop("viewer_unreachable" if self.spec.mode == "connect" else "sink_closed")
                     return
@@ -851,8 +968,12 @@ class Recorder:
                         size = self._file_path(int(state["file_index"])).stat().st_size
                     except OSError:
                         size = 0
-                    if size >= self.rotate_bytes and self._guard("rotating the file", rotate):
-                        self._prune_files()
+                    if size >= self.rotate_bytes:
+                        problem = over_budget()
+                        if problem is not None:
+                            pause(problem)
+                        elif self._guard("rotating the file", rotate):
+                            self._prune_files()
             elif isinstance(item, _Text):
                 if sink_ready():
                     self._guard("logging text", partial(self._log_text, rec, item))
@@ -867,7 +988,11 @@ class Recorder:
 
         with self._lock:
             self._counts.viewer_ok = self.spec.mode != "connect"
-        if self.spec.mode != "connect" and not self._guard("opening the sink", open_sink):
+        problem = over_budget()
+        if problem is not None:
+            state["next_budget_check"] = time.monotonic() + self.probe_interval_s
+            pause(problem)
+        elif self.spec.mode != "connect" and not self._guard("opening the sink", open_sink):
             LOG.warning("rerun sink %s could not be opened; recording nothing", self.spec)
         while (item := self._next_item()) is not _STOP:
             handle(item)
@@ -905,6 +1030,37 @@ class Recorder:
         for path in old:
             with contextlib.suppress(OSError):
                 path.unlink()
+
+    def _next_free_index(self) -> int:
+        """The first rotated-file number after the files of this name already there."""
+        if self.spec.mode != "save" or self.rotate_bytes is None:
+            return 0
+        first = self._file_path(0)
+        stem = first.stem[: -len("-000")]
+        taken = [
+            int(p.stem[len(stem) + 1 :])
+            for p in first.parent.glob(f"{stem}-*{first.suffix}")
+            if p.stem[len(stem) + 1 :].isdigit()
+        ]
+        return max(taken) + 1 if taken else 0
+
+    def _prune_to_bytes(self, budget_bytes: int) -> None:
+        """Delete the oldest files (never the one being written) until the rest fit ``budget_bytes``."""
+        with self._lock:
+            files = list(self._files)
+        dropped: list[Path] = []
+        while len(files) > 1 and _total_bytes(files) > budget_bytes:
+            dropped.append(files.pop(0))
+        if not dropped:
+            return
+        with self._lock:
+            self._files = [p for p in self._files if p not in dropped]
+        for path in dropped:
+            with contextlib.suppress(OSError):
+                path.unlink()
+        LOG.info(
+            "recording thinned: deleted %d oldest file(s) to stay within rerun.max_total_mb", len(dropped)
+        )
 
     def _log_static(self, rec: rr.RecordingStream) -> None:
         import rerun as rr

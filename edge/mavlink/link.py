@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -232,7 +233,7 @@ class MavLink:
         self._timesync_sent: deque[int] = deque(maxlen=16)
         self._timesync_now = False  # the reader thread sends a TIMESYNC request at its next turn
         self._next_ticket = 1
-        self._last_refusal = ""
+        self._refusals_logged: set[str] = set()
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -287,7 +288,9 @@ class MavLink:
             self._state.pipeline_ok_until_ns = time.monotonic_ns() + self._pipeline_ttl_ns if healthy else 0
 
     def health(self) -> LinkHealth:
-        """Link health with every reason it is not healthy (heartbeat, time fix, thread)."""
+        """Link health with every reason it is not healthy (heartbeat, time fix, thread, and
+        signed frames being rejected while no heartbeat is accepted: a key mismatch)."""
+        rejects = self.rejects() if self._key is not None else None
         now = time.monotonic_ns()
         with self._state_lock:
             st = self._state
@@ -305,6 +308,15 @@ class MavLink:
                 )
             if st.time_fix is None:
                 reasons.append("no time fix (TIMESYNC not answered by the autopilot)")
+            heard = (
+                st.last_heartbeat_ns is not None and now - st.last_heartbeat_ns <= self._heartbeat_timeout_ns
+            )
+            if rejects is not None and not heard and (rejects.bad_signature or rejects.unsigned):
+                reasons.append(
+                    f"link frames are being rejected (bad signature {rejects.bad_signature}, "
+                    f"unsigned {rejects.unsigned}): signing key mismatch? Both ends need the same "
+                    "32-byte key (link.signing_key)"
+                )
         return LinkHealth(healthy=not reasons, reasons=tuple(reasons))
 
     @property
@@ -384,7 +396,7 @@ class MavLink:
             flags=target.flags,
         )
         self._send(msg)
-        self._last_refusal = ""
+        self._refusals_logged.clear()
         return SendResult(sent=True, time_capture_usec=capture_usec)
 
     def send_command_long(
@@ -428,9 +440,12 @@ class MavLink:
         return out
 
     def _refuse(self, reason: str) -> SendResult:
-        if reason != self._last_refusal:  # log each new reason once, not once per target
+        # Each reason is logged once until a target goes out again, not once per target: its
+        # key leaves out the numbers (ages, counts, ids) that change from target to target.
+        key = refusal_key(reason)
+        if key not in self._refusals_logged:
             log.warning("spray target not sent: %s", reason)
-            self._last_refusal = reason
+            self._refusals_logged.add(key)
         return SendResult(sent=False, reason=reason)
 
     def _send(self, msg: Any) -> None:
@@ -616,6 +631,11 @@ class MavLink:
                 match.ticket, match.command, match.params, int(msg.result), name
             )
             self._ack_cond.notify_all()
+
+
+def refusal_key(reason: str) -> str:
+    """A refusal reason without its numbers: "heartbeat lost (3.2 s ago)" and "(3.4 s ago)" are one."""
+    return re.sub(r"[-+]?\d+(\.\d+)?", "#", reason)
 
 
 def _invalid_target(t: SprayTarget) -> str:

@@ -38,7 +38,7 @@ def overrides(model: Path, run_dir: Path, *extra: str) -> list[str]:
         f"camera.height_px={FRAME_WH[1]}",
         "sim.realtime=false",
         "targets.min_confidence=0.0",
-        "targets.latency_budget_ms=60000",
+        "targets.latency_budget_ms=10000",
         "targets.reach_y_m=[-5.0, 5.0]",
         "targets.min_x_m=-5.0",
         f'rerun.spec="save:{run_dir / "rec.rrd"}"',

@@ -54,7 +54,8 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "camera.source": ['""'],
     "camera.width_px": ["8", "-1200"],
     "camera.height_px": ["8", "0"],
-    "camera.fps": ["0", "-2.0"],
+    "camera.fps": ["0", "-2.0", "0.1", "1000"],
+    "camera.first_frame_timeout_s": ["0", "-1", "1e9"],
     "camera.retry_initial_s": ["0", "-1", "9.0"],  # > retry_max_s (8)
     "camera.retry_max_s": ["0.1"],  # < retry_initial_s (0.5)
     "sim.speed_mps": ["-1.0"],
@@ -65,7 +66,7 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "model.threads": ["0", "65"],
     "model.score_threshold": ['"high"', "1.5", "-0.1"],
     "targets.min_confidence": ["-0.1", "1.01"],
-    "targets.latency_budget_ms": ["0", "-100"],
+    "targets.latency_budget_ms": ["0", "-100", "1e9"],
     "targets.reach_y_m": ["[0.35, -0.35]", "[0.1, 0.1]"],
     "targets.association_radius_m": ["0", "-0.04"],
     "targets.fallback_speed_mps": ["-1.0"],
@@ -73,13 +74,15 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "link.url": ['""'],
     "link.mode": ['"sprinkler"', '"Targets"'],
     "link.system_id": ["0", "256"],
-    "link.heartbeat_timeout_s": ["0", "-3"],
+    "link.heartbeat_timeout_s": ["0", "-3", "1e9", "30.5"],
     "link.relay_nozzles": ["0", "17"],
     "rerun.spec": ['"bogus"', '"save:"', '"serve:99999"'],
     "rerun.jpeg_quality": ["0", "101"],
     "rerun.image_scale": ["0", "1.5"],
     "rerun.rotate_mb": ["0", "-1"],
     "rerun.max_files": ["-1"],
+    "rerun.min_free_mb": ["0", "-5"],
+    "rerun.max_total_mb": ["0", "10"],  # < rotate_mb (64)
     "run.max_frames": ["-1"],
 }
 
@@ -146,6 +149,11 @@ def test_the_defaults_and_the_boundaries_are_valid() -> None:
             "model.score_threshold=1",
             "targets.min_confidence=1.0",
             "link.system_id=255",
+            "link.heartbeat_timeout_s=30",
+            "targets.latency_budget_ms=10000",
+            "camera.fps=240",
+            "camera.first_frame_timeout_s=120",
+            "rerun.max_total_mb=64",
             "rerun.jpeg_quality=100",
             "rerun.image_scale=1.0",
             "rerun.max_files=0",

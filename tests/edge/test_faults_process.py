@@ -4,7 +4,8 @@ SIGTERM: exit 0, spraying stopped, a complete journal that matches what the auto
 a recording ``rerun rrd verify`` accepts. SIGKILL: nothing the journal calls sent is missing at
 the autopilot, nothing reached the autopilot without a durable intent line first (write-ahead),
 a torn tail (if any) is reported by ``read_journal`` and cut by the next start. Disk full for the
-recording: the daemon sprays on, the recorder says it is unhealthy, the journal is unaffected.
+recording: the daemon sprays on, the recorder pauses (its storage budget) or says it is
+unhealthy, the journal is unaffected (tests/edge/test_faults_disk.py has the budget itself).
 """
 
 from __future__ import annotations
@@ -199,7 +200,11 @@ def test_a_full_disk_under_the_recording_does_not_stop_spraying(
         assert d.recorder is not None and d.sim is not None
         recorder = d.recorder
         assert step_until(d, lambda: d.stats.sent > 0, timeout_s=10)
-        assert step_until(d, lambda: not recorder.healthy, timeout_s=10), recorder.status()
+        # The storage budget pauses the recording (rerun.min_free_mb), or, below its floor,
+        # the SDK's failed write makes the recorder unhealthy: either way spraying goes on.
+        assert step_until(
+            d, lambda: not recorder.healthy or recorder.status().paused_reason is not None, timeout_s=10
+        ), recorder.status()
         status = recorder.status()
         sent_at_full = d.stats.sent
         frames = step_for(d, 2.0)
@@ -209,7 +214,9 @@ def test_a_full_disk_under_the_recording_does_not_stop_spraying(
         summary = d.close()
     print("recorder status when the disk was full:", status)
     assert frames >= 10, f"{frames} frames in 2 s at 10 fps"
-    assert status.errors > 0 and status.last_error is not None and "disk full" in status.last_error
+    assert (status.paused_reason is not None and "rerun.min_free_mb" in status.paused_reason) or (
+        status.errors > 0 and status.last_error is not None and "disk full" in status.last_error
+    ), status
     assert summary["targets_sent"] == len(sent_entries(run_dir))
     j = journal(run_dir)
     assert not j.torn and not j.unresolved
