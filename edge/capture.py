@@ -369,7 +369,7 @@ class ImageFolderSource:
             image_rgb=img,
             t_mono_ns=t_mono,
             t_wall_ns=t_wall,
-            truth={"path": str(path)},
+            truth={"path": str(path)} if rgb is not None else {"path": str(path), "error": why},
         )
 
     def close(self) -> None:
@@ -523,6 +523,8 @@ class FrameGrabber:
                 reason = self._check(frame)
                 if reason is not None:
                     self.stats.dropped[reason] += 1
+                    if "error" in frame.truth:  # the source said why (e.g. a truncated JPEG)
+                        self.stats.last_error = f"{frame.truth.get('path', '')}: {frame.truth['error']}"
                     continue
             if isinstance(frame, Frame):
                 backoff = self.retry_initial_s  # a good frame: the camera is back
