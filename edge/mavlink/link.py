@@ -33,6 +33,8 @@ import contextlib
 import logging
 import math
 import re
+import select
+import socket
 import threading
 import time
 from collections import deque
@@ -61,6 +63,17 @@ TARGET_FLAG_UPDATE = 2
 TARGET_FLAG_CANCEL = 4
 _UINT32_MAX = 2**32 - 1
 _UINT64_MAX = 2**64 - 1
+MAX_DATAGRAMS_PER_TURN = 4096
+"""UDP: datagrams drained from the socket per turn of the reader (then heartbeat, TIMESYNC and
+time-outs are served again): the kernel buffer empties in bursts, never one datagram a turn."""
+MAX_FRAMES_PER_DATAGRAM = 8
+"""UDP: MAVLink frames decoded from one datagram at most (bounded work per datagram)."""
+MAX_OTHER_FRAMES_PER_TURN = 1024
+"""UDP: frames other than HEARTBEAT and TIMESYNC decoded per turn; the rest are discarded."""
+PRIORITY_MSG_IDS = frozenset({0, 111})
+"""HEARTBEAT and TIMESYNC: decoded first in every turn, so noise cannot delay them."""
+UDP_RCVBUF_BYTES = 4 << 20
+"""Asked of the kernel for the link's UDP socket (it caps this at net.core.rmem_max)."""
 _REBOOT_BACKSTEP_MS = 1000
 """time_boot_ms going back by more than this (and not wrapping at 2**32) means the autopilot restarted."""
 
@@ -118,10 +131,20 @@ class RejectCounts:
     replayed: int = 0
     unknown_message: int = 0
     bad_data: int = 0
+    garbage_datagrams: int = 0
+    """UDP datagrams (or their tails) that were no MAVLink frame, and frames discarded unread
+    beyond the per-turn bound (MAX_OTHER_FRAMES_PER_TURN): noise, dropped before parsing."""
 
     @property
     def total(self) -> int:
-        return self.unsigned + self.bad_signature + self.replayed + self.unknown_message + self.bad_data
+        return (
+            self.unsigned
+            + self.bad_signature
+            + self.replayed
+            + self.unknown_message
+            + self.bad_data
+            + self.garbage_datagrams
+        )
 
 
 @dataclass(frozen=True)
@@ -163,6 +186,7 @@ class _State:
     outcomes: dict[int, CommandOutcome] = field(default_factory=dict)
     unknown_message: int = 0
     bad_data: int = 0
+    garbage_datagrams: int = 0
     last_boot_ms: int | None = None
     reboots: int = 0
 
@@ -189,7 +213,11 @@ class MavLink:
         motion_timeout_s: float = 2.0,
         ack_timeout_s: float = 1.0,
         dialect_cache_dir: Path | None = None,
+        udp_datagrams: bool = True,
     ) -> None:
+        """``udp_datagrams``: on a UDP transport, read the socket in bursts and decode each
+        datagram on its own (see ``_read_datagrams``); False keeps pymavlink's byte-stream
+        reader (the comparison in benchmarks/bench_flood.py)."""
         for name, value in [
             ("heartbeat_period_s", heartbeat_period_s),
             ("heartbeat_timeout_s", heartbeat_timeout_s),
@@ -223,6 +251,8 @@ class MavLink:
         )
         self._dialect: ModuleType = load_dialect(cache_dir=dialect_cache_dir)
         self._conn: Any = None
+        self._udp_datagrams = udp_datagrams
+        self._udp_sock: socket.socket | None = None
         self._sigcheck: StrictSignatureCheck | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -258,6 +288,10 @@ class MavLink:
             conn, self._dialect, system_id=self.system_id, component_id=self.component_id, key=self._key
         )
         self._conn = conn
+        if self._udp_datagrams and isinstance(conn, mavutil.mavudp):
+            self._udp_sock = conn.port
+            with contextlib.suppress(OSError):
+                conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
         self._thread = threading.Thread(target=self._run, name=f"mavlink-{self.url}", daemon=True)
         self._thread.start()
         return self
@@ -350,8 +384,9 @@ class MavLink:
         """Incoming frames dropped so far, by cause."""
         with self._state_lock:
             unknown, bad = self._state.unknown_message, self._state.bad_data
+            garbage = self._state.garbage_datagrams
         if self._conn is None or self._sigcheck is None:
-            return RejectCounts(unknown_message=unknown, bad_data=bad)
+            return RejectCounts(unknown_message=unknown, bad_data=bad, garbage_datagrams=garbage)
         signing = self._conn.mav.signing
         sig = self._sigcheck.counts
         # pymavlink counts every refused frame in reject_count; the strict check counts the signed ones.
@@ -362,6 +397,7 @@ class MavLink:
             replayed=sig.replayed,
             unknown_message=unknown,
             bad_data=bad,
+            garbage_datagrams=garbage,
         )
 
     # ----------------------------------------------------------------- sending
@@ -513,6 +549,9 @@ class MavLink:
                 self._ack_cond.notify_all()
 
     def _read_available(self) -> None:
+        if self._udp_sock is not None:
+            self._read_datagrams(self._udp_sock)
+            return
         conn = self._conn
         try:
             conn.select(0.02)
@@ -529,6 +568,67 @@ class MavLink:
                     log.warning("MAVLink read failed on %s: %s", self.url, err)
                 self._state.io_error = str(err)
             self._stop.wait(0.1)
+
+    def _read_datagrams(self, sock: socket.socket) -> None:
+        """UDP: drain the socket in a burst, split each datagram into whole frames (a frame never
+        spans datagrams, so noise in one cannot swallow the next, as a byte stream lets it),
+        decode HEARTBEAT and TIMESYNC first, then a bounded number of the rest; discard and
+        count what is not a frame. pymavlink's reader parsed noise byte by byte into the same
+        buffer as genuine frames: ~2 000 junk datagrams/s starved heartbeat and TIMESYNC."""
+        try:
+            ready, _, _ = select.select([sock], [], [], 0.02)
+        except (OSError, ValueError) as err:  # closed under us: close() is on its way
+            self._stop.wait(0.05)
+            log.debug("MAVLink select failed: %s", err)
+            return
+        if not ready:
+            return
+        priority: list[tuple[bytes, Any]] = []
+        other: list[tuple[bytes, Any]] = []
+        garbage = 0
+        for _ in range(MAX_DATAGRAMS_PER_TURN):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as err:  # e.g. ICMP port unreachable on a udpout link: keep reading
+                with self._state_lock:
+                    if self._state.io_error is None:
+                        log.warning("MAVLink read failed on %s: %s", self.url, err)
+                    self._state.io_error = str(err)
+                break
+            frames, junk = split_datagram(data, max_frames=MAX_FRAMES_PER_DATAGRAM)
+            garbage += junk
+            for frame in frames:
+                (priority if frame_msg_id(frame) in PRIORITY_MSG_IDS else other).append((frame, addr))
+        if len(other) > MAX_OTHER_FRAMES_PER_TURN:
+            garbage += len(other) - MAX_OTHER_FRAMES_PER_TURN
+            other = other[-MAX_OTHER_FRAMES_PER_TURN:]  # the newest: the oldest are stalest
+        if garbage:
+            with self._state_lock:
+                self._state.garbage_datagrams += garbage
+        mav = self._conn.mav
+        mav_error = self._dialect.MAVError
+        for frame, addr in (*priority, *other):
+            try:
+                msg = mav.decode(bytearray(frame))
+            except mav_error as err:
+                if "signature" not in str(err).lower():  # those the signing counts count
+                    with self._state_lock:
+                        self._state.bad_data += 1
+                continue
+            self._note_peer(addr)
+            self._handle(msg)
+
+    def _note_peer(self, addr: Any) -> None:
+        """What pymavlink's own UDP read does for a server socket (udpin): answer whoever sent
+        a valid frame. Here only senders of valid frames count, not every source of noise."""
+        conn = self._conn
+        if getattr(conn, "udp_server", False):
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        elif getattr(conn, "broadcast", False):
+            conn.last_address = addr
 
     def _handle(self, msg: Any) -> None:
         mtype = msg.get_type()
@@ -631,6 +731,31 @@ class MavLink:
                 match.ticket, match.command, match.params, int(msg.result), name
             )
             self._ack_cond.notify_all()
+
+
+def split_datagram(data: bytes, *, max_frames: int) -> tuple[list[bytes], int]:
+    """The whole MAVLink 1/2 frames a UDP datagram starts with (at most ``max_frames``), and 1
+    when anything else is left over (noise: it is discarded, not searched), else 0."""
+    frames: list[bytes] = []
+    i, n = 0, len(data)
+    while i < n and len(frames) < max_frames:
+        magic = data[i]
+        if magic == 0xFD and n - i >= 12:
+            length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        elif magic == 0xFE and n - i >= 8:
+            length = 8 + data[i + 1]
+        else:
+            break
+        if i + length > n:
+            break
+        frames.append(data[i : i + length])
+        i += length
+    return frames, int(i < n)
+
+
+def frame_msg_id(frame: bytes) -> int:
+    """The message id in a MAVLink 2 (24 bits at bytes 7-9) or MAVLink 1 (byte 5) frame."""
+    return int.from_bytes(frame[7:10], "little") if frame[0] == 0xFD else frame[5]
 
 
 def refusal_key(reason: str) -> str:
