@@ -73,7 +73,8 @@ def run_case(
             "run.log_json=false",
         ],
     )
-    daemon_mod.MavLink = functools.partial(MavLink, udp_datagrams=datagrams)  # type: ignore[misc]
+    # The one switch between the two readers; the daemon builds its link itself.
+    daemon_mod.MavLink = functools.partial(MavLink, udp_datagrams=datagrams)  # type: ignore[assignment]
     d = Daemon(config=cfg, run_dir=run_dir)
     try:
         d.start()
@@ -149,10 +150,14 @@ def main() -> None:
     rows = []
     for datagrams in (False, True):
         rows.append(
-            run_case(model=a.model, datagrams=datagrams, rate=a.rate, seconds=a.seconds, burst=0, after_s=a.after_s)
+            run_case(
+                model=a.model, datagrams=datagrams, rate=a.rate, seconds=a.seconds, burst=0, after_s=a.after_s
+            )
         )
         rows.append(
-            run_case(model=a.model, datagrams=datagrams, rate=0.0, seconds=0.0, burst=a.burst, after_s=a.after_s)
+            run_case(
+                model=a.model, datagrams=datagrams, rate=0.0, seconds=0.0, burst=a.burst, after_s=a.after_s
+            )
         )
     report("flood", rows)
 
