@@ -74,7 +74,7 @@ def run_case(
         ],
     )
     # The one switch between the two readers; the daemon builds its link itself.
-    daemon_mod.MavLink = functools.partial(MavLink, udp_datagrams=datagrams)  # type: ignore[assignment]
+    daemon_mod.MavLink = functools.partial(MavLink, udp_datagrams=datagrams)  # type: ignore[misc, assignment]
     d = Daemon(config=cfg, run_dir=run_dir)
     try:
         d.start()
