@@ -493,8 +493,8 @@ class _BlueprintPerFile:
     which the SDK never frees (2 threads and their memory per file, rerun-io/rerun#2116). Here
     the blueprint is logged again into one stream's fresh memory sink for each file and that
     storage handed to the file sink (the SDK's own ``rerun.sinks.save``, minus the new stream);
-    every file still opens with the layout. If this SDK's internals differ, it falls back to
-    the public call (and the leak) with a warning.
+    every file still opens with the layout. The private calls live in ``edge.rerun_compat``; if
+    this SDK's internals differ, it falls back to the public call (and the leak) with a warning.
     """
 
     def __init__(self, application_id: str, blueprint: rrb.BlueprintLike) -> None:
@@ -507,10 +507,13 @@ class _BlueprintPerFile:
     def save(self, rec: rr.RecordingStream, path: Path) -> None:
         if not self._broken:
             try:
-                import rerun_bindings
+                from edge import rerun_compat
 
-                storage = self._storage()
-                rerun_bindings.save(path=str(path), default_blueprint=storage, recording=rec.to_native())
+                if self._stream is None:
+                    self._stream = rerun_compat.new_blueprint_stream(self.application_id)
+                storage = rerun_compat.blueprint_storage(self._stream, self.blueprint, sequence=self._files)
+                self._files += 1
+                rerun_compat.save_with_blueprint(rec, path, storage)
                 return
             except Exception as exc:  # another SDK's internals: the public path from now on
                 self._broken = True
@@ -520,24 +523,6 @@ class _BlueprintPerFile:
                     exc,
                 )
         rec.save(path, default_blueprint=self.blueprint)
-
-    def _storage(self) -> Any:
-        import rerun as rr
-        import rerun_bindings
-
-        if self._stream is None:
-            native = rerun_bindings.new_blueprint(
-                application_id=self.application_id,
-                make_default=False,
-                make_thread_default=False,
-                default_enabled=True,
-            )
-            self._stream = rr.RecordingStream._from_native(native)
-        memory = self._stream.memory_recording()  # a fresh sink: this file's copy only
-        self._stream.set_time("blueprint", sequence=self._files)
-        self.blueprint.to_blueprint()._log_to_stream(self._stream)
-        self._files += 1
-        return memory.storage
 
 
 class Recorder:
