@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import logging
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -52,6 +54,14 @@ def test_a_signing_key_mismatch_is_named_and_counted(
     assert len(lines) == 1 and "signing key mismatch?" in lines[0], lines
     not_ready = [r.getMessage() for r in caplog.records if r.getMessage().startswith("link not healthy yet")]
     assert not_ready and "signing key mismatch?" in not_ready[0]
+    assert summary["frames"] > 0, "no frame was processed, so none was recorded"
+    printed = subprocess.run(
+        [str(Path(sys.executable).parent / "rerun"), "rrd", "print", *summary["recording"]],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert "/metrics/drops/link_rejected_bad_signature" in printed.stdout, printed.stdout[-2000:]
 
 
 def test_the_same_key_is_no_mismatch(edge_model: Path, tmp_path: Path) -> None:
