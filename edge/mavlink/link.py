@@ -69,9 +69,9 @@ time-outs are served again): the kernel buffer empties in bursts, never one data
 MAX_FRAMES_PER_DATAGRAM = 8
 """UDP: MAVLink frames decoded from one datagram at most (bounded work per datagram)."""
 MAX_OTHER_FRAMES_PER_TURN = 1024
-"""UDP: frames other than HEARTBEAT and TIMESYNC decoded per turn; the rest are discarded."""
+"""UDP: frames other than HEARTBEAT and TIMESYNC decoded per turn; the oldest beyond it are discarded."""
 PRIORITY_MSG_IDS = frozenset({0, 111})
-"""HEARTBEAT and TIMESYNC: decoded first in every turn, so noise cannot delay them."""
+"""HEARTBEAT and TIMESYNC: always decoded, however many other frames a turn discards."""
 UDP_RCVBUF_BYTES = 4 << 20
 """Asked of the kernel for the link's UDP socket (it caps this at net.core.rmem_max)."""
 _REBOOT_BACKSTEP_MS = 1000
@@ -572,8 +572,8 @@ class MavLink:
     def _read_datagrams(self, sock: socket.socket) -> None:
         """UDP: drain the socket in a burst, split each datagram into whole frames (a frame never
         spans datagrams, so noise in one cannot swallow the next, as a byte stream lets it),
-        decode HEARTBEAT and TIMESYNC first, then a bounded number of the rest; discard and
-        count what is not a frame. pymavlink's reader parsed noise byte by byte into the same
+        decode every HEARTBEAT and TIMESYNC and a bounded number of the rest, in arrival order;
+        discard and count what is not a frame. pymavlink's reader parsed noise byte by byte into the same
         buffer as genuine frames: ~2 000 junk datagrams/s starved heartbeat and TIMESYNC."""
         try:
             ready, _, _ = select.select([sock], [], [], 0.02)
@@ -583,8 +583,8 @@ class MavLink:
             return
         if not ready:
             return
-        priority: list[tuple[bytes, Any]] = []
-        other: list[tuple[bytes, Any]] = []
+        frames: list[tuple[bytes, Any]] = []  # in arrival order
+        others: list[int] = []  # indices of frames that are neither HEARTBEAT nor TIMESYNC
         garbage = 0
         for _ in range(MAX_DATAGRAMS_PER_TURN):
             try:
@@ -597,19 +597,25 @@ class MavLink:
                         log.warning("MAVLink read failed on %s: %s", self.url, err)
                     self._state.io_error = str(err)
                 break
-            frames, junk = split_datagram(data, max_frames=MAX_FRAMES_PER_DATAGRAM)
+            split, junk = split_datagram(data, max_frames=MAX_FRAMES_PER_DATAGRAM)
             garbage += junk
-            for frame in frames:
-                (priority if frame_msg_id(frame) in PRIORITY_MSG_IDS else other).append((frame, addr))
-        if len(other) > MAX_OTHER_FRAMES_PER_TURN:
-            garbage += len(other) - MAX_OTHER_FRAMES_PER_TURN
-            other = other[-MAX_OTHER_FRAMES_PER_TURN:]  # the newest: the oldest are stalest
+            for frame in split:
+                if frame_msg_id(frame) not in PRIORITY_MSG_IDS:
+                    others.append(len(frames))
+                frames.append((frame, addr))
+        if len(others) > MAX_OTHER_FRAMES_PER_TURN:
+            # Keep every HEARTBEAT and TIMESYNC and the newest others (the oldest are stalest).
+            # Arrival order is kept: a signed stream's timestamps must rise frame by frame, so
+            # decoding out of order would reject genuine frames as replayed.
+            skip = set(others[: len(others) - MAX_OTHER_FRAMES_PER_TURN])
+            garbage += len(skip)
+            frames = [f for k, f in enumerate(frames) if k not in skip]
         if garbage:
             with self._state_lock:
                 self._state.garbage_datagrams += garbage
         mav = self._conn.mav
         mav_error = self._dialect.MAVError
-        for frame, addr in (*priority, *other):
+        for frame, addr in frames:
             try:
                 msg = mav.decode(bytearray(frame))
             except mav_error as err:

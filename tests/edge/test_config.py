@@ -14,7 +14,7 @@ def test_commented_default_is_the_default() -> None:
 @pytest.mark.parametrize(
     ("doc", "message"),
     [
-        ({"camera": {"fps": -2}}, r"camera.fps: must be > 0, got -2"),
+        ({"camera": {"fps": -2}}, r"camera.fps: must be in \[0.5, 240.0\], got -2"),
         ({"camera": {"fps": "fast"}}, r"camera.fps: must be a number, got 'fast'"),
         ({"camera": {"colour": 1}}, r"camera.colour: unknown key"),
         ({"cameras": {}}, r"cameras: unknown section"),

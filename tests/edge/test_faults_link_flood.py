@@ -10,10 +10,12 @@ import random
 import socket
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from _fault_rig import wait_until
 
+from edge.mavlink.dialect import load_dialect
 from edge.mavlink.link import MavLink, split_datagram
 from edge.mavlink.sim_autopilot import SimAutopilot
 
@@ -83,3 +85,33 @@ def test_split_datagram_takes_whole_frames_and_discards_the_rest() -> None:
     assert split_datagram(b"noise" + v2, max_frames=8) == ([], 1)
     assert split_datagram(v2[:-1], max_frames=8) == ([], 1)  # cut short
     assert split_datagram(v2 * 3, max_frames=2) == ([v2, v2], 1)  # bounded work per datagram
+
+
+def test_a_burst_of_signed_frames_is_decoded_in_arrival_order(mavlink_key: tuple[Path, bytes]) -> None:
+    """Signed frames whose timestamps rise must be decoded in the order they came: a reader
+    that put HEARTBEAT first rejected the frames before it as replayed (seen through MAVProxy)."""
+    key_path, key = mavlink_key
+    dialect = load_dialect()
+    mav = dialect.MAVLink(None, srcSystem=7, srcComponent=1)
+    mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+    mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+    frames = []
+    for k in range(200):
+        msg = (
+            dialect.MAVLink_heartbeat_message(10, 3, 0, 0, 4, 3)
+            if k % 4 == 3
+            else dialect.MAVLink_vfr_hud_message(0.0, 0.5, 0, 0, 0.0, 0.0)
+        )
+        frames.append(bytes(msg.pack(mav)))
+    link = MavLink(url="udpin:127.0.0.1:0", signing_key_path=key_path).start()
+    try:
+        port = int(link._conn.port.getsockname()[1])
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            for f in frames:  # faster than one reader turn: one burst
+                sock.sendto(f, ("127.0.0.1", port))
+        assert wait_until(lambda: link.autopilot_system_id == 7, timeout_s=3)
+        time.sleep(0.3)
+        rejects = link.rejects()
+    finally:
+        link.close()
+    assert rejects.replayed == 0 and rejects.bad_signature == 0 and rejects.unsigned == 0, rejects

@@ -47,8 +47,12 @@ def test_signed_targets_and_commands_cross_mavproxy(
                 timesync_period_s=0.2,
                 dialect_cache_dir=mavlink_dialect_cache,
             ) as link:
-                link.set_pipeline_healthy(True)
-                assert wait_until(lambda: link.healthy, timeout_s=15), link.health()
+
+                def healthy() -> bool:  # the pipeline's word lasts 3 s: a slow router outlasts it
+                    link.set_pipeline_healthy(True)
+                    return link.healthy
+
+                assert wait_until(healthy, timeout_s=15), link.health()
                 captured = time.monotonic_ns()
                 sent = link.send_target(
                     SprayTarget(
