@@ -32,6 +32,8 @@ ABSURD_BOX_FRAMES = 2.0
 """A box reaching more than this many frame widths (heights) outside the frame, or wider
 (taller) than this many frames, is not a plant: the model's output is broken (issue 13)."""
 
+MAX_MASK_PX = 512
+"""Per-RoI masks are small (28 px for the shipped model); a larger one is a broken graph."""
 SCORE_SLACK = 1e-5
 """Rounding a score may show past [0, 1] (fp16 weights); anything further is broken."""
 
@@ -74,9 +76,10 @@ def check_outputs(
         raw_masks = np.asarray(out["mask_probs"])
         shape = list(raw_masks.shape)
         ok = (raw_masks.ndim == 4 and shape[1] == 1) or raw_masks.ndim == 3
-        if not ok or shape[0] != n or shape[-1] < 1 or shape[-2] < 1:
+        if not ok or shape[0] != n or not 1 <= shape[-1] == shape[-2] <= MAX_MASK_PX:
             raise ModelOutputError(
-                "wrong_shape", f"mask_probs must be [{n}, 1, M, M] (one map per box), got {shape}"
+                "wrong_shape",
+                f"mask_probs must be [{n}, 1, M, M] (one square map per box, M <= {MAX_MASK_PX}), got {shape}",
             )
         masks = raw_masks.astype(np.float32, copy=False).reshape(n, shape[-2], shape[-1])
         if not np.all(np.isfinite(masks)):

@@ -157,13 +157,14 @@ def test_check_outputs_names_what_is_wrong() -> None:
     cases = {
         "non_finite": {**good, "mask_probs": np.full((1, 1, 28, 28), np.nan, np.float32)},
         "wrong_shape": {**good, "mask_probs": np.zeros((1, 28), np.float32)},
+        "wrong_shape ": {**good, "mask_probs": np.zeros((1, 1, 28, 14), np.float32)},  # not square
         "bad_score": {**good, "scores": np.array([3.0], np.float32)},
         "absurd_box": {**good, "boxes": np.array([[10, 10, 5, 40]], np.float32)},  # inverted
     }
     for reason, out in cases.items():
         with pytest.raises(ModelOutputError) as err:
             check_outputs(out, frame_wh=(200, 100), scale=0.5)
-        assert err.value.reason == reason, (reason, str(err.value))
+        assert err.value.reason == reason.strip(), (reason, str(err.value))
     empty = {"boxes": np.zeros((0, 4), np.float32), "scores": np.zeros(0, np.float32)}
     b, s, m = check_outputs(empty, frame_wh=(200, 100), scale=1.0)
     assert b.shape == (0, 4) and s.shape == (0,) and m is None
