@@ -103,8 +103,9 @@ rotate_mb = 64.0
 max_files = 60
 # The storage budget: the recording yields the disk to the target journal. Below min_free_mb
 # free on the recording's file system it pauses (and resumes in a new file when there is room);
-# its files together stay under max_total_mb (the oldest are deleted first). Checked before
-# each new file and every 2 s. max_total_mb must be at least rotate_mb.
+# its files together stay under max_total_mb (the oldest are deleted first). Free space is
+# checked before every frame, the total before each new file and every 2 s. max_total_mb must
+# be at least rotate_mb.
 min_free_mb = 200.0
 max_total_mb = 2000.0
 

@@ -541,12 +541,13 @@ class Recorder:
     max_files: keep at most this many rotated files of this recorder (oldest deleted); None keeps all.
     min_free_mb, max_total_mb: the storage budget of file sinks (the recording yields to the
         target journal, which shares the disk). Checked before the first file, before each
-        rotation and every ``probe_interval_s``: over ``max_total_mb`` (this recorder's files
+        rotation and periodically: over ``max_total_mb`` (this recorder's files
         together) the oldest rotated files are deleted; when that is not enough, or the file
         system has less than ``min_free_mb`` free, the recording pauses (the file is closed,
         frames are dropped and counted as "storage_budget", the reason is logged and kept in
         ``status().paused_reason``) and, when rotating, resumes in a new file once there is room
-        again (``RESUME_MARGIN`` above the floor). None: no such limit.
+        again (``RESUME_MARGIN`` above the floor). Free space is checked before every frame,
+        the total before each rotation and every ``probe_interval_s``. None: no such limit.
     Rotated files are numbered after any of the same name already in the folder (a continued
     run never overwrites an earlier recording).
     queue_frames: frames waiting for the worker before new ones are dropped.
@@ -906,17 +907,29 @@ class Recorder:
             LOG.warning("recording paused: %s; spraying and the journal go on", reason)
 
         def check_budget() -> None:
-            """Every probe_interval_s: pause when over budget, resume in a new file when not."""
+            """Free space before every frame (one statvfs), the total size and the oldest files
+            every probe_interval_s; pause when over budget, resume in a new file when not."""
             now = time.monotonic()
-            if self.spec.mode != "save" or now < float(state["next_budget_check"]):
+            if self.spec.mode != "save":
                 return
-            state["next_budget_check"] = now + self.probe_interval_s
+            periodic = now >= float(state["next_budget_check"])
+            if periodic:
+                state["next_budget_check"] = now + self.probe_interval_s
             if not state["paused"]:
-                problem = over_budget()
+                if periodic:
+                    problem = over_budget()
+                else:
+                    problem = storage_problem(
+                        directory=self._file_path(int(state["file_index"])).parent,
+                        files=(),
+                        min_free_bytes=self.min_free_bytes,
+                        max_total_bytes=None,
+                        resuming=False,
+                    )
                 if problem is not None:
                     pause(problem)
                 return
-            if self.rotate_bytes is not None and over_budget(resuming=True) is None:
+            if periodic and self.rotate_bytes is not None and over_budget(resuming=True) is None:
                 state["file_index"] = int(state["file_index"]) + (1 if self._files else 0)
                 if self._guard("reopening the file", open_sink):
                     state["paused"] = False

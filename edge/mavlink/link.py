@@ -385,10 +385,11 @@ class MavLink:
         with self._state_lock:
             unknown, bad = self._state.unknown_message, self._state.bad_data
             garbage = self._state.garbage_datagrams
-        if self._conn is None or self._sigcheck is None:
+        conn, sigcheck = self._conn, self._sigcheck  # close() may clear them meanwhile
+        if conn is None or sigcheck is None:
             return RejectCounts(unknown_message=unknown, bad_data=bad, garbage_datagrams=garbage)
-        signing = self._conn.mav.signing
-        sig = self._sigcheck.counts
+        signing = conn.mav.signing
+        sig = sigcheck.counts
         # pymavlink counts every refused frame in reject_count; the strict check counts the signed ones.
         unsigned = signing.reject_count - sig.bad_signature - sig.replayed
         return RejectCounts(
