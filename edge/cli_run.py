@@ -1,7 +1,12 @@
 """``nutsedge run``, ``nutsedge config`` and ``nutsedge doctor``: the cart operator's commands.
 
 nutsedge run [--config FILE] [--set section.key=value ...] [--link URL] [--baud N] [--rerun SPEC]
-             [--source SRC] [--max-frames N]
+             [--source SRC] [--max-frames N] [--run-dir DIR [--continue]]
+
+Exit status: 0 stopped as asked (SIGTERM, end of source, max frames); 2 a file to fix (config,
+calibration, signing key, run folder); 3 the model is missing or broken; 4 the camera or the link
+could not be opened (nothing sprayed in 2-4); 5 the target journal could not be written:
+spraying stopped at once.
 nutsedge config --default          print the commented default configuration
 nutsedge config --check FILE       validate a file and print what it resolves to
 nutsedge doctor [--config FILE]    check camera, model, calibration, link and disk
@@ -55,6 +60,12 @@ def run_main(argv: list[str]) -> int:
     p.add_argument("--source", help="camera source (sim:FIELD, /dev/video0, file, folder, ...)")
     p.add_argument("--max-frames", type=int, help="stop after N frames")
     p.add_argument("--run-dir", help="where the journal, recording and summary go (default runs/run-TIME)")
+    p.add_argument(
+        "--continue",
+        dest="continue_run",
+        action="store_true",
+        help="--run-dir holds an earlier run: append to its journal, record into new files",
+    )
     a = p.parse_args(argv)
     extra = []
     if a.link:
@@ -72,11 +83,16 @@ def run_main(argv: list[str]) -> int:
     except ConfigError as exc:
         print(f"nutsedge run: config: {exc}", file=sys.stderr)
         return 2
-    from edge.daemon import Daemon, StartupError, new_run_dir
+    from edge.daemon import Daemon, RunDirError, StartupError, new_run_dir, prepare_run_dir
     from edge.logs import setup_logging
 
-    setup_logging("INFO", json_lines=cfg.run.log_json)
     run_dir = Path(a.run_dir) if a.run_dir else new_run_dir(cfg.run.runs_dir)
+    try:
+        prepare_run_dir(run_dir, continue_run=a.continue_run)
+    except RunDirError as exc:
+        print(f"nutsedge run: {exc}", file=sys.stderr)
+        return 2
+    setup_logging("INFO", json_lines=cfg.run.log_json)
     daemon = Daemon(config=cfg, run_dir=run_dir)
     daemon.install_signal_handlers()
     try:
@@ -85,7 +101,9 @@ def run_main(argv: list[str]) -> int:
         print(f"nutsedge run: not started, nothing sprayed: {exc}", file=sys.stderr)
         return exc.exit_code
     print(_summary_text(summary))
-    return 0
+    if daemon.exit_code:
+        print(f"nutsedge run: stopped spraying: {summary.get('stop_reason', '')}", file=sys.stderr)
+    return daemon.exit_code
 
 
 def _summary_text(s: dict[str, Any]) -> str:
@@ -175,6 +193,7 @@ def doctor_main(argv: list[str]) -> int:
         model = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
         results.append(("model", OK, f"{model} v{eng.contract.version}, input {eng.contract.input_hw}"))
+        results.append(("model outputs", *_model_self_test(eng, cfg)))
     except ModelError as exc:
         results.append(("model", FAIL, str(exc)))
     if cam is not None:
@@ -228,6 +247,40 @@ def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:
         return ("link", OK if h.healthy else FAIL, where + ("" if h.healthy else ": " + "; ".join(h.reasons)))
     except Exception as exc:  # any failure to open is reported, never raised: doctor reports all parts
         return ("link", FAIL, f"{where}: {exc}")
+
+
+def _model_self_test(engine: Any, cfg: Config) -> tuple[str, str]:
+    """One inference on the shipped test frame (the demo field under the configured camera
+    size, where it has plants) through the engine's own output checks."""
+    from calib.model import default_camera
+    from edge.capture import DEFAULT_FIELD, SimCamera
+    from edge.field import load_field
+    from edge.inference import ModelOutputError
+
+    size = (cfg.camera.width_px, cfg.camera.height_px)
+    sim = SimCamera(
+        field_map=load_field(DEFAULT_FIELD),
+        camera=default_camera(size, camera_xy_cart_m=(0.3, 0.0)),
+        fps=10.0,
+        speed_mps=1.0,
+        start_x_m=TEST_FRAME_X_M,
+        exposure_noise=0.0,
+        realtime=False,
+    )
+    frame = sim.read()
+    if frame is None:
+        return FAIL, f"the shipped test frame could not be rendered from {DEFAULT_FIELD}"
+    try:
+        result = engine.infer(frame.image_rgb)
+    except ModelOutputError as exc:
+        return FAIL, f"{exc} on the shipped test frame: this model must not spray"
+    except RuntimeError as exc:  # onnxruntime's own errors (Fail, InvalidArgument) subclass it
+        return FAIL, f"inference failed on the shipped test frame: {exc}"
+    return OK, f"{len(result.instances)} detections on the shipped test frame, all outputs valid"
+
+
+TEST_FRAME_X_M = 1.0
+"""Where on the demo field the doctor's test frame is taken (metres along the strip)."""
 
 
 def main(argv: list[str]) -> int:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -31,8 +32,9 @@ from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
 from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
 from edge.config import Config
 from edge.field import Field
-from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
-from edge.journal import JournalEntry, TargetJournal
+from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError, ModelHealth, ModelOutputError
+from edge.journal import JournalEntry, JournalError, TargetJournal
+from edge.logs import RateLimitedLog
 from edge.mavlink.link import MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import Nozzle, RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
@@ -58,6 +60,11 @@ EXIT_UNAVAILABLE = 4
 """The camera or the link could not be opened (unplugged, not up yet): a restart may help.
 deploy/nutsedge.service lists EXIT_CONFIG and EXIT_MODEL in ``RestartPreventExitStatus=`` and
 restarts on this one."""
+EXIT_JOURNAL_FAILED = 5
+"""The target journal could no longer be written (a full disk): spraying stopped at once. Listed
+in ``RestartPreventExitStatus=`` too: a restart cannot free the disk."""
+RUN_FILES = ("targets.jsonl", "summary.json")
+"""What marks a folder as holding an earlier run (with any ``*.rrd``)."""
 
 
 class StartupError(RuntimeError):
@@ -71,6 +78,51 @@ class StartupError(RuntimeError):
         self.exit_code = exit_code
 
 
+class RunDirError(ValueError):
+    """The run folder cannot be used (a file, not writable, or holding an earlier run)."""
+
+
+def prepare_run_dir(run_dir: Path, *, continue_run: bool) -> None:
+    """Create ``run_dir`` and check it is writable; refuse one that holds an earlier run unless
+    ``continue_run`` (then the journal is appended to and the recording goes on in new files).
+    Raises RunDirError saying what is wrong and what to do."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunDirError(f"--run-dir {run_dir}: exists and is not a folder; give a folder path")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / f".nutsedge-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise RunDirError(
+            f"--run-dir {run_dir}: cannot create or write there ({exc.strerror or exc}); "
+            "give a folder this user can write"
+        ) from exc
+    earlier = [name for name in RUN_FILES if (run_dir / name).exists()] + sorted(
+        p.name for p in run_dir.glob("*.rrd")
+    )
+    if earlier and not continue_run:
+        raise RunDirError(
+            f"--run-dir {run_dir}: holds an earlier run ({', '.join(earlier[:4])}); give a new "
+            "folder, or add --continue to append to that run"
+        )
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """Write JSON to ``path`` through a temporary file and a rename: the file is either the
+    old one or the whole new one, never empty or cut (a full disk). Raises OSError."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "w") as f:
+            f.write(json.dumps(obj, indent=1))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 @dataclass
 class RunStats:
     frames: int = 0
@@ -81,6 +133,8 @@ class RunStats:
     plants: int = 0
     sent: int = 0
     dropped: Counter[str] = field(default_factory=Counter)
+    model_output_dropped: Counter[str] = field(default_factory=Counter)
+    """Frames whose model output failed ``edge.inference.check_outputs``, by reason."""
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=STATS_WINDOW))
     """The last STATS_WINDOW frames (a daemon runs for days: bounded, so memory stays flat)."""
     stage_ms: dict[str, deque[float]] = field(default_factory=dict)
@@ -103,6 +157,7 @@ class RunStats:
             "plants": self.plants,
             "targets_sent": self.sent,
             "targets_dropped": dict(self.dropped),
+            "model_output_dropped": dict(self.model_output_dropped),
             "latency_ms_p50": round(float(np.percentile(lat, 50)), 1),
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
             "stage_ms_p50": {k: round(float(np.median(v)), 2) for k, v in self.stage_ms.items() if v},
@@ -161,14 +216,23 @@ class Daemon:
         self.notifier = Notifier()
         self._camera_reported_ok = True  # READY=1 says "processing frames"
         self.associator = Associator(radius_m=config.targets.association_radius_m)
+        self.model_health = ModelHealth()
+        self._rate_log = RateLimitedLog(LOG, interval_s=10.0)
+        self.exit_code = 0
+        """0, or EXIT_JOURNAL_FAILED when the journal failed (``nutsedge run`` exits with it)."""
+        self._first_frame: Frame | None = None
+        self._rejects_logged = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
 
     def start(self) -> None:
         """Open everything; raises StartupError (nothing sprayed) when a part is not usable."""
         cfg = self.cfg
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.journal = TargetJournal(self.run_dir / "targets.jsonl")
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self.journal = TargetJournal(self.run_dir / "targets.jsonl")
+        except (OSError, JournalError) as exc:
+            raise StartupError(f"run folder {self.run_dir}: {exc}", exit_code=EXIT_CONFIG) from exc
         try:
             self.camera = build_camera(cfg)
         except Exception as exc:
@@ -206,7 +270,9 @@ class Daemon:
             raise StartupError(f"camera: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
         self.field = source.field if isinstance(source, SimCamera) else None
         reopen = None
-        if not cfg.camera.source.startswith("sim:") and not Path(cfg.camera.source).is_dir():
+        source_path = Path(cfg.camera.source)
+        if not cfg.camera.source.startswith("sim:") and not (source_path.is_dir() or source_path.is_file()):
+            # A device or a stream comes back; a file or a folder that ended has ended.
 
             def reopen() -> Any:
                 return open_source(cfg.camera.source, camera=self.camera, fps=cfg.camera.fps)
@@ -271,6 +337,8 @@ class Daemon:
             image_every_n=cfg.rerun.image_every_n,
             rotate_mb=cfg.rerun.rotate_mb,
             max_files=cfg.rerun.max_files or None,
+            min_free_mb=cfg.rerun.min_free_mb,
+            max_total_mb=cfg.rerun.max_total_mb,
         )
         self.recorder.log_camera(self.camera)
         # The Python log lines (this loop, the link, the camera) go to the recording's log view too.
@@ -286,6 +354,18 @@ class Daemon:
         if self.cart_motion is not None:
             self.cart_motion.start()  # the cart starts to move as the camera starts
         self.grabber.start()
+        self._first_frame = self.grabber.latest(timeout_s=cfg.camera.first_frame_timeout_s)
+        if self._first_frame is None:
+            st = self.grabber.stats
+            drops = ", ".join(f"{k} {v}" for k, v in sorted(st.dropped.items())) or "none"
+            w, h = self.camera.image_size_wh
+            raise StartupError(
+                f"camera: {cfg.camera.source} gave no decodable {w}x{h} frame within "
+                f"{cfg.camera.first_frame_timeout_s:g} s (frames read {st.frames}, dropped: {drops}"
+                + (f"; last error: {st.last_error}" if st.last_error else "")
+                + "); check the source, its files and camera.width_px / height_px",
+                exit_code=EXIT_UNAVAILABLE,
+            )
         self.notifier.ready("processing frames")
         LOG.info(
             "started",
@@ -316,10 +396,11 @@ class Daemon:
         assert self.grabber is not None and self.link is not None
         if self._stop.is_set():
             return False
-        frame = self.grabber.latest(timeout_s=1.0)
+        frame, self._first_frame = self._first_frame or self.grabber.latest(timeout_s=1.0), None
         camera_ok = self.grabber.healthy(max_age_s=max(2.0, 3.0 / self.cfg.camera.fps))
-        # A camera that is not healthy stops the heartbeat and every target (the link refuses them).
-        self.link.set_pipeline_healthy(camera_ok)
+        # A camera or a model that is not healthy stops the heartbeat and every target (the link
+        # refuses them).
+        self.link.set_pipeline_healthy(camera_ok and self.model_health.healthy)
         self._report_camera(camera_ok)
         if frame is None:
             if self.grabber.ended:
@@ -332,10 +413,19 @@ class Daemon:
             # restart would not bring the autopilot back.
             self.notifier.watchdog_if_due()
             return True
-        self._process(frame)
+        try:
+            self._process(frame)
+        except JournalError as exc:
+            self._journal_failed(exc)
+            return False
+        self._log_link_rejects()
+        # The watchdog is fed by the loop itself, whatever the link or the camera say: a lost
+        # autopilot or camera already stops spraying (the link refuses targets) and the loop
+        # reconnects them; only a hung loop should be restarted.
         self.notifier.watchdog_if_due()
         max_frames = self.cfg.run.max_frames
-        if max_frames and self.stats.frames >= max_frames:
+        taken = self.stats.frames + sum(self.stats.model_output_dropped.values())
+        if max_frames and taken >= max_frames:
             self.request_stop("max_frames")
             return False
         return True
@@ -349,6 +439,46 @@ class Daemon:
             "processing frames" if camera_ok else "camera lost: reconnecting, no targets until it is back"
         )
 
+    def _journal_failed(self, exc: JournalError) -> None:
+        """The journal can no longer keep its promise: stop spraying at once (the link refuses
+        every target and stops heartbeating), say why, and stop; ``close`` flushes what it can.
+        Exit status EXIT_JOURNAL_FAILED (5)."""
+        assert self.link is not None
+        self.link.set_pipeline_healthy(False)
+        if self.relay is not None:
+            self.relay.close()
+        self.exit_code = EXIT_JOURNAL_FAILED
+        LOG.error(
+            "spraying stopped: %s. Free space on the run folder's disk (the recording yields to "
+            "the journal: rerun.min_free_mb) and restart with --continue",
+            exc,
+            extra={"event": "journal_failed"},
+        )
+        self.request_stop(f"journal write failed: {exc}")
+
+    def _log_link_rejects(self) -> None:
+        """Rejected incoming link frames in the log (at most every 10 s, when there are new ones)."""
+        assert self.link is not None
+        r = self.link.rejects()
+        if r.total <= self._rejects_logged:
+            return
+        if self._rate_log.log(
+            logging.WARNING,
+            "link_rejects",
+            "link frames rejected since start: unsigned %d, bad signature %d, replayed %d, "
+            "unknown message %d, bad data %d%s",
+            r.unsigned,
+            r.bad_signature,
+            r.replayed,
+            r.unknown_message,
+            r.bad_data,
+            "; link frames are being rejected: signing key mismatch?"
+            if r.bad_signature or (r.unsigned and self.cfg.link.signing_key)
+            else "",
+            extra={"event": "link_rejects", **dataclasses.asdict(r)},
+        ):
+            self._rejects_logged = r.total
+
     def _speed_mps(self) -> float:
         assert self.link is not None
         motion = self.link.motion()
@@ -356,7 +486,17 @@ class Daemon:
 
     def _process(self, frame: Frame) -> None:
         assert self.link is not None and self.recorder is not None
-        result = self.engine.infer(frame.image_rgb)
+        try:
+            result = self.engine.infer(frame.image_rgb)
+        except ModelOutputError as exc:
+            self._bad_model_output(frame, exc)
+            return
+        if self.model_health.add(bad=False):
+            LOG.warning(
+                "model healthy again: %d good frames in a row; targets may flow",
+                self.model_health.window,
+                extra={"event": "model_healthy"},
+            )
         t1 = time.perf_counter()
         plants = [
             decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
@@ -429,9 +569,12 @@ class Daemon:
             target_radius_m=self.cfg.targets.spray_radius_m,
             latency_ms=timings,
             fps=self.stats.processing_fps(),
-            drops={**dict(self.grabber.stats.dropped), "replaced": self.grabber.stats.replaced}
-            if self.grabber
-            else {},
+            drops={
+                **(dict(self.grabber.stats.dropped) if self.grabber else {}),
+                "replaced": self.grabber.stats.replaced if self.grabber else 0,
+                **{f"model_{k}": v for k, v in self.stats.model_output_dropped.items()},
+                **{f"link_rejected_{k}": v for k, v in dataclasses.asdict(self.link.rejects()).items()},
+            },
             link_state="healthy" if self.link.healthy else "; ".join(self.link.health().reasons),
             track_ids=track_ids,
             cart_odom_m=s_capture,
@@ -450,6 +593,31 @@ class Daemon:
             x_range_m=(-off, self.field.length_m - off),
             y_range_m=(-self.field.width_m / 2, self.field.width_m / 2),
         )
+
+    def _bad_model_output(self, frame: Frame, exc: ModelOutputError) -> None:
+        """Drop a frame whose model output broke the contract: counted, logged (rate-limited),
+        and a model that keeps doing it is declared unhealthy (no heartbeat, no targets)."""
+        assert self.link is not None
+        self.stats.model_output_dropped[exc.reason] += 1
+        self._rate_log.log(
+            logging.WARNING,
+            f"model_output:{exc.reason}",
+            "frame %d dropped: %s",
+            frame.index,
+            exc,
+            extra={"event": "model_output_dropped", "reason": exc.reason},
+        )
+        if self.model_health.add(bad=True):
+            self.link.set_pipeline_healthy(False)
+            LOG.error(
+                "model declared unhealthy: %d of its last %d frames had unusable output (%s); "
+                "no targets until %d good frames in a row. Check the model file (`nutsedge doctor`)",
+                self.model_health.bad_in_window,
+                len(self.model_health.recent_bad),
+                ", ".join(f"{k} {v}" for k, v in sorted(self.stats.model_output_dropped.items())),
+                self.model_health.window,
+                extra={"event": "model_unhealthy"},
+            )
 
     def _send(
         self, frame: Frame, updates: list[Update], s_capture: float
@@ -483,7 +651,9 @@ class Daemon:
             )
             age_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
             reason = ""
-            if t.confidence < cfg.min_confidence:
+            if not self.model_health.healthy:
+                reason = "model_unhealthy"
+            elif t.confidence < cfg.min_confidence:
                 reason = "low_confidence"
             elif not (cfg.reach_y_m[0] <= y <= cfg.reach_y_m[1]) or x < cfg.min_x_m:
                 reason = "out_of_reach"
@@ -535,8 +705,10 @@ class Daemon:
         self.notifier.stopping()
         if self.relay is not None:
             self.relay.close()  # closes any open valve while the link is still up
+        link_rejects = None
         if self.link is not None:
             self.link.set_pipeline_healthy(False)
+            link_rejects = dataclasses.asdict(self.link.rejects())
             self.link.close()
         if self.grabber is not None:
             self.grabber.close()
@@ -545,12 +717,21 @@ class Daemon:
             self.sim.close()
         summary = self.stats.summary()
         summary["stop_reason"] = self.stop_reason
+        summary["model_healthy"] = self.model_health.healthy
+        summary["exit_code"] = self.exit_code
+        if link_rejects is not None:
+            summary["link_rejects"] = link_rejects
         if spray_score is not None:
             summary["spray_score"] = spray_score
         summary["run_dir"] = str(self.run_dir)
         self.notifier.close()
         if self.journal is not None:
-            self.journal.close()
+            try:
+                self.journal.close()
+            except JournalError as exc:
+                LOG.error("%s", exc, extra={"event": "journal_failed"})
+                self.exit_code = EXIT_JOURNAL_FAILED
+                summary["exit_code"] = self.exit_code
             summary["journal"] = str(self.journal.path)
         if self._log_handler is not None:
             logging.getLogger().removeHandler(self._log_handler)
@@ -558,12 +739,22 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.close()
             summary["recording"] = [str(p) for p in self.recorder.paths]
+            paused = self.recorder.status().paused_reason
+            if paused is not None:
+                summary["recording_paused"] = paused
         if self.grabber is not None:
             summary["camera_drops"] = {
                 **dict(self.grabber.stats.dropped),
                 "replaced": self.grabber.stats.replaced,
             }
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+        try:
+            write_json_atomic(self.run_dir / "summary.json", summary)
+        except OSError as exc:
+            LOG.error(
+                "summary.json not written (%s); the summary is in this log line",
+                exc,
+                extra={"event": "summary_not_written", "summary": summary},
+            )
         LOG.info(
             "stopped",
             extra={"event": "stopped", **{k: v for k, v in summary.items() if k != "targets_dropped"}},

@@ -32,6 +32,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import re
+import select
+import socket
 import threading
 import time
 from collections import deque
@@ -60,6 +63,17 @@ TARGET_FLAG_UPDATE = 2
 TARGET_FLAG_CANCEL = 4
 _UINT32_MAX = 2**32 - 1
 _UINT64_MAX = 2**64 - 1
+MAX_DATAGRAMS_PER_TURN = 4096
+"""UDP: datagrams drained from the socket per turn of the reader (then heartbeat, TIMESYNC and
+time-outs are served again): the kernel buffer empties in bursts, never one datagram a turn."""
+MAX_FRAMES_PER_DATAGRAM = 8
+"""UDP: MAVLink frames decoded from one datagram at most (bounded work per datagram)."""
+MAX_OTHER_FRAMES_PER_TURN = 1024
+"""UDP: frames other than HEARTBEAT and TIMESYNC decoded per turn; the oldest beyond it are discarded."""
+PRIORITY_MSG_IDS = frozenset({0, 111})
+"""HEARTBEAT and TIMESYNC: always decoded, however many other frames a turn discards."""
+UDP_RCVBUF_BYTES = 4 << 20
+"""Asked of the kernel for the link's UDP socket (it caps this at net.core.rmem_max)."""
 _REBOOT_BACKSTEP_MS = 1000
 """time_boot_ms going back by more than this (and not wrapping at 2**32) means the autopilot restarted."""
 
@@ -117,10 +131,20 @@ class RejectCounts:
     replayed: int = 0
     unknown_message: int = 0
     bad_data: int = 0
+    garbage_datagrams: int = 0
+    """UDP datagrams (or their tails) that were no MAVLink frame, and frames discarded unread
+    beyond the per-turn bound (MAX_OTHER_FRAMES_PER_TURN): noise, dropped before parsing."""
 
     @property
     def total(self) -> int:
-        return self.unsigned + self.bad_signature + self.replayed + self.unknown_message + self.bad_data
+        return (
+            self.unsigned
+            + self.bad_signature
+            + self.replayed
+            + self.unknown_message
+            + self.bad_data
+            + self.garbage_datagrams
+        )
 
 
 @dataclass(frozen=True)
@@ -162,6 +186,7 @@ class _State:
     outcomes: dict[int, CommandOutcome] = field(default_factory=dict)
     unknown_message: int = 0
     bad_data: int = 0
+    garbage_datagrams: int = 0
     last_boot_ms: int | None = None
     reboots: int = 0
 
@@ -188,7 +213,11 @@ class MavLink:
         motion_timeout_s: float = 2.0,
         ack_timeout_s: float = 1.0,
         dialect_cache_dir: Path | None = None,
+        udp_datagrams: bool = True,
     ) -> None:
+        """``udp_datagrams``: on a UDP transport, read the socket in bursts and decode each
+        datagram on its own (see ``_read_datagrams``); False keeps pymavlink's byte-stream
+        reader (the comparison in benchmarks/bench_flood.py)."""
         for name, value in [
             ("heartbeat_period_s", heartbeat_period_s),
             ("heartbeat_timeout_s", heartbeat_timeout_s),
@@ -222,6 +251,8 @@ class MavLink:
         )
         self._dialect: ModuleType = load_dialect(cache_dir=dialect_cache_dir)
         self._conn: Any = None
+        self._udp_datagrams = udp_datagrams
+        self._udp_sock: socket.socket | None = None
         self._sigcheck: StrictSignatureCheck | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -232,7 +263,7 @@ class MavLink:
         self._timesync_sent: deque[int] = deque(maxlen=16)
         self._timesync_now = False  # the reader thread sends a TIMESYNC request at its next turn
         self._next_ticket = 1
-        self._last_refusal = ""
+        self._refusals_logged: set[str] = set()
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -258,6 +289,10 @@ class MavLink:
             conn, self._dialect, system_id=self.system_id, component_id=self.component_id, key=self._key
         )
         self._conn = conn
+        if self._udp_datagrams and isinstance(conn, mavutil.mavudp):
+            self._udp_sock = conn.port
+            with contextlib.suppress(OSError):
+                conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
         self._thread = threading.Thread(target=self._run, name=f"mavlink-{self.url}", daemon=True)
         self._thread.start()
         return self
@@ -288,7 +323,9 @@ class MavLink:
             self._state.pipeline_ok_until_ns = time.monotonic_ns() + self._pipeline_ttl_ns if healthy else 0
 
     def health(self) -> LinkHealth:
-        """Link health with every reason it is not healthy (heartbeat, time fix, thread)."""
+        """Link health with every reason it is not healthy (heartbeat, time fix, thread, and
+        signed frames being rejected while no heartbeat is accepted: a key mismatch)."""
+        rejects = self.rejects() if self._key is not None else None
         now = time.monotonic_ns()
         with self._state_lock:
             st = self._state
@@ -306,6 +343,15 @@ class MavLink:
                 )
             if st.time_fix is None:
                 reasons.append("no time fix (TIMESYNC not answered by the autopilot)")
+            heard = (
+                st.last_heartbeat_ns is not None and now - st.last_heartbeat_ns <= self._heartbeat_timeout_ns
+            )
+            if rejects is not None and not heard and (rejects.bad_signature or rejects.unsigned):
+                reasons.append(
+                    f"link frames are being rejected (bad signature {rejects.bad_signature}, "
+                    f"unsigned {rejects.unsigned}): signing key mismatch? Both ends need the same "
+                    "32-byte key (link.signing_key)"
+                )
         return LinkHealth(healthy=not reasons, reasons=tuple(reasons))
 
     @property
@@ -339,10 +385,12 @@ class MavLink:
         """Incoming frames dropped so far, by cause."""
         with self._state_lock:
             unknown, bad = self._state.unknown_message, self._state.bad_data
-        if self._conn is None or self._sigcheck is None:
-            return RejectCounts(unknown_message=unknown, bad_data=bad)
-        signing = self._conn.mav.signing
-        sig = self._sigcheck.counts
+            garbage = self._state.garbage_datagrams
+        conn, sigcheck = self._conn, self._sigcheck  # close() may clear them meanwhile
+        if conn is None or sigcheck is None:
+            return RejectCounts(unknown_message=unknown, bad_data=bad, garbage_datagrams=garbage)
+        signing = conn.mav.signing
+        sig = sigcheck.counts
         # pymavlink counts every refused frame in reject_count; the strict check counts the signed ones.
         unsigned = signing.reject_count - sig.bad_signature - sig.replayed
         return RejectCounts(
@@ -351,6 +399,7 @@ class MavLink:
             replayed=sig.replayed,
             unknown_message=unknown,
             bad_data=bad,
+            garbage_datagrams=garbage,
         )
 
     # ----------------------------------------------------------------- sending
@@ -385,7 +434,7 @@ class MavLink:
             flags=target.flags,
         )
         self._send(msg)
-        self._last_refusal = ""
+        self._refusals_logged.clear()
         return SendResult(sent=True, time_capture_usec=capture_usec)
 
     def send_command_long(
@@ -429,9 +478,12 @@ class MavLink:
         return out
 
     def _refuse(self, reason: str) -> SendResult:
-        if reason != self._last_refusal:  # log each new reason once, not once per target
+        # Each reason is logged once until a target goes out again, not once per target: its
+        # key leaves out the numbers (ages, counts, ids) that change from target to target.
+        key = refusal_key(reason)
+        if key not in self._refusals_logged:
             log.warning("spray target not sent: %s", reason)
-            self._last_refusal = reason
+            self._refusals_logged.add(key)
         return SendResult(sent=False, reason=reason)
 
     def _send(self, msg: Any) -> None:
@@ -499,6 +551,9 @@ class MavLink:
                 self._ack_cond.notify_all()
 
     def _read_available(self) -> None:
+        if self._udp_sock is not None:
+            self._read_datagrams(self._udp_sock)
+            return
         conn = self._conn
         try:
             conn.select(0.02)
@@ -515,6 +570,73 @@ class MavLink:
                     log.warning("MAVLink read failed on %s: %s", self.url, err)
                 self._state.io_error = str(err)
             self._stop.wait(0.1)
+
+    def _read_datagrams(self, sock: socket.socket) -> None:
+        """UDP: drain the socket in a burst, split each datagram into whole frames (a frame never
+        spans datagrams, so noise in one cannot swallow the next, as a byte stream lets it),
+        decode every HEARTBEAT and TIMESYNC and a bounded number of the rest, in arrival order;
+        discard and count what is not a frame. pymavlink's reader parsed noise byte by byte into the same
+        buffer as genuine frames: ~2 000 junk datagrams/s starved heartbeat and TIMESYNC."""
+        try:
+            ready, _, _ = select.select([sock], [], [], 0.02)
+        except (OSError, ValueError) as err:  # closed under us: close() is on its way
+            self._stop.wait(0.05)
+            log.debug("MAVLink select failed: %s", err)
+            return
+        if not ready:
+            return
+        frames: list[tuple[bytes, Any]] = []  # in arrival order
+        others: list[int] = []  # indices of frames that are neither HEARTBEAT nor TIMESYNC
+        garbage = 0
+        for _ in range(MAX_DATAGRAMS_PER_TURN):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as err:  # e.g. ICMP port unreachable on a udpout link: keep reading
+                with self._state_lock:
+                    if self._state.io_error is None:
+                        log.warning("MAVLink read failed on %s: %s", self.url, err)
+                    self._state.io_error = str(err)
+                break
+            split, junk = split_datagram(data, max_frames=MAX_FRAMES_PER_DATAGRAM)
+            garbage += junk
+            for frame in split:
+                if frame_msg_id(frame) not in PRIORITY_MSG_IDS:
+                    others.append(len(frames))
+                frames.append((frame, addr))
+        if len(others) > MAX_OTHER_FRAMES_PER_TURN:
+            # Keep every HEARTBEAT and TIMESYNC and the newest others (the oldest are stalest).
+            # Arrival order is kept: a signed stream's timestamps must rise frame by frame, so
+            # decoding out of order would reject genuine frames as replayed.
+            skip = set(others[: len(others) - MAX_OTHER_FRAMES_PER_TURN])
+            garbage += len(skip)
+            frames = [f for k, f in enumerate(frames) if k not in skip]
+        if garbage:
+            with self._state_lock:
+                self._state.garbage_datagrams += garbage
+        mav = self._conn.mav
+        mav_error = self._dialect.MAVError
+        for frame, addr in frames:
+            try:
+                msg = mav.decode(bytearray(frame))
+            except mav_error as err:
+                if "signature" not in str(err).lower():  # those the signing counts count
+                    with self._state_lock:
+                        self._state.bad_data += 1
+                continue
+            self._note_peer(addr)
+            self._handle(msg)
+
+    def _note_peer(self, addr: Any) -> None:
+        """What pymavlink's own UDP read does for a server socket (udpin): answer whoever sent
+        a valid frame. Here only senders of valid frames count, not every source of noise."""
+        conn = self._conn
+        if getattr(conn, "udp_server", False):
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        elif getattr(conn, "broadcast", False):
+            conn.last_address = addr
 
     def _handle(self, msg: Any) -> None:
         mtype = msg.get_type()
@@ -617,6 +739,36 @@ class MavLink:
                 match.ticket, match.command, match.params, int(msg.result), name
             )
             self._ack_cond.notify_all()
+
+
+def split_datagram(data: bytes, *, max_frames: int) -> tuple[list[bytes], int]:
+    """The whole MAVLink 1/2 frames a UDP datagram starts with (at most ``max_frames``), and 1
+    when anything else is left over (noise: it is discarded, not searched), else 0."""
+    frames: list[bytes] = []
+    i, n = 0, len(data)
+    while i < n and len(frames) < max_frames:
+        magic = data[i]
+        if magic == 0xFD and n - i >= 12:
+            length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        elif magic == 0xFE and n - i >= 8:
+            length = 8 + data[i + 1]
+        else:
+            break
+        if i + length > n:
+            break
+        frames.append(data[i : i + length])
+        i += length
+    return frames, int(i < n)
+
+
+def frame_msg_id(frame: bytes) -> int:
+    """The message id in a MAVLink 2 (24 bits at bytes 7-9) or MAVLink 1 (byte 5) frame."""
+    return int.from_bytes(frame[7:10], "little") if frame[0] == 0xFD else frame[5]
+
+
+def refusal_key(reason: str) -> str:
+    """A refusal reason without its numbers: "heartbeat lost (3.2 s ago)" and "(3.4 s ago)" are one."""
+    return re.sub(r"[-+]?\d+(\.\d+)?", "#", reason)
 
 
 def _invalid_target(t: SprayTarget) -> str:
