@@ -73,13 +73,14 @@ def _import_masks(a: argparse.Namespace) -> int:
 
 
 def _import_labelme(a: argparse.Namespace) -> int:
+    from train.materials.labelme import labelme_paths
+    from train.materials.library import LibraryError
     from train.photoset import coco_document, labels_from_labelme
 
-    paths: list[Path] = []
-    for p in map(Path, a.inputs):
-        paths.extend(sorted(p.glob("*.json")) if p.is_dir() else [p])
-    if not paths:
-        raise DatasetError(f"no labelme .json files in {a.inputs}")
+    try:
+        paths = labelme_paths(a.inputs)
+    except LibraryError as exc:
+        raise DatasetError(str(exc)) from exc
     scan = labels_from_labelme(paths, label=a.label, progress=_progress("import"))
     skipped = {k: v for k, v in scan.labels_seen.items() if k != a.label}
     if skipped:

@@ -39,13 +39,9 @@ def _procedural(a: argparse.Namespace) -> int:
 
 
 def _import_labelme(a: argparse.Namespace) -> int:
-    from train.materials.labelme import import_labelme
+    from train.materials.labelme import import_labelme, labelme_paths
 
-    paths: list[Path] = []
-    for p in map(Path, a.inputs):
-        paths.extend(sorted(p.glob("*.json")) if p.is_dir() else [p])
-    if not paths:
-        raise LibraryError(f"no labelme .json files in {a.inputs}")
+    paths = labelme_paths(a.inputs)
     if a.split:
         keep = set(_only(a) or [])
         paths = [p for p in paths if p.stem in keep or p.name in keep or f"{p.stem}.jpg" in keep]

@@ -42,6 +42,26 @@ class GreenParams:
             )
 
 
+def _check_frame(frame_rgb: npt.NDArray[np.uint8]) -> None:
+    if frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3:
+        raise ValueError(f"a frame must be uint8 RGB [H, W, 3], got {frame_rgb.dtype} {frame_rgb.shape}")
+
+
+def _reduced(frame_rgb: npt.NDArray[np.uint8], reduce: int) -> npt.NDArray[np.uint8]:
+    """The frame shrunk ``reduce`` times (INTER_AREA: it also averages the sensor noise away)."""
+    h, w = frame_rgb.shape[:2]
+    small = cv2.resize(frame_rgb, (max(w // reduce, 1), max(h // reduce, 1)), interpolation=cv2.INTER_AREA)
+    return np.asarray(small, np.uint8)
+
+
+def _cleaned(on: npt.NDArray[np.uint8], open_kernel: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """A 0/1 mask opened with ``open_kernel`` (specks out), then closed with a 7×7 disc (gaps shut)."""
+    m = np.asarray(cv2.morphologyEx(on, cv2.MORPH_OPEN, open_kernel), np.uint8)
+    return np.asarray(
+        cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))), np.uint8
+    )
+
+
 class GreenThresholdDetector:
     """``infer(frame_rgb) -> InferenceResult`` like ``edge.inference.Detector`` (module docstring)."""
 
@@ -53,26 +73,17 @@ class GreenThresholdDetector:
     def mask(self, frame_rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
         """The cleaned plant mask (0/1) of the reduced frame."""
         p = self.params
-        h, w = frame_rgb.shape[:2]
-        small = cv2.resize(
-            frame_rgb, (max(w // p.reduce, 1), max(h // p.reduce, 1)), interpolation=cv2.INTER_AREA
-        )
-        img = small.astype(np.int16)
+        img = _reduced(frame_rgb, p.reduce).astype(np.int16)
         r, g, b = img[..., 0], img[..., 1], img[..., 2]
         on = ((r - b) > p.min_yellow) & (g > p.min_green) & ((2 * g - r - b) > 0)
-        m = on.astype(np.uint8)
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
-        m = np.asarray(cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel), np.uint8)
-        return np.asarray(
-            cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))),
-            np.uint8,
+        return _cleaned(
+            on.astype(np.uint8), np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)), np.uint8)
         )
 
     def infer(self, frame_rgb: npt.NDArray[np.uint8]) -> InferenceResult:
         t0 = time.perf_counter()
         p = self.params
-        if frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3:
-            raise ValueError(f"a frame must be uint8 RGB [H, W, 3], got {frame_rgb.dtype} {frame_rgb.shape}")
+        _check_frame(frame_rgb)
         h, w = frame_rgb.shape[:2]
         m = self.mask(frame_rgb)
         min_px = p.min_area_m2 / (p.m_per_px * p.m_per_px) / ((w / m.shape[1]) * (h / m.shape[0]))
@@ -136,28 +147,17 @@ class ExgOtsuDetector:
         self.params = params
 
     def mask(self, frame_rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
-        p = self.params
-        h, w = frame_rgb.shape[:2]
-        small = cv2.resize(
-            frame_rgb, (max(w // p.reduce, 1), max(h // p.reduce, 1)), interpolation=cv2.INTER_AREA
-        )
-        f = small.astype(np.float32)
+        f = _reduced(frame_rgb, self.params.reduce).astype(np.float32)
         total = f.sum(axis=2)
         total[total == 0] = 1.0
         exg = (2 * f[..., 1] - f[..., 0] - f[..., 2]) / total
         scaled = np.clip((exg + 1.0) * (255.0 / 3.0), 0, 255).astype(np.uint8)  # [-1, 2] -> [0, 255]
         _, on = cv2.threshold(scaled, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-        m = np.asarray(on, np.uint8)
-        m = np.asarray(cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)), np.uint8)
-        return np.asarray(
-            cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))),
-            np.uint8,
-        )
+        return _cleaned(np.asarray(on, np.uint8), np.ones((3, 3), np.uint8))
 
     def infer(self, frame_rgb: npt.NDArray[np.uint8]) -> InferenceResult:
         t0 = time.perf_counter()
-        if frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 or frame_rgb.shape[2] != 3:
-            raise ValueError(f"a frame must be uint8 RGB [H, W, 3], got {frame_rgb.dtype} {frame_rgb.shape}")
+        _check_frame(frame_rgb)
         h, w = frame_rgb.shape[:2]
         m = self.mask(frame_rgb)
         min_px = self.params.min_area_frac * m.shape[0] * m.shape[1]

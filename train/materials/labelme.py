@@ -58,6 +58,16 @@ def _points(shape: dict[str, Any], where: str, at_least: int) -> npt.NDArray[np.
     return arr
 
 
+def labelme_paths(inputs: list[str]) -> list[Path]:
+    """The labelme JSON files named: files as given, folders' ``*.json`` sorted; none is an error."""
+    paths: list[Path] = []
+    for p in map(Path, inputs):
+        paths.extend(sorted(p.glob("*.json")) if p.is_dir() else [p])
+    if not paths:
+        raise LibraryError(f"no labelme .json files in {inputs}")
+    return paths
+
+
 def _inside(polygon: npt.NDArray[np.float32], point: tuple[float, float]) -> bool:
     return cv2.pointPolygonTest(polygon.reshape(-1, 1, 2), point, False) >= 0
 
