@@ -39,7 +39,7 @@ fps = 30.0
 retry_initial_s = 0.5
 retry_max_s = 8.0
 # A source that gives no decodable frame of the configured size this long after start is a
-# start-up failure (exit 3), like a camera that does not open. At most 120 s.
+# start-up failure (exit 4), like a camera that does not open. At most 120 s.
 first_frame_timeout_s = 10.0
 
 [sim]

@@ -1,5 +1,5 @@
 """The disk (issue 13): the recording yields the disk to the target journal, and a journal that
-can no longer be written stops spraying at once with exit status 4, a whole journal (no torn
+can no longer be written stops spraying at once with exit status 5, a whole journal (no torn
 line) and no empty summary.json. The disks are small tmpfs mounts (root only: skipped, saying
 so, elsewhere)."""
 
@@ -133,7 +133,7 @@ def test_the_recording_keeps_to_its_total_cap_by_deleting_its_oldest_files(tmp_p
 
 
 def test_a_failed_journal_write_stops_spraying_and_exits_5(edge_model: Path, nearly_full_disk: Path) -> None:
-    """The journal's disk fills: exit status 4 and a message, no target after the failure, the
+    """The journal's disk fills: exit status 5 and a message, no target after the failure, the
     journal ends on a whole line, every line it calls sent reached the autopilot, and
     summary.json is whole or absent, never empty. (Before: a traceback, exit 1, a torn line
     and a 0-byte summary.json.)"""
