@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from train.coco import ANNOTATION_LEVELS, DatasetError, rle_encode
+from train.materials.labelme import read_labelme_doc
 from train.materials.library import LibraryError, brightness, read_rgb
 from train.materials.masks import derive_skeleton, read_class_mask
 
@@ -143,14 +144,9 @@ def labels_from_labelme(
     photos = []
     for i, path in enumerate(paths):
         try:
-            doc = json.loads(Path(path).read_text())
-        except FileNotFoundError as exc:
-            raise DatasetError(f"{path}: no such labelme file") from exc
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{path}: not JSON ({exc})") from exc
-        shapes = doc.get("shapes")
-        if not isinstance(shapes, list):
-            raise DatasetError(f"{path}: missing list 'shapes'; is this a labelme file?")
+            doc, shapes = read_labelme_doc(Path(path))
+        except LibraryError as exc:
+            raise DatasetError(str(exc)) from exc
         if not doc.get("imagePath"):
             raise DatasetError(f"{path}: imagePath is not set; which photo is labelled?")
         photo = Path(path).parent / str(doc["imagePath"])

@@ -90,18 +90,24 @@ def _load_image(path: Path, doc: dict[str, Any]) -> npt.NDArray[np.uint8]:
     return read_rgb(img_path)
 
 
-def read_labelme(path: str | Path) -> LabelmeFile:
-    """Parse one labelme JSON file into plants (polygon + skeleton + box) and loose boxes."""
-    path = Path(path)
+def read_labelme_doc(path: Path) -> tuple[dict[str, Any], list[Any]]:
+    """A labelme JSON document and its ``shapes`` list; LibraryError naming the file otherwise."""
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError as exc:
         raise LibraryError(f"{path}: no such labelme file") from exc
     except json.JSONDecodeError as exc:
         raise LibraryError(f"{path}: not JSON ({exc})") from exc
-    shapes = doc.get("shapes")
+    shapes = doc.get("shapes") if isinstance(doc, dict) else None
     if not isinstance(shapes, list):
         raise LibraryError(f"{path}: missing list 'shapes'; is this a labelme file?")
+    return doc, shapes
+
+
+def read_labelme(path: str | Path) -> LabelmeFile:
+    """Parse one labelme JSON file into plants (polygon + skeleton + box) and loose boxes."""
+    path = Path(path)
+    doc, shapes = read_labelme_doc(path)
     image = _load_image(path, doc)
     polys: list[tuple[Any, npt.NDArray[np.float32]]] = []
     poly_labels: list[str] = []
