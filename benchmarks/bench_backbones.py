@@ -7,8 +7,9 @@ onnxruntime + mask paste) at 2 threads on 1200×800 frames, score threshold 0 so
 pastes all its detections (latency depends on the weights only through that count). Rows:
 
 - ``shipped``: edge/models/nutsedge_edge.onnx (MobileNetV3-Large-FPN, 640×427), the baseline;
-- ``lite0_427``: configs/edge_shipped.toml with the EfficientNet-Lite0-FPN body, random weights,
-  exported here with fp32 weights (the same heads, the same 640×427 input);
+- each ``--variants BACKBONE:WxH`` (default: the EfficientNet-Lite0-FPN bodies with and without
+  the stride-8 level at 640×427): configs/edge_shipped.toml with that body and input, random
+  weights, exported here with fp32 weights (the same heads);
 - any ``--models`` given (e.g. edge/models/carrot_weed.onnx).
 
 The models run interleaved, frame by frame, so a noisy machine slows them alike; the ratio to
@@ -36,7 +37,8 @@ SHIPPED = REPO / "edge" / "models" / "nutsedge_edge.onnx"
 GOAL_P50_MS = 50.0
 
 
-def _export_lite0(out: Path) -> Path:
+def _export_variant(out: Path, backbone: str, width_px: int, height_px: int) -> Path:
+    """configs/edge_shipped.toml with ``backbone`` at ``width_px`` × ``height_px``, random weights."""
     import torch
 
     from export.pipeline import export_model
@@ -45,7 +47,10 @@ def _export_lite0(out: Path) -> Path:
 
     torch.manual_seed(0)
     cfg = load_config(REPO / "configs" / "edge_shipped.toml")
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn"))
+    model_cfg = dataclasses.replace(
+        cfg.model, backbone=backbone, input_width_px=width_px, input_height_px=height_px
+    )
+    cfg = dataclasses.replace(cfg, model=model_cfg)
     export_model(
         model=build_model(cfg.model).eval(),
         config=cfg,
@@ -61,13 +66,24 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--runs", type=int, default=40)
     p.add_argument("--models", nargs="*", default=[], help="more ONNX files to time beside the shipped one")
+    p.add_argument(
+        "--variants",
+        nargs="*",
+        default=["efficientnet_lite0_fpn:640x427", "efficientnet_lite0_fpn_s16:640x427"],
+        help="BACKBONE:WxH bodies to export with random weights and time (the shipped heads)",
+    )
     a = p.parse_args()
     from edge.inference import InferenceEngine
     from export.scenes import scene_frame
 
     load_start = os.getloadavg()
     tmp = Path(tempfile.mkdtemp(prefix="bench_backbones_"))
-    models = {"shipped": SHIPPED, "lite0_427": _export_lite0(tmp / "lite0_427.onnx")}
+    models = {"shipped": SHIPPED}
+    for v in a.variants:
+        backbone, _, size = v.partition(":")
+        w, _, h = size.partition("x")
+        name = f"{backbone.removeprefix('efficientnet_')}_{w}x{h}"
+        models[name] = _export_variant(tmp / f"{name}.onnx", backbone, int(w), int(h))
     models.update({Path(m).stem: Path(m) for m in a.models})
     engines = {k: InferenceEngine(model_path=v, threads=2, score_threshold=0.0) for k, v in models.items()}
     frames = [scene_frame((800, 1200), seed=10 + i, n_plants=6).rgb for i in range(8)]

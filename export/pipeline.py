@@ -22,6 +22,7 @@ import torch
 from edge.inference import InferenceEngine
 from edge.model_contract import INPUT_NAME, ModelContract
 from export.metadata import DEFAULT_FRAME_WIDTH_PX, build_contract, write_metadata
+from export.graph_passes import fold_pads_into_convs
 from export.onnx_export import OPSET, ExportError, export_onnx, resize_nodes_on_input_path
 from export.parity import FP16_STORAGE, Outputs, ParityError, ParityReport, check_parity
 from export.scenes import Frame, parity_frames
@@ -92,7 +93,10 @@ def export_model(
     t0 = time.perf_counter()
     try:
         export_onnx(module, partial, input_hw=hw, output_names=module.output_names, opset=opset)
-        resizes = resize_nodes_on_input_path(onnx.load(str(partial)))
+        graph = onnx.load(str(partial))
+        if fold_pads_into_convs(graph):
+            onnx.save(graph, str(partial))
+        resizes = resize_nodes_on_input_path(graph)
         if resizes:
             raise ExportError(
                 f"the graph resizes its input ({', '.join(resizes)}); the resize belongs outside the "

@@ -31,10 +31,12 @@ def _pair(text: str, sep: str, kind: type = float) -> tuple[Any, Any]:
 
 
 def _config(a: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from train.synth.appearance import load_appearance
     from train.synth.dataset import SynthConfig
     from train.synth.recombine import RecombineParams
 
     return SynthConfig(
+        appearance=load_appearance(a.appearance),
         n_images=a.n,
         size_wh=a.size,
         seed=a.seed,
@@ -129,6 +131,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--density", type=lambda t: _pair(t, ","), default=(5.0, 10.0), help="plants per megapixel, LOW,HIGH"
     )
     s.add_argument("--background-pool", type=int, default=8)
+    s.add_argument(
+        "--appearance",
+        default="paper",
+        help="appearance randomisation: a preset (paper = none, randomised = the v2 training ranges, "
+        "hard = held-out ranges past them) or a TOML file with an [appearance] table "
+        "(train/synth/appearance.py names every key)",
+    )
     s.add_argument("--workers", type=int, default=0, help="processes (0 = every core)")
     s.add_argument(
         "--shard", type=lambda t: _pair(t, "/", int), default=(0, 1), help="K/N: write the K-th of N parts"

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from train.model.backbones import build_backbone
-from train.model.builders import build_model
+from train.model.builders import build_model, input_normalisation
 from train.model.config import ModelConfig
 from train.model.efficientnet_lite import (
     LITE_MEAN,
@@ -151,6 +151,18 @@ def test_the_fpn_backbone_has_strides_8_16_32_and_a_pool_level() -> None:
     ]
     gn = build_backbone(name="efficientnet_lite0_fpn", norm="group", fpn_channels=32)
     assert any(isinstance(m, torch.nn.GroupNorm) for m in gn.module.modules())
+
+
+def test_the_s16_backbone_drops_the_stride_8_level_and_takes_the_same_weights() -> None:
+    bb = build_backbone(name="efficientnet_lite0_fpn_s16", norm="batch", fpn_channels=32)
+    assert bb.strides_px == (16, 32, 64)
+    assert bb.roi_level_names == ("0", "1")
+    full = build_backbone(name="efficientnet_lite0_fpn", norm="batch", fpn_channels=32)
+    # The same Lite0 body (every ImageNet tensor has its place), only the FPN reads fewer blocks.
+    body_keys = {k for k in bb.module.state_dict() if k.startswith("body.")}
+    assert body_keys == {k for k in full.module.state_dict() if k.startswith("body.")}
+    mean, std = input_normalisation("efficientnet_lite0_fpn_s16")
+    assert mean == LITE_MEAN and std == LITE_STD
 
 
 def test_the_detector_normalises_as_lite_does() -> None:

@@ -19,8 +19,15 @@ from torchvision.models import mobilenet_v3_large, resnet18, resnet50, resnet101
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
 from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork, LastLevelMaxPool
 
-from train.model.config import BACKBONES, ConfigError
-from train.model.efficientnet_lite import BN_EPS, BN_MOMENTUM, FPN_BLOCKS, EfficientNetLite0, Lite0Body
+from train.model.config import BACKBONES, LITE0_BACKBONES, ConfigError
+from train.model.efficientnet_lite import (
+    BN_EPS,
+    BN_MOMENTUM,
+    FPN_BLOCKS,
+    FPN_BLOCKS_S16,
+    EfficientNetLite0,
+    Lite0Body,
+)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,10 +121,11 @@ def build_backbone(*, name: str, norm: str, fpn_channels: int) -> BuiltBackbone:
             extra_blocks=LastLevelMaxPool(),
             norm_layer=fpn_norm,
         )
-    elif name == "efficientnet_lite0_fpn":
+    elif name in LITE0_BACKBONES:
+        blocks = FPN_BLOCKS if name == "efficientnet_lite0_fpn" else FPN_BLOCKS_S16
         # Lite0's own BN constants, so that its ImageNet statistics mean what they meant.
-        body = Lite0Body(norm=norm_factory(norm, eps=BN_EPS, momentum=BN_MOMENTUM))
-        in_channels = [EfficientNetLite0.block_channels(b) for b in FPN_BLOCKS]
+        body = Lite0Body(norm=norm_factory(norm, eps=BN_EPS, momentum=BN_MOMENTUM), return_blocks=blocks)
+        in_channels = [EfficientNetLite0.block_channels(b) for b in blocks]
         module = BodyWithFPN(body, in_channels, fpn_channels, fpn_norm)
     else:
         raise ConfigError(f"model.backbone: must be one of {BACKBONES}, got {name!r}")

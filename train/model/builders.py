@@ -26,7 +26,7 @@ from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
 from train.model.backbones import build_backbone, default_anchor_sizes_px
-from train.model.config import ConfigError, ModelConfig
+from train.model.config import LITE0_BACKBONES, ConfigError, ModelConfig
 from train.model.efficientnet_lite import LITE_MEAN, LITE_STD
 from train.model.roi_heads import NutsedgeRoIHeads
 
@@ -139,7 +139,7 @@ def input_normalisation(backbone: str) -> tuple[tuple[float, float, float], tupl
     """(mean, std) the backbone's pretrained weights expect of RGB in [0, 1]: Lite's [-1, 1]
     for EfficientNet-Lite0, ImageNet's statistics otherwise. Part of the graph (the export
     normalises inside the model), so the edge never needs to know."""
-    if backbone == "efficientnet_lite0_fpn":
+    if backbone in LITE0_BACKBONES:
         return LITE_MEAN, LITE_STD
     return IMAGENET_MEAN, IMAGENET_STD
 

@@ -17,9 +17,13 @@ BACKBONES = (
     "resnet101_fpn",
     "mobilenet_v3_large_fpn",
     "efficientnet_lite0_fpn",
+    "efficientnet_lite0_fpn_s16",
 )
 """resnet50/101 are the paper's (section IV); mobilenet_v3_large and efficientnet_lite0 (ImageNet
-weights through ``[init] backbone_weights_path``) are the cart's; resnet18 is for tests."""
+weights through ``[init] backbone_weights_path``) are the cart's; resnet18 is for tests.
+``efficientnet_lite0_fpn`` reads strides 8 / 16 / 32, ``..._s16`` strides 16 / 32 only."""
+LITE0_BACKBONES = ("efficientnet_lite0_fpn", "efficientnet_lite0_fpn_s16")
+"""The backbones whose body takes Lite0's ImageNet weights and Lite's [-1, 1] input."""
 ARCHITECTURES = ("mask_rcnn", "faster_rcnn")
 MASK_LOSSES = ("kl", "ce")
 NORMS = ("batch", "group")

@@ -30,6 +30,7 @@ import numpy as np
 from train.coco import CATEGORY, rle_encode
 from train.materials.library import Library, load_library, read_rgb, write_image
 from train.progress import Progress
+from train.synth.appearance import AppearanceParams
 from train.synth.recombine import PastedPlant, RecombineParams, SyntheticImage, recombine
 from train.synth.texture import synthesize_texture
 
@@ -49,6 +50,9 @@ class SynthConfig:
     workers: int = 0
     """0 = every core."""
     shard: tuple[int, int] = (0, 1)
+    appearance: AppearanceParams | None = None
+    """Appearance randomisation (train.synth.appearance); None = the paper's images only. Its
+    drawn JPEG quality replaces ``jpeg_quality``."""
 
     def __post_init__(self) -> None:
         if self.n_images < 0:
@@ -151,6 +155,7 @@ def image_record(index: int, img: SyntheticImage, file_name: str) -> dict[str, A
             "height": h,
             "annotation_level": "mask",
             "value_scale": round(img.value_scale, 4),
+            **({"appearance": img.appearance} if img.appearance else {}),
         },
         "annotations": anns,
     }
@@ -184,9 +189,10 @@ def _synth_one(index: int) -> int:
         return -1
     rng = image_rng(cfg.seed, index)
     bg = crop_background(_STATE.pool, cfg.size_wh, rng)
-    img = recombine(bg, _STATE.lib.templates, rng, params=cfg.recombine)
+    img = recombine(bg, _STATE.lib.templates, rng, params=cfg.recombine, appearance=cfg.appearance)
     file_name = f"images/{index:06d}.jpg"
-    write_image(out / file_name, img.rgb, jpeg_quality=cfg.jpeg_quality)
+    quality = img.jpeg_quality if img.jpeg_quality is not None else cfg.jpeg_quality
+    write_image(out / file_name, img.rgb, jpeg_quality=quality)
     rec = image_record(index, img, file_name)
     tmp = label_path.with_name(f".{label_path.name}.tmp")
     label_path.parent.mkdir(parents=True, exist_ok=True)
@@ -219,6 +225,7 @@ def synth_dataset(
                 "density_per_mpx": list(cfg.recombine.density_per_mpx),
                 "value_scale": list(cfg.recombine.value_scale),
                 "background_pool": cfg.background_pool,
+                "appearance": cfg.appearance.to_dict() if cfg.appearance is not None else None,
             },
             indent=1,
         )

@@ -13,6 +13,11 @@ Plants cut by the border are clipped consistently: the mask is cropped, the box 
 extent of the transformed polygon, skeleton segments are clipped to the image. A plant pasted
 later hides the one below it: the lower plant's (visible) mask loses those pixels and records
 ``occluded_fraction``. Finally the whole image's HSV value is scaled uniformly in [0.8, 1.2].
+
+Beyond the paper (issue 16), ``appearance`` (:mod:`train.synth.appearance`) scales the matrix by
+a plant size factor s (the rotation block becomes s·R), places a share of plants touching an
+earlier one, recolours each template before it is pasted, draws turf blades over it, and ends
+with shadows, exposure and camera effects; its defaults change nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +32,14 @@ import numpy as np
 import numpy.typing as npt
 
 from train.materials.library import Template
+from train.synth.appearance import (
+    AppearanceParams,
+    camera_effects,
+    draw,
+    draw_blades,
+    recolour_template,
+    turf_hsv,
+)
 
 U8Image = npt.NDArray[np.uint8]
 
@@ -56,6 +69,8 @@ class Placement:
     template_index: int
     theta_rad: float
     center_px: tuple[float, float]
+    scale: float = 1.0
+    """Size factor s of the plant (1 = the template's own size)."""
 
 
 @dataclass(frozen=True)
@@ -84,14 +99,19 @@ class SyntheticImage:
     rgb: U8Image
     plants: tuple[PastedPlant, ...]
     value_scale: float
+    appearance: dict[str, object] = dataclasses.field(default_factory=dict)
+    """What :mod:`train.synth.appearance` drew for this image (and ``plants``: per plant)."""
+    jpeg_quality: int | None = None
+    """The quality this image should be written at (None: the dataset's own)."""
 
 
 def paper_matrix(
-    theta_rad: float, t_xy: tuple[float, float], centre_uv: tuple[float, float]
+    theta_rad: float, t_xy: tuple[float, float], centre_uv: tuple[float, float], scale: float = 1.0
 ) -> npt.NDArray[np.float64]:
-    """2×3 affine: rotate by the paper's matrix about the template centre, then put it at t."""
+    """2×3 affine: rotate by the paper's matrix (times ``scale``) about the template centre, then
+    put it at t."""
     c, s = math.cos(theta_rad), math.sin(theta_rad)
-    rot = np.array([[c, s], [-s, c]])
+    rot = scale * np.array([[c, s], [-s, c]])
     t = np.asarray(t_xy, np.float64) - rot @ np.asarray(centre_uv, np.float64)
     return np.hstack([rot, t[:, None]])
 
@@ -219,6 +239,38 @@ def paste_template(
     return (x0, y0, x1, y1), alpha
 
 
+def _placements(
+    rng: np.random.Generator,
+    templates: Sequence[Template],
+    shape_hw: tuple[int, int],
+    n: int,
+    appearance: AppearanceParams,
+) -> list[Placement]:
+    """III-A.4's draw of subset, θ and t; with ``appearance``, a size factor per plant and a
+    share of plants put against an earlier one (touching and overlapping plants)."""
+    h, w = shape_hw
+    if n > 0 and not templates:
+        raise ValueError("the material library has no nutsedge templates to paste")
+    chosen = rng.choice(len(templates), size=n, replace=n > len(templates)) if n > 0 else np.zeros(0, int)
+    out: list[Placement] = []
+    for i in chosen:
+        theta = float(rng.uniform(0.0, 2 * math.pi))
+        centre = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
+        scale = draw(rng, appearance.scale)
+        if appearance.cluster_share > 0 and out and rng.random() < appearance.cluster_share:
+            near = out[int(rng.integers(len(out)))]
+            th, tw = templates[near.template_index].rgba.shape[:2]
+            radius = 0.5 * max(th, tw) * near.scale
+            ang = rng.uniform(0, 2 * math.pi)
+            dist = radius * rng.uniform(0.4, 0.9)
+            centre = (
+                float(np.clip(near.center_px[0] + dist * math.cos(ang), 0, w)),
+                float(np.clip(near.center_px[1] + dist * math.sin(ang), 0, h)),
+            )
+        out.append(Placement(int(i), theta, centre, scale))
+    return out
+
+
 def recombine(
     background: U8Image,
     templates: Sequence[Template],
@@ -227,36 +279,34 @@ def recombine(
     params: RecombineParams = RecombineParams(),
     n_plants: int | None = None,
     placements: Sequence[Placement] | None = None,
+    appearance: AppearanceParams | None = None,
 ) -> SyntheticImage:
     """Paste a random subset of ``templates`` onto ``background`` (RGB uint8 [H, W, 3]).
 
     ``placements`` fixes which template goes where (tests, and fields with plants at known
-    positions); otherwise the subset, θ and t are drawn as III-A.4 says.
+    positions); otherwise the subset, θ and t are drawn as III-A.4 says. ``appearance`` adds
+    the randomisation of :mod:`train.synth.appearance` (None: the paper's images only).
     """
     h, w = background.shape[:2]
+    look = appearance if appearance is not None else AppearanceParams()
     if placements is None:
         n = plant_count(rng, (h, w), params.density_per_mpx) if n_plants is None else n_plants
-        if n > 0 and not templates:
-            raise ValueError("the material library has no nutsedge templates to paste")
-        chosen = rng.choice(len(templates), size=n, replace=n > len(templates)) if n > 0 else np.zeros(0, int)
-        placements = [
-            Placement(
-                int(i),
-                float(rng.uniform(0.0, 2 * math.pi)),
-                (float(rng.uniform(0, w)), float(rng.uniform(0, h))),
-            )
-            for i in chosen
-        ]
+        placements = _placements(rng, templates, (h, w), n, look)
+    turf = turf_hsv(background) if appearance is not None else (0.0, 0.0, 0.0)
     canvas = background.copy()
     pasted: list[PastedPlant] = []
+    plant_looks: list[dict[str, object]] = []
     for place in placements:
         if not 0 <= place.template_index < len(templates):
             raise ValueError(
                 f"placement names template {place.template_index}, the library has {len(templates)}"
             )
         t = templates[place.template_index]
+        drawn: dict[str, object] = {}
+        if appearance is not None:
+            t, drawn = recolour_template(t, rng, appearance, turf)
         theta, t_xy = place.theta_rad, place.center_px
-        m = paper_matrix(theta, t_xy, t.center_px)
+        m = paper_matrix(theta, t_xy, t.center_px, place.scale)
         placed = paste_template(canvas, t, m, shadow_strength=params.shadow_strength)
         if placed is None:
             continue
@@ -267,6 +317,10 @@ def recombine(
         inside = clip_polygon(poly, w, h)
         if len(inside) == 0:
             continue
+        if appearance is not None:
+            blades = int(round(draw(rng, appearance.blades_per_plant)))
+            draw_blades(canvas, full, (x0, y0, x1, y1), blades, rng)
+            drawn.update(scale=round(place.scale, 3), blades=blades)
         box = (
             float(inside[:, 0].min()),
             float(inside[:, 1].min()),
@@ -292,6 +346,7 @@ def recombine(
                 theta_rad=theta,
             )
         )
+        plant_looks.append(drawn)
     # Occlusion: a plant loses the pixels of every plant pasted after it.
     above = np.zeros((h, w), bool)
     plants: list[PastedPlant] = []
@@ -301,4 +356,14 @@ def recombine(
     plants.reverse()
     factor = float(rng.uniform(*params.value_scale))
     rgb = scale_value(canvas, factor)
-    return SyntheticImage(rgb=rgb, plants=tuple(plants), value_scale=factor)
+    if appearance is None:
+        return SyntheticImage(rgb=rgb, plants=tuple(plants), value_scale=factor)
+    rgb, image_look = camera_effects(rgb, rng, appearance)
+    quality = int(image_look.pop("jpeg_quality"))
+    return SyntheticImage(
+        rgb=rgb,
+        plants=tuple(plants),
+        value_scale=factor,
+        appearance={**image_look, "plants": plant_looks},
+        jpeg_quality=quality,
+    )

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -51,6 +53,25 @@ def nspm_panel(rec: ImageRecord, rgb: U8Image, sigma_px: float = DEFAULT_SIGMA_P
     return np.clip(grey * (1 - a) + heat * a, 0, 255).astype(np.uint8)
 
 
+def appearance_caption(look: dict[str, Any]) -> str:
+    """One line of what train.synth.appearance drew for an image ("" when nothing was)."""
+    parts = []
+    if "gain" in look:
+        parts.append(f"gain {look['gain']:.2f} wb {look['wb_r']:.2f}/{look['wb_b']:.2f}")
+    if "shadow_darkening" in look:
+        parts.append(f"shadow {look['shadow_darkening']:.2f}x{look['shadow_cover']:.0%}")
+    if "motion_blur_px" in look:
+        parts.append(f"blur {look['motion_blur_px']:.0f}px")
+    if "defocus_sigma_px" in look:
+        parts.append(f"defocus {look['defocus_sigma_px']:.1f}")
+    if "noise_sigma" in look:
+        parts.append(f"noise {look['noise_sigma']:.1f}")
+    plants = look.get("plants", [])
+    if plants:
+        parts.append(f"turf-like {sum(bool(q.get('turf_like')) for q in plants)}/{len(plants)}")
+    return "  ".join(parts)
+
+
 def contact_sheet(
     dataset_json: str | Path,
     out_png: str | Path,
@@ -63,6 +84,9 @@ def contact_sheet(
     records = load_coco(dataset_json)[:n]
     if not records:
         raise ValueError(f"{dataset_json}: the dataset has no images to show")
+    looks = {
+        im.get("id"): im.get("appearance", {}) for im in json.loads(Path(dataset_json).read_text())["images"]
+    }
     rows = []
     for rec in records:
         rgb = read_rgb(rec.path)
@@ -78,6 +102,18 @@ def contact_sheet(
         )
         for panel, text in zip((raw, mid, right), titles, strict=True):
             cv2.putText(panel, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 2, cv2.LINE_AA)
+        caption = appearance_caption(looks.get(rec.image_id) or {})
+        if caption:
+            cv2.putText(
+                raw,
+                caption,
+                (8, size[1] - 10),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.4,
+                (255, 255, 255),
+                1,
+                cv2.LINE_AA,
+            )
         gap_v = np.full((size[1], 6, 3), 255, np.uint8)
         rows.append(np.concatenate([raw, gap_v, mid, gap_v, right], axis=1))
     gap = np.full((6, rows[0].shape[1], 3), 255, np.uint8)

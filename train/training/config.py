@@ -21,7 +21,15 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from train.model.config import ConfigError, ModelConfig, check_unknown, one_of, positive, take
+from train.model.config import (
+    LITE0_BACKBONES,
+    ConfigError,
+    ModelConfig,
+    check_unknown,
+    one_of,
+    positive,
+    take,
+)
 from train.synth.nspm import DEFAULT_SIGMA_PX
 
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
@@ -203,9 +211,9 @@ def parse_config(doc: Mapping[str, Any], *, base_dir: Path) -> RunConfig:
         sigma = dataset_sigma_px(stages)
         if sigma is not None:
             train = replace(train, sigma_px=sigma)
-    if init.backbone_weights_path and model.backbone != "efficientnet_lite0_fpn":
+    if init.backbone_weights_path and model.backbone not in LITE0_BACKBONES:
         raise ConfigError(
-            f"init.backbone_weights_path: only model.backbone = 'efficientnet_lite0_fpn' takes ImageNet "
+            f"init.backbone_weights_path: only model.backbone in {LITE0_BACKBONES} takes ImageNet "
             f"body weights, got backbone {model.backbone!r}"
         )
     if not model.has_mask:

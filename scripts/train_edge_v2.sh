@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Reproduce the v2 edge model (issue 16) from nothing: procedural libraries (train, own test,
+# hard test: three seeds, none shared) -> synthetic sets (training with appearance randomisation,
+# an own test set with a new seed, a hard test set past the training ranges) -> KL Mask R-CNN
+# from the ImageNet EfficientNet-Lite0 body (configs/edge_v2.toml, resumable) -> ONNX export.
+# Data go to data/, runs to runs/ (both ignored by git). Re-running resumes every step.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+RUN=${RUN:-runs/edge-v2}
+mkdir -p data
+[ -f data/lib-train/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train --templates 60 --backgrounds 16 --seed 0
+[ -f data/lib-test/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-test --templates 20 --backgrounds 6 --seed 99
+[ -f data/lib-hard/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-hard --templates 24 --backgrounds 8 --seed 777
+$BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-train -n 1200 --seed 0 --background-pool 8 \
+    --appearance randomised --density 3,20
+$BIN/nutsedge synth images --library data/lib-test --out data/ds-test-own -n 100 --seed 2000 --background-pool 4
+$BIN/nutsedge synth images --library data/lib-hard --out data/ds-hard -n 100 --seed 3000 --background-pool 4 \
+    --appearance hard --density 10,24
+[ "${DATA_ONLY:-0}" = 1 ] && exit 0
+if ls "$RUN"/checkpoints/step_*.pt >/dev/null 2>&1; then
+  $BIN/nutsedge train --resume "$RUN"
+else
+  $BIN/nutsedge train --config configs/edge_v2.toml --run-dir "$RUN"
+fi
