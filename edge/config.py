@@ -71,6 +71,12 @@ reach_y_m = [-0.35, 0.35]
 min_x_m = -0.02
 # Two sightings closer than this on the ground are one plant.
 association_radius_m = 0.04
+# A plant is sent once confirmed: this many sightings, or one whole view whose centre lies in
+# the inner part of the image (off-centre below central_off_centre: 0 = image centre, 1 = a
+# corner), or once it is this close to the bar (cart x, m). 1 = send every first sighting.
+confirm_hits = 2
+confirm_by_x_m = 0.06
+central_off_centre = 0.5
 # Cart speed when the autopilot does not report one, m/s.
 fallback_speed_mps = 1.0
 spray_radius_m = 0.03
@@ -210,6 +216,9 @@ class TargetsConfig:
     reach_y_m: tuple[float, float] = (-0.35, 0.35)
     min_x_m: float = -0.02
     association_radius_m: float = 0.04
+    confirm_hits: int = 2
+    confirm_by_x_m: float = 0.06
+    central_off_centre: float = 0.5
     fallback_speed_mps: float = 1.0
     spray_radius_m: float = 0.03
 
@@ -337,6 +346,8 @@ def _validate(cfg: Config) -> Config:
         t.reach_y_m[0] < t.reach_y_m[1], "targets.reach_y_m", list(t.reach_y_m), "[low, high] with low < high"
     )
     _check(t.association_radius_m > 0, "targets.association_radius_m", t.association_radius_m, "> 0")
+    _check(1 <= t.confirm_hits <= 10, "targets.confirm_hits", t.confirm_hits, "in [1, 10]")
+    _check(0 < t.central_off_centre <= 1, "targets.central_off_centre", t.central_off_centre, "in (0, 1]")
     _check(t.fallback_speed_mps >= 0, "targets.fallback_speed_mps", t.fallback_speed_mps, ">= 0")
     _check(t.spray_radius_m > 0, "targets.spray_radius_m", t.spray_radius_m, "> 0")
     _check(lk.mode in ("targets", "relay"), "link.mode", lk.mode, '"targets" or "relay"')

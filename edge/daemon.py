@@ -44,7 +44,7 @@ from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.nozzles import NozzleBar
 from edge.sim.sprayer import ScoringSprayer
 from edge.skeleton import decode_instance
-from edge.targets import Associator, Odometer, Sighting, Update, box_touches_edge
+from edge.targets import Associator, Odometer, Sighting, Update, box_touches_edge, off_centre
 
 LOG = logging.getLogger("nutsedge.daemon")
 TARGET_FLAG_UPDATE = 2
@@ -215,7 +215,12 @@ class Daemon:
         self.odometer = Odometer()
         self.notifier = Notifier()
         self._camera_reported_ok = True  # READY=1 says "processing frames"
-        self.associator = Associator(radius_m=config.targets.association_radius_m)
+        self.associator = Associator(
+            radius_m=config.targets.association_radius_m,
+            confirm_hits=config.targets.confirm_hits,
+            confirm_by_x_m=config.targets.confirm_by_x_m,
+            central_off_centre=config.targets.central_off_centre,
+        )
         self.model_health = ModelHealth()
         self._rate_log = RateLimitedLog(LOG, interval_s=10.0)
         self.exit_code = 0
@@ -526,6 +531,7 @@ class Daemon:
                 frame_index=frame.index,
                 t_capture_ns=frame.t_mono_ns,
                 truncated=box_touches_edge(result.instances[k].box_xyxy_px, image_wh),
+                off_centre=off_centre((float(centres_px[k][0]), float(centres_px[k][1])), image_wh),
             )
             for k in grounded
         ]
@@ -635,7 +641,7 @@ class Daemon:
         outcomes: list[JournalEntry] = []
         to_send: list[tuple[Update, SprayTarget, JournalEntry]] = []
         for u in updates:
-            if not (u.is_new or u.moved):
+            if not u.send:
                 continue
             t = u.track
             x, y = t.cart_xy_m(s_capture)  # where the plant was, in the cart frame, at capture time
@@ -647,7 +653,7 @@ class Daemon:
                 radius_m=t.radius_m,
                 confidence=round(t.confidence, 4),
                 frame_index=frame.index,
-                extra={"update": not u.is_new},
+                extra={"update": t.sent_xy_odom_m is not None},
             )
             age_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
             reason = ""

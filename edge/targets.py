@@ -14,9 +14,19 @@ cut, or the track has only cut views, is matched within ``truncated_radius_m`` (
 ``radius_m``) instead: otherwise a plant entering at the top edge and leaving at the bottom got
 three targets, two of them 3-7 cm off.
 
-A track is sent when it is first seen, at each later sighting until one send went out (a first
-try dropped for a stale frame, low confidence or a link down must not lose the plant), and again
-(same id, flag UPDATE) only if its estimate moves by more than ``update_move_m``. It is
+Views are not equal (measured lockstep, benchmarks/bench_centres.py, shipped model, demo field
+at 1 m/s): whole views p95 1.4 cm, those whose centre lies in the inner half of the image
+(``off_centre`` < ``central_off_centre``) 1.1 cm, cut views 5.0 cm; and the targets that carried
+the loop's p95 to 4-5 cm were single peripheral views: a plant part detected apart, or a
+second track on a plant cut by the edge. So a track's estimate is the median of its best tier
+of views (central and whole, else whole, else all), and a track is *confirmed*, and only then
+sent, once it has ``confirm_hits`` sightings, or one central whole view, or when its plant is
+about to reach the bar (x ≤ ``confirm_by_x_m`` in the cart frame): one stray view far from the
+image centre sends nothing.
+
+A confirmed track is sent at its first confirmed sighting, at each later sighting until one send
+went out (a first try dropped for a stale frame, low confidence or a link down must not lose the
+plant), and again (same id, flag UPDATE) only if its estimate moves by more than ``update_move_m``. It is
 forgotten once the cart has left it behind (``forget_behind_m`` behind the nozzle bar).
 """
 
@@ -92,6 +102,14 @@ class Sighting:
     frame_index: int
     t_capture_ns: int
     truncated: bool = False
+    off_centre: float = 0.0
+    """Distance of the centre from the image centre over the half-diagonal (0 centre, 1 corner)."""
+
+
+def off_centre(centre_uv_px: tuple[float, float], image_wh: tuple[int, int]) -> float:
+    """:attr:`Sighting.off_centre` of a pixel."""
+    w, h = image_wh
+    return float(math.hypot(centre_uv_px[0] - w / 2, centre_uv_px[1] - h / 2) / (0.5 * math.hypot(w, h)))
 
 
 @dataclass
@@ -107,6 +125,9 @@ class Track:
     sent_xy_odom_m: tuple[float, float] | None = None
     history: list[tuple[float, float]] = field(default_factory=list)
     truncated: list[bool] = field(default_factory=list)  # per history entry
+    tiers: list[int] = field(default_factory=list)
+    """Per history entry: 0 a central whole view, 1 another whole view, 2 a cut one."""
+    confirmed: bool = False
 
     def cart_xy_m(self, odometer_m: float) -> tuple[float, float]:
         return (self.x_odom_m - odometer_m, self.y_m)
@@ -121,6 +142,9 @@ class Update:
     moved: bool
     sighting: int = -1
     """Index of the sighting (in ``Associator.update``'s list) this update came from."""
+    send: bool = True
+    """Whether this update should go to the sprayer: the track is confirmed and new to it, never
+    sent yet, or moved."""
 
 
 class Associator:
@@ -131,15 +155,24 @@ class Associator:
         update_move_m: float = 0.01,
         forget_behind_m: float = 0.3,
         truncated_radius_m: float | None = None,
+        confirm_hits: int = 1,
+        confirm_by_x_m: float = -math.inf,
+        central_off_centre: float = 0.5,
     ):
+        """``confirm_hits`` = 1 sends every track at its first sighting (no confirmation)."""
         if radius_m <= 0:
             raise ValueError(f"radius_m must be > 0, got {radius_m}")
         self.radius_m = radius_m
         self.truncated_radius_m = 2.5 * radius_m if truncated_radius_m is None else truncated_radius_m
         if self.truncated_radius_m < radius_m:
             raise ValueError(f"truncated_radius_m must be >= radius_m, got {self.truncated_radius_m}")
+        if confirm_hits < 1:
+            raise ValueError(f"confirm_hits must be >= 1, got {confirm_hits}")
         self.update_move_m = update_move_m
         self.forget_behind_m = forget_behind_m
+        self.confirm_hits = confirm_hits
+        self.confirm_by_x_m = confirm_by_x_m
+        self.central_off_centre = central_off_centre
         self.tracks: list[Track] = []
         self._next_id = 1
 
@@ -186,19 +219,35 @@ class Associator:
                 last_frame=s.frame_index,
                 history=[(float(pts[i, 0]), float(pts[i, 1]))],
                 truncated=[s.truncated],
+                tiers=[self._tier(s)],
             )
             self._next_id += 1
             self.tracks.append(t)
-            updates.append(Update(track=t, is_new=True, moved=False, sighting=i))
+            send = self._confirm(t, s)
+            updates.append(Update(track=t, is_new=True, moved=False, sighting=i, send=send))
         return updates
+
+    def _tier(self, s: Sighting) -> int:
+        if s.truncated:
+            return 2
+        return 0 if s.off_centre < self.central_off_centre else 1
+
+    def _confirm(self, t: Track, s: Sighting) -> bool:
+        """Confirm ``t`` if it has earned it (module docstring); whether it is confirmed."""
+        if not t.confirmed:
+            t.confirmed = (
+                t.hits >= self.confirm_hits or min(t.tiers) == 0 or s.x_cart_m <= self.confirm_by_x_m
+            )
+        return t.confirmed
 
     def _merge(self, t: Track, xy_odom: npt.NDArray[np.float64], s: Sighting) -> Update:
         t.history.append((float(xy_odom[0]), float(xy_odom[1])))
         t.truncated.append(s.truncated)
-        h = np.array(t.history)
-        whole = ~np.array(t.truncated)
-        if whole.any():  # a plant cut by the image edge has a biased centre: whole views win
-            h = h[whole]
+        t.tiers.append(self._tier(s))
+        tiers = np.array(t.tiers)
+        # A plant cut by the image edge has a biased centre, one far from the image centre a
+        # less sure one: the best views win.
+        h = np.array(t.history)[tiers == tiers.min()]
         t.x_odom_m, t.y_m = float(np.median(h[:, 0])), float(np.median(h[:, 1]))
         t.hits += 1
         t.last_frame = s.frame_index
@@ -209,4 +258,4 @@ class Associator:
         moved = (
             t.sent_xy_odom_m is None or math.dist(t.sent_xy_odom_m, (t.x_odom_m, t.y_m)) > self.update_move_m
         )
-        return Update(track=t, is_new=False, moved=moved)
+        return Update(track=t, is_new=False, moved=moved, send=self._confirm(t, s) and moved)

@@ -128,3 +128,53 @@ def test_each_update_names_the_sighting_it_came_from() -> None:
         seen = frame[u.sighting]
         assert abs(u.track.y_m - seen.y_cart_m) < 0.01
         assert u.is_new == (u.sighting == 0)
+
+
+def v(x: float, y: float, frame: int, off: float, truncated: bool = False) -> Sighting:
+    """A sighting ``off`` of the way from the image centre to a corner."""
+    return Sighting(
+        x_cart_m=x,
+        y_cart_m=y,
+        confidence=0.9,
+        radius_m=0.03,
+        frame_index=frame,
+        t_capture_ns=frame,
+        truncated=truncated,
+        off_centre=off,
+    )
+
+
+def test_a_lone_peripheral_view_sends_nothing_until_confirmed() -> None:
+    """confirm_hits = 2: one whole view near the image's rim (a plant part detected apart, a
+    stray) is held; a second sighting confirms it; a central whole view confirms at once."""
+    a = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
+    (u0,) = a.update([v(0.20, 0.25, 0, off=0.8)], 0.0)
+    assert u0.is_new and not u0.send and not u0.track.confirmed
+    (u1,) = a.update([v(0.14, 0.25, 1, off=0.7)], 0.06)
+    assert u1.track is u0.track and u1.send and u1.track.confirmed
+    (c0,) = a.update([v(0.15, -0.05, 2, off=0.2)], 0.1)
+    assert c0.is_new and c0.send  # central and whole: sure at once
+    (cut,) = a.update([v(0.21, -0.25, 3, off=0.4, truncated=True)], 0.1)
+    assert not cut.send  # a cut view is never "central"
+
+
+def test_a_held_plant_about_to_reach_the_bar_is_sent() -> None:
+    a = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
+    (far,) = a.update([v(0.20, 0.3, 0, off=0.9)], 0.0)
+    (near,) = a.update([v(0.05, -0.3, 1, off=0.9)], 0.0)
+    assert not far.send and near.send
+
+
+def test_the_estimate_is_the_median_of_the_best_views() -> None:
+    a = Associator(radius_m=0.04, update_move_m=0.005)
+    (u0,) = a.update([v(0.50, 0.10, 0, off=0.75)], 0.0)  # whole but peripheral, 2 cm off
+    (u1,) = a.update([v(0.38, 0.10, 1, off=0.3)], 0.1)  # central: odom 0.48
+    assert u1.track.x_odom_m == pytest.approx(0.48) and u1.moved
+    u1.track.sent_xy_odom_m = (u1.track.x_odom_m, u1.track.y_m)  # the daemon sent it
+    (u2,) = a.update([v(0.20, 0.10, 2, off=0.7)], 0.3)  # peripheral again (odom 0.50): ignored
+    assert u2.track.x_odom_m == pytest.approx(0.48) and not u2.send
+
+
+def test_confirmation_settings_are_checked() -> None:
+    with pytest.raises(ValueError, match="confirm_hits"):
+        Associator(radius_m=0.04, confirm_hits=0)

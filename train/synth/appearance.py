@@ -277,8 +277,8 @@ def cast_shadows(rgb: U8Image, rng: np.random.Generator, darkening: float, cover
     """Soft shadows over about ``cover`` of the image: light reduced by ``darkening`` inside,
     a little bluer (sky light fills shade), edges ~2 % of the image wide."""
     h, w = rgb.shape[:2]
-    small = rng.normal(0, 1, (max(h // 32, 4), max(w // 32, 4))).astype(np.float32)
-    small = cv2.GaussianBlur(small, (0, 0), float(rng.uniform(1.5, 3.5)))
+    noise = rng.normal(0, 1, (max(h // 32, 4), max(w // 32, 4))).astype(np.float32)
+    small = np.asarray(cv2.GaussianBlur(noise, (0, 0), float(rng.uniform(1.5, 3.5))), np.float32)
     level = float(np.quantile(small, 1.0 - cover))
     soft = 1.0 / (1.0 + np.exp(-(small - level) / max(float(small.std()) * 0.15, 1e-6)))
     shade = cv2.resize(soft, (w, h), interpolation=cv2.INTER_LINEAR)

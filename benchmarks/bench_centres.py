@@ -1,0 +1,256 @@
+"""Where the plant-centre error grows between the frame and the target (issue 16, item 3).
+
+    .venv/bin/python benchmarks/bench_centres.py [--detectors model,oracle] [--speeds 1,2]
+        [--fps 16] [--field edge/assets/demo_field/field.json] [--model edge/models/nutsedge_edge.onnx]
+        [--start-x-m 0.3] [--length-m 0]
+
+The edge chain without its clocks: the simulated camera (edge.capture.SimCamera, unpaced)
+renders frame k with the cart at x_k = start + v·k / fps, the detector infers, the skeleton
+decoder gives each plant's centre, calib puts it on the ground, and the same
+``edge.targets.Associator`` as the daemon fuses the sightings into tracks. Lockstep, so a slow
+or busy machine gives the same figures as a fast one. ``--fps`` is the rate the daemon
+*processes* at (16.5 frames/s measured with Rerun on), not the camera's 30.
+
+For every sighting (one plant in one frame), against the nearest true plant within 2 spray
+radii: the ground error, whether its box touches the image edge (``truncated``), its distance
+from the image centre. For every track: the error of the estimate the daemon would send (the
+median of whole views, else of all views), of its first sighting (what the first target
+carries), and of other fusion rules, and whether it is a duplicate (a second track on a plant
+that already has one) or false (no plant within 2 radii). Detectors: ``model`` (the ONNX file
+through onnxruntime, 2 threads), ``oracle`` (the field's true skeletons rendered as P_S through
+the same decoder: the chain's own error), ``green`` (the green-threshold baseline).
+Writes benchmarks/results/centres.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import report
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class View:
+    track: int
+    plant: int  # -1: no true plant within the gate
+    err_m: float
+    truncated: bool
+    off_centre: float
+    """Distance of the decoded centre from the image centre, as a fraction of the half-diagonal."""
+    xy_m: tuple[float, float]
+
+
+@dataclass
+class Trk:
+    views: list[View] = field(default_factory=list)
+    sent_xy_m: tuple[float, float] | None = None
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return round(float(np.percentile(values, q)) * 100, 2) if values else None
+
+
+def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str, Any]:
+    import warnings
+
+    from calib.model import default_camera
+    from edge.capture import SimCamera
+    from edge.config import Config
+    from edge.field import load_field
+    from edge.inference import InferenceEngine
+    from edge.sim.green import GreenThresholdDetector
+    from edge.sim.oracle import OracleDetector
+    from edge.skeleton import decode_instance
+    from edge.targets import Associator, Sighting, box_touches_edge, off_centre
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        camera = default_camera()
+    cfg = Config()
+    fld = load_field(a.field)
+    truth = np.array([p.center_m for p in fld.plants], np.float64).reshape(-1, 2)
+    cam = SimCamera(
+        field_map=fld, camera=camera, fps=a.fps, speed_mps=speed_mps, start_x_m=a.start_x_m, realtime=False
+    )
+    x_now = {"x": a.start_x_m}
+    if detector == "model":
+        det: Any = InferenceEngine(model_path=Path(a.model), threads=2)
+    elif detector == "oracle":
+
+        class KnownX(OracleDetector):
+            def locate(self, frame_rgb: np.ndarray) -> float:  # the lockstep knows where the cart is
+                return x_now["x"]
+
+        det = KnownX(field_map=fld, camera=camera, motion=None)  # type: ignore[arg-type]
+    elif detector == "green":
+        det = GreenThresholdDetector()
+    else:
+        raise SystemExit(f"unknown detector {detector!r}")
+    assoc = Associator(
+        radius_m=cfg.targets.association_radius_m,
+        confirm_hits=a.confirm_hits,
+        confirm_by_x_m=a.confirm_by_x_m,
+        central_off_centre=a.central,
+    )
+    gate_m = 2 * cfg.targets.spray_radius_m
+    tracks: dict[int, Trk] = {}
+    end_x = a.start_x_m + a.length_m if a.length_m > 0 else fld.length_m
+    frames = 0
+    while True:
+        x_k = cam.cart_x_at(cam._index)
+        if x_k > end_x:
+            break
+        frame = cam.read()
+        if frame is None:
+            break
+        x_now["x"] = float(frame.truth.get("cart_x_m", x_k))
+        frames += 1
+        res = det.infer(frame.image_rgb)
+        h, w = frame.image_rgb.shape[:2]
+        sightings, centres = [], []
+        for inst in res.instances:
+            plant = decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
+            c = plant.centre_px
+            if c is None:
+                b = inst.box_xyxy_px
+                c = ((b[0] + b[2]) / 2, (b[1] + b[3]) / 2)
+            g = camera.pixel_to_ground(np.array([c], np.float64))[0]
+            if not np.all(np.isfinite(g)):
+                continue
+            centres.append(c)
+            sightings.append(
+                Sighting(
+                    x_cart_m=float(g[0]),
+                    y_cart_m=float(g[1]),
+                    confidence=inst.score,
+                    radius_m=cfg.targets.spray_radius_m,
+                    frame_index=frame.index,
+                    t_capture_ns=frame.t_mono_ns,
+                    truncated=box_touches_edge(inst.box_xyxy_px, (w, h)),
+                    off_centre=off_centre(c, (w, h)),
+                )
+            )
+        for u in assoc.update(sightings, x_now["x"]):
+            s, c = sightings[u.sighting], centres[u.sighting]
+            xy = (s.x_cart_m + x_now["x"], s.y_cart_m)
+            d = np.hypot(truth[:, 0] - xy[0], truth[:, 1] - xy[1]) if len(truth) else np.zeros(0)
+            k = int(np.argmin(d)) if len(d) else -1
+            plant_id = k if k >= 0 and d[k] <= gate_m else -1
+            off = off_centre(c, (w, h))
+            t = tracks.setdefault(u.track.target_id, Trk())
+            t.views.append(
+                View(u.track.target_id, plant_id, float(d[k]) if k >= 0 else np.inf, s.truncated, off, xy)
+            )
+            if u.send and s.x_cart_m >= cfg.targets.min_x_m:
+                t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
+                u.track.sent_xy_odom_m = t.sent_xy_m
+    return summarise(detector, speed_mps, frames, tracks, truth, gate_m, a)
+
+
+def _err(xy: tuple[float, float] | np.ndarray, truth: np.ndarray) -> tuple[int, float]:
+    d = np.hypot(truth[:, 0] - xy[0], truth[:, 1] - xy[1])
+    k = int(np.argmin(d))
+    return k, float(d[k])
+
+
+def summarise(
+    detector: str,
+    speed: float,
+    frames: int,
+    tracks: dict[int, Trk],
+    truth: np.ndarray,
+    gate_m: float,
+    a: argparse.Namespace,
+) -> dict[str, Any]:
+    views = [v for t in tracks.values() for v in t.views if v.plant >= 0]
+    whole = [v.err_m for v in views if not v.truncated]
+    cut = [v.err_m for v in views if v.truncated]
+    central = [v.err_m for v in views if not v.truncated and v.off_centre < 0.5]
+    rules: dict[str, list[float]] = {
+        "sent": [],
+        "first": [],
+        "median_whole": [],
+        "most_central": [],
+        "mean_whole": [],
+    }
+    owner: dict[int, int] = {}
+    duplicates = false_tracks = held = 0
+    for tid, t in sorted(tracks.items()):
+        xy = np.array([v.xy_m for v in t.views])
+        cut_flags = np.array([v.truncated for v in t.views])
+        if t.sent_xy_m is None:
+            held += 1  # never confirmed: nothing went to the sprayer
+            continue
+        k, e = _err(t.sent_xy_m, truth)
+        if e > gate_m:
+            false_tracks += 1
+            continue
+        if k in owner:
+            duplicates += 1
+        owner.setdefault(k, tid)
+        rules["sent"].append(e)
+        rules["first"].append(_err(xy[0], truth)[1])
+        use = xy[~cut_flags] if (~cut_flags).any() else xy
+        rules["median_whole"].append(_err(np.median(use, axis=0), truth)[1])
+        rules["mean_whole"].append(_err(use.mean(axis=0), truth)[1])
+        offs = np.array([v.off_centre + (1.0 if v.truncated else 0.0) for v in t.views])
+        rules["most_central"].append(_err(xy[int(np.argmin(offs))], truth)[1])
+    plants_with_track = len(owner)
+    row: dict[str, Any] = {
+        "detector": detector,
+        "speed_mps": speed,
+        "fps": a.fps,
+        "frames": frames,
+        "views": len(views),
+        "view_cm_p50": _pct([v.err_m for v in views], 50),
+        "view_cm_p95": _pct([v.err_m for v in views], 95),
+        "whole_view_cm_p95": _pct(whole, 95),
+        "cut_view_cm_p95": _pct(cut, 95),
+        "cut_share": round(len(cut) / max(len(views), 1), 3),
+        "central_view_cm_p95": _pct(central, 95),
+        "tracks": len(tracks),
+        "held_tracks": held,
+        "plants_tracked": plants_with_track,
+        "plants": len(truth),
+        "duplicate_tracks": duplicates,
+        "false_tracks": false_tracks,
+        "targets_per_plant": round((len(tracks) - held - false_tracks) / max(plants_with_track, 1), 3),
+    }
+    for name, errs in rules.items():
+        row[f"track_{name}_cm_p50"] = _pct(errs, 50)
+        row[f"track_{name}_cm_p95"] = _pct(errs, 95)
+    return row
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--detectors", default="model,oracle")
+    p.add_argument("--speeds", default="1,2")
+    p.add_argument("--fps", type=float, default=16.0)
+    p.add_argument("--field", default=str(REPO / "edge" / "assets" / "demo_field" / "field.json"))
+    p.add_argument("--model", default=str(REPO / "edge" / "models" / "nutsedge_edge.onnx"))
+    p.add_argument("--start-x-m", type=float, default=0.3)
+    p.add_argument("--length-m", type=float, default=0.0, help="0 = to the strip's end")
+    p.add_argument("--name", default="centres")
+    p.add_argument("--confirm-hits", type=int, default=1, help="edge.targets.Associator's confirm_hits")
+    p.add_argument("--confirm-by-x-m", type=float, default=-1e9)
+    p.add_argument("--central", type=float, default=0.5, help="central_off_centre")
+    a = p.parse_args()
+    load = os.getloadavg()
+    rows = [run_case(d.strip(), float(s), a) for d in a.detectors.split(",") for s in a.speeds.split(",")]
+    report(a.name, rows, {"load_average": load, "field": a.field, "model": a.model})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
