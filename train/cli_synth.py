@@ -97,9 +97,12 @@ def _demo(a: argparse.Namespace) -> int:
 
 
 def _field(a: argparse.Namespace) -> int:
+    from train.synth.appearance import load_appearance
     from train.synth.field import FieldConfig, synth_field
 
     cfg = FieldConfig(
+        appearance=load_appearance(a.appearance),
+        appearance_name=a.appearance,
         length_m=a.length_m,
         width_m=a.width_m,
         px_per_m=a.px_per_m,
@@ -161,6 +164,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lighting", type=float, default=0.15, help="brightness variation along the strip")
     s.add_argument("--library", help="material library (default: procedural materials)")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--appearance",
+        default="paper",
+        help="plants recoloured, scaled and overgrown, cast shadows, a white balance: a preset "
+        "(paper = none, randomised, hard) or a TOML file with an [appearance] table",
+    )
     s.set_defaults(fn=_field)
     s = sub.add_parser("demo", help="procedural library -> synthetic dataset -> contact sheet")
     s.add_argument("--out", default="runs/demo")

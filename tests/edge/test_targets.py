@@ -167,7 +167,7 @@ def test_a_held_plant_about_to_reach_the_bar_is_sent() -> None:
 
 def test_the_estimate_is_the_median_of_the_best_views() -> None:
     a = Associator(radius_m=0.04, update_move_m=0.005)
-    (u0,) = a.update([v(0.50, 0.10, 0, off=0.75)], 0.0)  # whole but peripheral, 2 cm off
+    a.update([v(0.50, 0.10, 0, off=0.75)], 0.0)  # whole but peripheral, 2 cm off
     (u1,) = a.update([v(0.38, 0.10, 1, off=0.3)], 0.1)  # central: odom 0.48
     assert u1.track.x_odom_m == pytest.approx(0.48) and u1.moved
     u1.track.sent_xy_odom_m = (u1.track.x_odom_m, u1.track.y_m)  # the daemon sent it

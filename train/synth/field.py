@@ -6,6 +6,11 @@ slow brightness profile along it stands for clouds and shade (``lighting``), and
 pasted with the recombination of III-A.4 at positions drawn uniformly over the strip
 (a Poisson number, ``density_per_m2`` on average). Templates are assumed to be at the field's
 ground resolution (procedural ones are 2 px/mm = 2000 px/m, the paper's camera at 0.5 m).
+
+``appearance`` (train.synth.appearance; ``nutsedge synth field --appearance hard``) recolours,
+scales and overgrows each plant as synthesis does, casts soft shadows over the strip and gives
+the whole field one white balance. Blur, noise and exposure belong to the simulated camera
+(edge.capture.SimCamera), not to the ground.
 """
 
 from __future__ import annotations
@@ -23,6 +28,14 @@ import numpy as np
 from edge.field import FORMAT, VERSION
 from train.materials.library import Template, load_library, write_image
 from train.materials.procedural import procedural_materials
+from train.synth.appearance import (
+    AppearanceParams,
+    cast_shadows,
+    draw,
+    draw_blades,
+    recolour_template,
+    turf_hsv,
+)
 from train.synth.recombine import paper_matrix, paste_template, transform_points
 from train.synth.texture import synthesize_texture
 
@@ -37,6 +50,9 @@ class FieldConfig:
     """Amplitude of the brightness profile along the strip (0 = even light)."""
     seed: int = 0
     jpeg_quality: int = 88
+    appearance: AppearanceParams | None = None
+    appearance_name: str = "paper"
+    """What ``appearance`` was made from (a preset name or a file), for the field's record."""
 
     def __post_init__(self) -> None:
         for key in ("length_m", "width_m", "px_per_m"):
@@ -77,12 +93,17 @@ def synth_field(
         profile = cv2.resize(knots[:, None], (1, rows), interpolation=cv2.INTER_CUBIC)[:, 0]
         canvas = np.clip(canvas.astype(np.float32) * (1.0 + profile)[:, None, None], 0, 255).astype(np.uint8)
     n = int(rng.poisson(cfg.density_per_m2 * cfg.length_m * cfg.width_m)) if templates else 0
+    look = cfg.appearance
+    turf = turf_hsv(canvas) if look is not None else (0.0, 0.0, 0.0)
     plants: list[dict[str, Any]] = []
     for k in range(n):
         t = templates[int(rng.integers(len(templates)))]
         theta = float(rng.uniform(0, 2 * math.pi))
         centre_px = (float(rng.uniform(0, cols)), float(rng.uniform(0, rows)))
-        m = paper_matrix(theta, centre_px, t.center_px)
+        scale = draw(rng, look.scale) if look is not None else 1.0
+        if look is not None:
+            t, _ = recolour_template(t, rng, look, turf)
+        m = paper_matrix(theta, centre_px, t.center_px, scale)
         light = float(1.0 + rng.uniform(-0.1, 0.1))
         tint = Template(
             template_id=t.template_id,
@@ -93,8 +114,14 @@ def synth_field(
             skeleton_source=t.skeleton_source,
             source=t.source,
         )
-        if paste_template(canvas, tint, m) is None:
+        placed = paste_template(canvas, tint, m)
+        if placed is None:
             continue
+        if look is not None:
+            (x0, y0, x1, y1), alpha = placed
+            mask = np.zeros(canvas.shape[:2], bool)
+            mask[y0:y1, x0:x1] = alpha > 0.5
+            draw_blades(canvas, mask, (x0, y0, x1, y1), int(round(draw(rng, look.blades_per_plant))), rng)
         seg = t.skeleton_px.reshape(-1, 4)
         seg_px = np.concatenate([transform_points(seg[:, :2], m), transform_points(seg[:, 2:], m)], axis=1)
         seg_m = np.concatenate([_to_field_m(seg_px[:, :2], cfg), _to_field_m(seg_px[:, 2:], cfg)], axis=1)
@@ -110,6 +137,8 @@ def synth_field(
                 "template_id": t.template_id,
             }
         )
+    if look is not None:
+        canvas = _shadows_and_white_balance(canvas, rng, look)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_image(out / "field.jpg", canvas, jpeg_quality=cfg.jpeg_quality)
@@ -124,9 +153,22 @@ def synth_field(
         "density_per_m2": cfg.density_per_m2,
         "lighting": cfg.lighting,
         "library": str(library_dir) if library_dir is not None else "procedural",
+        "appearance": cfg.appearance_name,
         "plants": plants,
     }
     tmp = out / ".field.json.tmp"
     tmp.write_text(json.dumps(doc, indent=1))
     os.replace(tmp, out / "field.json")
     return out / "field.json"
+
+
+def _shadows_and_white_balance(
+    canvas: np.ndarray, rng: np.random.Generator, look: AppearanceParams
+) -> np.ndarray:
+    """Cast shadows over the strip (one soft mask for all of it, covering the drawn cover times
+    the shadow share: as much shade as synthesis puts in its images), then one white balance."""
+    if look.cast_shadow_share > 0:
+        cover = draw(rng, look.cast_shadow_cover) * look.cast_shadow_share
+        canvas = cast_shadows(canvas, rng, draw(rng, look.cast_shadow_darkening), cover)
+    wb = np.array([draw(rng, look.white_balance), 1.0, draw(rng, look.white_balance)], np.float32)
+    return np.clip(canvas.astype(np.float32) * wb + 0.5, 0, 255).astype(np.uint8)
