@@ -44,6 +44,20 @@ def _parser() -> argparse.ArgumentParser:
         help="store weights as fp16 (half the file; same speed and parity measured here)",
     )
     p.add_argument(
+        "--detections-per-img",
+        type=int,
+        default=None,
+        help="at most this many plants a frame (default: the training config's); the field's "
+        "density sets it: every detection above --box-score-thresh costs a mask-head pass",
+    )
+    p.add_argument(
+        "--box-score-thresh",
+        type=float,
+        default=None,
+        help="detections below this score never reach the mask head (default: the training "
+        "config's model.box_score_thresh); keep it below the edge's score threshold",
+    )
+    p.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -63,6 +77,29 @@ def _read_eval(path: Path | None) -> dict[str, Any] | None:
     if not isinstance(doc, dict):
         raise ValueError(f"--eval-json {path}: must hold a JSON object, got {type(doc).__name__}")
     return doc
+
+
+def with_inference_limits(loaded: Any, detections: int | None, score_thresh: float | None) -> Any:
+    """``loaded`` (export.checkpoint_io.LoadedModel) with the detection cap and the mask head's
+    score floor changed for inference, in the model, its config and the recorded config."""
+    import dataclasses
+
+    changes: dict[str, Any] = {}
+    if detections is not None:
+        if not 1 <= detections <= 100:
+            raise ValueError(f"--detections-per-img: in [1, 100], got {detections}")
+        loaded.model.roi_heads.detections_per_img = detections
+        changes["detections_per_img"] = detections
+    if score_thresh is not None:
+        if not 0 <= score_thresh < 1:
+            raise ValueError(f"--box-score-thresh: in [0, 1), got {score_thresh}")
+        loaded.model.roi_heads.score_thresh = score_thresh
+        changes["box_score_thresh"] = score_thresh
+    if not changes:
+        return loaded
+    config = dataclasses.replace(loaded.config, model=dataclasses.replace(loaded.config.model, **changes))
+    config_dict = {**loaded.config_dict, "model": {**loaded.config_dict.get("model", {}), **changes}}
+    return dataclasses.replace(loaded, config=config, config_dict=config_dict)
 
 
 def main(argv: list[str]) -> int:
@@ -89,7 +126,9 @@ def main(argv: list[str]) -> int:
 
     try:
         evaluation = _read_eval(args.eval_json)
-        loaded = load_trained(args.checkpoint)
+        loaded = with_inference_limits(
+            load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
+        )
         result = export_model(
             model=loaded.model,
             config=loaded.config,

@@ -74,3 +74,22 @@ def test_bad_inputs_fail_with_a_message(tmp_path: Path, capsys: pytest.CaptureFi
     torch.save({"weights": 1}, not_ours)
     assert main([str(not_ours), "--out", str(tmp_path / "m.onnx")]) == 1
     assert "not a nutsedge training checkpoint" in capsys.readouterr().err
+
+
+def test_the_detection_cap_and_score_floor_can_be_set_for_inference(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A denser field needs more detections a frame than training's cap: the export sets it (and
+    the mask head's score floor) in the graph and in the contract."""
+    out = tmp_path / "dense.onnx"
+    rc = main([str(run_dir), "--out", str(out), "--detections-per-img", "3", "--box-score-thresh", "0.0"])
+    assert rc == 0, capsys.readouterr().err
+    engine = InferenceEngine(model_path=out, threads=1, score_threshold=0.0)
+    post = json.loads(engine.contract.extra["nutsedge.postprocess"])
+    assert post["detections_per_img"] == 3 and post["box_score_thresh_in_graph"] == 0.0
+    from export.scenes import scene_frame
+
+    res = engine.infer(scene_frame((96, 128), seed=1, n_plants=6).rgb)
+    assert len(res.instances) == 3  # random weights fill any cap at score floor 0
+    assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--detections-per-img", "0"]) == 1
+    assert "--detections-per-img: in [1, 100]" in capsys.readouterr().err
