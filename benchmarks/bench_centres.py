@@ -98,9 +98,9 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
         raise SystemExit(f"unknown detector {detector!r}")
     assoc = Associator(
         radius_m=cfg.targets.association_radius_m,
-        confirm_hits=a.confirm_hits,
-        confirm_by_x_m=a.confirm_by_x_m,
-        central_off_centre=a.central,
+        confirm_hits=a.confirm_hits if a.confirm_hits is not None else cfg.targets.confirm_hits,
+        confirm_by_x_m=a.confirm_by_x_m if a.confirm_by_x_m is not None else cfg.targets.confirm_by_x_m,
+        central_off_centre=a.central if a.central is not None else cfg.targets.central_off_centre,
     )
     gate_m = 2 * cfg.targets.spray_radius_m
     tracks: dict[int, Trk] = {}
@@ -242,9 +242,11 @@ def main() -> int:
     p.add_argument("--start-x-m", type=float, default=0.3)
     p.add_argument("--length-m", type=float, default=0.0, help="0 = to the strip's end")
     p.add_argument("--name", default="centres")
-    p.add_argument("--confirm-hits", type=int, default=1, help="edge.targets.Associator's confirm_hits")
-    p.add_argument("--confirm-by-x-m", type=float, default=-1e9)
-    p.add_argument("--central", type=float, default=0.5, help="central_off_centre")
+    p.add_argument(
+        "--confirm-hits", type=int, default=None, help="default: the daemon's targets.confirm_hits"
+    )
+    p.add_argument("--confirm-by-x-m", type=float, default=None, help="default: targets.confirm_by_x_m")
+    p.add_argument("--central", type=float, default=None, help="default: targets.central_off_centre")
     a = p.parse_args()
     load = os.getloadavg()
     rows = [run_case(d.strip(), float(s), a) for d in a.detectors.split(",") for s in a.speeds.split(",")]
