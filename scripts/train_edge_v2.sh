@@ -14,12 +14,20 @@ mkdir -p data
 [ -f data/lib-hard/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-hard --templates 24 --backgrounds 8 --seed 777
 $BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-train -n 1200 --seed 0 --background-pool 8 \
     --appearance randomised --density 3,20
+$BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-val -n 60 --seed 5000 --background-pool 3 \
+    --appearance randomised --density 3,20   # chooses the score threshold, never trained on
 $BIN/nutsedge synth images --library data/lib-test --out data/ds-test-own -n 100 --seed 2000 --background-pool 4
 $BIN/nutsedge synth images --library data/lib-hard --out data/ds-hard -n 100 --seed 3000 --background-pool 4 \
     --appearance hard --density 10,24
+[ -f data/field-hard/field.json ] || $BIN/nutsedge synth field --out data/field-hard --length-m 12 --density 6 \
+    --lighting 0.3 --library data/lib-hard --seed 4242 --appearance hard
+[ -f data/field-hard2/field.json ] || $BIN/nutsedge synth field --out data/field-hard2 --length-m 12 --density 10 \
+    --lighting 0.3 --library data/lib-hard --seed 4243 --appearance hard
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
 if ls "$RUN"/checkpoints/step_*.pt >/dev/null 2>&1; then
   $BIN/nutsedge train --resume "$RUN"
 else
   $BIN/nutsedge train --config configs/edge_v2.toml --run-dir "$RUN"
 fi
+# Export (up to 24 plants a frame; the mask head only for scores >= 0.3), the threshold with the
+# best F1 on the validation set, then every figure of edge/models/MODEL_CARD.md: scripts/eval_edge_v2.sh
