@@ -21,8 +21,8 @@ import torch
 
 from edge.inference import InferenceEngine
 from edge.model_contract import INPUT_NAME, ModelContract
-from export.metadata import DEFAULT_FRAME_WIDTH_PX, build_contract, write_metadata
 from export.graph_passes import fold_pads_into_convs
+from export.metadata import DEFAULT_FRAME_WIDTH_PX, build_contract, write_metadata
 from export.onnx_export import OPSET, ExportError, export_onnx, resize_nodes_on_input_path
 from export.parity import FP16_STORAGE, Outputs, ParityError, ParityReport, check_parity
 from export.scenes import Frame, parity_frames
