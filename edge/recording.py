@@ -112,6 +112,7 @@ PATH_TARGETS = "world/targets"
 PATH_FIELD = "field"
 PATH_FIELD_CART = "field/cart"
 PATH_FIELD_TARGETS = "field/targets"
+"""One entity: the newest MAP_TARGETS targets sent, where each was sent (:class:`MapTargets`)."""
 PATH_FIELD_PLANTS = "field/plants"
 PATH_FIELD_SPRAYS = "field/sprays"
 PATH_LATENCY = "metrics/latency_ms"
@@ -120,6 +121,13 @@ PATH_DROPS = "metrics/drops"
 PATH_RECORDER = "metrics/recorder"
 PATH_LINK = "link/state"
 PATH_LOG = "log"
+
+MAP_TARGETS = 256
+"""Targets the map shows at once (~85 s of the demo field's plants at 1 m/s; older ones are in
+the recording's earlier frames). One entity path per target, as before, grew the Rerun SDK for
+every target ever sent, for the life of the stream (issue 13; rerun-sdk 0.41, one file sink,
+50 000 one-point ``Points3D`` logs: RSS +21 MB on one entity, +35 MB over 256 entities, +158 MB
+over 50 000 entities, ~3 kB each, in steps)."""
 
 TIMELINE_FRAME = "frame"
 TIMELINE_CAPTURE = "capture_time"
@@ -331,6 +339,48 @@ def encode_jpeg(image_rgb: npt.NDArray[np.uint8], quality: int) -> bytes:
     if not ok:
         raise ValueError(f"JPEG encoding failed for an image of shape {image_rgb.shape}")
     return buf.tobytes()
+
+
+# --- the map's targets ---------------------------------------------------------------------
+
+
+class MapTargets:
+    """The newest ``capacity`` targets sent, by target id, in the field-map frame (metres).
+
+    A target sent again (its track moved) moves to where it was sent last and counts as the
+    newest; past ``capacity`` the oldest is forgotten, so a shift of targets stays bounded."""
+
+    def __init__(self, *, capacity: int = MAP_TARGETS) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity: must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self._xyz_m: dict[int, tuple[float, float, float]] = {}  # insertion order: oldest first
+        self._radius_m: dict[int, float] = {}
+
+    def __len__(self) -> int:
+        return len(self._xyz_m)
+
+    def add(self, target_id: int, xyz_map_m: Sequence[float], radius_m: float) -> None:
+        """Note one target sent at ``xyz_map_m`` (x along the strip, y across, z ground)."""
+        self._xyz_m.pop(target_id, None)
+        self._radius_m.pop(target_id, None)
+        self._xyz_m[target_id] = (float(xyz_map_m[0]), float(xyz_map_m[1]), float(xyz_map_m[2]))
+        self._radius_m[target_id] = float(radius_m)
+        while len(self._xyz_m) > self.capacity:
+            oldest = next(iter(self._xyz_m))
+            del self._xyz_m[oldest], self._radius_m[oldest]
+
+    def ids(self) -> list[int]:
+        """Target ids held, oldest first."""
+        return list(self._xyz_m)
+
+    def xyz_m(self) -> FloatArray:
+        """FloatArray[N, 3] of the targets held, in :meth:`ids` order."""
+        return np.asarray(list(self._xyz_m.values()), np.float64).reshape(-1, 3)
+
+    def radii_m(self) -> FloatArray:
+        """FloatArray[N] of their spray radii."""
+        return np.asarray(list(self._radius_m.values()), np.float64)
 
 
 # --- what the loop hands over ---------------------------------------------------------------
@@ -670,7 +720,7 @@ class Recorder:
         self._closed = False
         self._link_state: str | None = None
         self._field_map: _FieldMap | None = None
-        self._logged_target_ids: set[int] = set()
+        self._map_targets = MapTargets()  # the writer thread's only
         self._queue: queue.Queue[object] = queue.Queue(maxsize=queue_frames)
         # Text and camera packets go to their own small queue so a frame backlog never drops them first.
         self._side: queue.Queue[object] = queue.Queue(maxsize=256)
@@ -1338,13 +1388,20 @@ class Recorder:
         rec.log(PATH_TARGETS, rr.Points3D(xyz, radii=radii, labels=labels, colors=colours))
         if f.cart_odom_m is None or not have_ids:
             return
-        # On the map: one entity per target, so every target sent stays drawn where it was sent.
+        # On the map: the newest MAP_TARGETS targets sent stay drawn where each was sent, on one
+        # entity (an entity per target grew the SDK for every target of the shift).
         for k, tid in enumerate(ids):
-            on_map = [xyz[k, 0] + float(f.cart_odom_m), xyz[k, 1], ground_z]
-            rec.log(
-                f"{PATH_FIELD_TARGETS}/{tid}",
-                rr.Points3D([on_map], radii=[radii[k]], labels=[f"#{tid}"], colors=colours[k : k + 1]),
-            )
+            self._map_targets.add(tid, (xyz[k, 0] + float(f.cart_odom_m), xyz[k, 1], ground_z), radii[k])
+        held = self._map_targets.ids()
+        rec.log(
+            PATH_FIELD_TARGETS,
+            rr.Points3D(
+                self._map_targets.xyz_m(),
+                radii=self._map_targets.radii_m(),
+                labels=[f"#{i}" for i in held],
+                colors=plant_colours(held),
+            ),
+        )
 
 
 class RecorderLogHandler(logging.Handler):

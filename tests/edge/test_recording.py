@@ -18,9 +18,11 @@ import pytest
 
 from edge.memory import thread_count
 from edge.recording import (
+    MAP_TARGETS,
     PATH_CAMERA_3D,
     PATH_CENTRES,
     PATH_DETECTIONS,
+    PATH_FIELD_TARGETS,
     PATH_FPS,
     PATH_IMAGE,
     PATH_LATENCY,
@@ -29,6 +31,7 @@ from edge.recording import (
     PATH_MASKS,
     PATH_SKELETONS,
     PATH_TARGETS,
+    MapTargets,
     RecordedCamera,
     Recorder,
     RecorderLogHandler,
@@ -265,6 +268,36 @@ def test_saved_recording_verifies_and_reads_back(tmp_path: Path) -> None:
     from rerun.chunk import RrdReader
 
     assert len(RrdReader(path).blueprints()) == 1
+
+
+def test_map_targets_keep_the_newest_and_move_a_resent_one() -> None:
+    held = MapTargets(capacity=3)
+    for tid in range(1, 6):
+        held.add(tid, (float(tid), 0.1, 0.0), 0.02)
+    assert held.ids() == [3, 4, 5] and len(held) == 3
+    held.add(3, (7.5, -0.2, 0.0), 0.04)  # sent again, moved: the newest now, where sent last
+    assert held.ids() == [4, 5, 3]
+    assert held.xyz_m().tolist()[-1] == [7.5, -0.2, 0.0] and held.radii_m().tolist() == [0.02, 0.02, 0.04]
+    assert MapTargets().xyz_m().shape == (0, 3)
+    with pytest.raises(ValueError, match="capacity"):
+        MapTargets(capacity=0)
+
+
+def test_the_map_is_one_bounded_entity_over_a_shift_of_targets(tmp_path: Path) -> None:
+    """An entity per target sent grew the Rerun SDK by kilobytes for every target of a shift."""
+    path = tmp_path / "map.rrd"
+    rng = np.random.default_rng(3)
+    n_frames, per_frame = 30, 12  # 360 distinct targets, more than the map holds
+    with Recorder(spec=f"save:{path}", rotate_mb=None, camera=camera(), queue_frames=64) as recorder:
+        for i in range(n_frames):
+            assert recorder.log_frame(**frame_kwargs(i, rng, n_targets=per_frame), cart_odom_m=0.1 * i)
+        assert recorder.flush(timeout_s=10.0)
+    data = read_rrd(path)
+    assert not [e for e in data if e.startswith(f"{PATH_FIELD_TARGETS}/")], sorted(data)
+    labels = column(data[PATH_FIELD_TARGETS], "Points3D:labels")
+    assert len(labels) == n_frames and max(len(b) for b in labels) == MAP_TARGETS
+    newest = sorted(100 * i + k for i in range(n_frames) for k in range(per_frame))[-MAP_TARGETS:]
+    assert sorted(int(lab[1:]) for lab in labels[-1]) == newest
 
 
 def test_raw_images_and_every_nth_image(tmp_path: Path) -> None:

@@ -99,13 +99,15 @@ def test_a_run_reads_back_with_its_entities_and_log_lines(
     assert any(
         len([1 for lab in ls or [] if "#" in lab]) for ls in values["/camera/detections"]["Boxes2D:labels"]
     )
-    # The map: the cart's pose per frame, the field's plants, one entity per target sent.
+    # The map: the cart's pose per frame, the field's plants, and on one entity every target sent
+    # (fewer than MAP_TARGETS here), labelled with its id.
     journal_ids = {
         int(json.loads(line)["target_id"])
         for line in (tmp_path / "run" / "targets.jsonl").read_text().splitlines()
         if json.loads(line)["event"] == "sent"
     }
-    map_ids = {int(e.rsplit("/", 1)[1]) for e in rows if e.startswith("/field/targets/")}
+    assert not [e for e in rows if e.startswith("/field/targets/")], "an entity per target again"
+    map_ids = {int(lab[1:]) for batch in values["/field/targets"]["Points3D:labels"] for lab in batch}
     assert map_ids == journal_ids
     xs = [t[0][0] for t in values["/field/cart"]["Transform3D:translation"]]
     assert xs == sorted(xs) and xs[-1] > xs[0], xs  # the cart drives forward along the strip
