@@ -50,10 +50,20 @@ def slope_per_kframe(frames: list[int], y: list[float]) -> float:
     return float(np.polyfit(np.asarray(frames) / 1000.0, np.asarray(y), 1)[0])
 
 
+def _slopes(name: str, picked: list[dict[str, Any]], suffix: str = "") -> dict[str, float]:
+    """``picked`` samples' RSS slope per minute and per 1000 frames, keyed by ``name``."""
+    t, mb, n = ([r[k] for r in picked] for k in ("t_s", "rss_mb", "frames_total"))
+    return {
+        f"rss_{name}_slope_mb_per_min{suffix}": round(slope_per_min(t, mb), 3),
+        f"rss_{name}_slope_mb_per_kframe{suffix}": round(slope_per_kframe(n, mb), 4),
+    }
+
+
 def _teeth(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per recording file (``rec_files`` constant), RSS's highest and lowest sample, and the
     slopes of those over the files that were complete (the last one still growing is left out),
-    per minute and per 1000 frames processed."""
+    per minute and per 1000 frames processed; again without the first file, whose trough is the
+    start-up (model and SDK still warming) rather than a tooth's floor."""
     by_file: dict[int, list[dict[str, Any]]] = {}
     for r in rows:
         by_file.setdefault(int(r["rec_files"]), []).append(r)
@@ -63,18 +73,12 @@ def _teeth(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "rss_peak_per_file_mb": [r["rss_mb"] for r in peaks],
         "rss_trough_per_file_mb": [r["rss_mb"] for r in troughs],
-        "rss_peak_slope_mb_per_min": round(
-            slope_per_min([r["t_s"] for r in peaks], [r["rss_mb"] for r in peaks]), 3
-        ),
-        "rss_trough_slope_mb_per_min": round(
-            slope_per_min([r["t_s"] for r in troughs], [r["rss_mb"] for r in troughs]), 3
-        ),
-        "rss_peak_slope_mb_per_kframe": round(
-            slope_per_kframe([r["frames_total"] for r in peaks], [r["rss_mb"] for r in peaks]), 4
-        ),
-        "rss_trough_slope_mb_per_kframe": round(
-            slope_per_kframe([r["frames_total"] for r in troughs], [r["rss_mb"] for r in troughs]), 4
-        ),
+        "rss_trough_per_file_t_s": [r["t_s"] for r in troughs],
+        "frames_per_file_end": [rs[-1]["frames_total"] for rs in whole],
+        **_slopes("peak", peaks),
+        **_slopes("trough", troughs),
+        **_slopes("peak", peaks[1:], "_after_first_file"),
+        **_slopes("trough", troughs[1:], "_after_first_file"),
     }
 
 
@@ -115,7 +119,14 @@ def main(argv: list[str]) -> int:
     p.add_argument(
         "--sim-inbox", type=int, default=1000, help="messages the simulated autopilot keeps (harness)"
     )
+    p.add_argument(
+        "--from-json", default="", help="only recompute the figures of a soak(.partial).json's rows"
+    )
     a = p.parse_args(argv)
+    if a.from_json:
+        for k, v in figures_of(json.loads(Path(a.from_json).read_text())["rows"]).items():
+            print(f"{k}: {v}")
+        return 0
 
     from edge.config import load_config
     from edge.daemon import Daemon
