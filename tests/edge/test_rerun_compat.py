@@ -52,3 +52,24 @@ def test_rotated_files_take_the_private_path_and_each_opens_with_the_layout(
             [str(rerun), "rrd", "stats", str(path)], capture_output=True, text=True, timeout=60
         )
         assert "blueprint" in (stats.stdout + stats.stderr).lower() or stats.returncode != 0
+
+
+def test_the_check_names_each_internal_that_disappears(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The check above is only as loud as missing_internals: removing the private names makes it
+    say which are gone (as an SDK upgrade that drops them would)."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+    import rerun_bindings
+
+    monkeypatch.delattr(rerun_bindings, "save")
+    monkeypatch.delattr(rrb.Blueprint, "_log_to_stream")
+    monkeypatch.delattr(rr.RecordingStream, "_from_native")
+    monkeypatch.setattr(rr, "__version__", "9.9.9")
+    missing = " | ".join(rerun_compat.missing_internals())
+    for gone in (
+        "rerun_bindings.save is gone",
+        "Blueprint._log_to_stream is gone",
+        "RecordingStream._from_native is gone",
+        "rerun-sdk 9.9.9",
+    ):
+        assert gone in missing, missing
