@@ -2,7 +2,7 @@
 # The figures of the v2 model card, beside the model it replaces and the green-threshold baseline:
 # export the v2 run, choose its score threshold on data/ds-v2-val (best F1), evaluate on the own
 # test set (new seed, other library) and the hard test set, then the lockstep centre benchmark on
-# the demo field and the two hard fields at 1 and 2 m/s. Outputs under runs/evals/ and
+# the demo field, a 16 m strip in its style and the two hard fields at 1 and 2 m/s. Outputs under runs/evals/ and
 # benchmarks/results/. MODEL=... evaluates another file instead of exporting.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,7 +24,7 @@ for d in ds-test-own ds-hard; do
       > "runs/evals/$n-$d.txt"
   done
 done
-for f in edge/assets/demo_field/field.json data/field-hard/field.json data/field-hard2/field.json; do
+for f in edge/assets/demo_field/field.json data/field-own/field.json data/field-hard/field.json data/field-hard2/field.json; do
   n=$(basename "$(dirname "$f")")
   $BIN/python benchmarks/bench_centres.py --detectors model,oracle,green --speeds 1,2 --field "$f" \
     --model "$MODEL" --name "centres_${n}_v2"

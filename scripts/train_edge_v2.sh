@@ -23,6 +23,9 @@ $BIN/nutsedge synth images --library data/lib-hard --out data/ds-hard -n 100 --s
     --lighting 0.3 --library data/lib-hard --seed 4242 --appearance hard
 [ -f data/field-hard2/field.json ] || $BIN/nutsedge synth field --out data/field-hard2 --length-m 12 --density 10 \
     --lighting 0.3 --library data/lib-hard --seed 4243 --appearance hard
+# A longer strip in the demo field's own style (procedural materials, no appearance preset), so
+# that the demo-style closed-loop figures rest on ~100 plants with the demo field.
+[ -f data/field-own/field.json ] || $BIN/nutsedge synth field --out data/field-own --length-m 16 --density 8 --seed 4244
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
 if ls "$RUN"/checkpoints/step_*.pt >/dev/null 2>&1; then
   $BIN/nutsedge train --resume "$RUN"
