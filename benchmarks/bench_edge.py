@@ -5,6 +5,7 @@ is its own); only the detector differs.
 
     .venv/bin/python benchmarks/bench_edge.py [--frames 60] [--model edge/models/nutsedge_edge.onnx]
         [--checkpoint RUN_OR_PT] [--r50-frames 6] [--camera-fps 30 10] [--repeats 1]
+        [--candidate NEW.onnx]
 
 The camera runs at each ``--camera-fps`` (default 30, the daemon's default, and 10). At 30 fps
 the loop cannot take every frame: the grabber hands it the newest (``frames_skipped`` counts the
@@ -19,7 +20,10 @@ times, interleaved, and adds their medians (runs on this machine vary by ±20 %)
 Cases: the shipped ONNX model with Rerun off and with the default rotating recording; the same
 light model in torch eager (when --checkpoint is given); torchvision Mask R-CNN R50-FPN eager at
 1200×800 (the paper's stack; random weights, always 10 detections, so the mask head does the
-same work as a trained model's). Writes benchmarks/results/edge.json.
+same work as a trained model's). ``--candidate NEW.onnx`` runs every ONNX case again with that
+model right after the same case with ``--model`` (interleaved, so a noisy machine slows both
+alike; ``latency_vs_shipped`` and ``fps_vs_shipped`` compare each row with the first row, and
+with ``--repeats`` the medians are per model). Writes benchmarks/results/edge.json.
 """
 
 from __future__ import annotations
@@ -156,6 +160,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--r50-frames", type=int, default=6)
     ap.add_argument("--model", default="")
+    ap.add_argument("--candidate", default="", help="a second ONNX model, each ONNX case run beside --model")
     ap.add_argument("--checkpoint", help="training run or .pt of the shipped model, for the torch-eager case")
     ap.add_argument("--camera-fps", type=float, nargs="+", default=[30.0, 10.0])
     ap.add_argument("--glibc-mmap", action="store_true", help=argparse.SUPPRESS)
@@ -177,13 +182,14 @@ def main() -> int:
     # of the fixed one `nutsedge run` sets (edge/memory.py): what each of those costs.
     onnx_cases.append(("onnx", "default", args.frames, fps0, "eager_sim"))
     onnx_cases.append(("onnx", "default", args.frames, fps0, "glibc_mmap"))
-    cases = [(rep, *c) for rep in range(args.repeats) for c in onnx_cases]
+    models = [args.model] + ([args.candidate] if args.candidate else [])
+    cases = [(rep, *c, m) for rep in range(args.repeats) for c in onnx_cases for m in models]
     if args.checkpoint:
-        cases.append((0, "light_torch", "off", max(args.frames // 3, 5), fps0, ""))
+        cases.append((0, "light_torch", "off", max(args.frames // 3, 5), fps0, "", args.model))
     if args.r50_frames:
-        cases.append((0, "r50", "off", args.r50_frames, fps0, ""))
+        cases.append((0, "r50", "off", args.r50_frames, fps0, "", args.model))
     rows = []
-    for repeat, case, rerun, frames, camera_fps, variant in cases:
+    for repeat, case, rerun, frames, camera_fps, variant, model in cases:
         cmd = [
             sys.executable,
             __file__,
@@ -194,7 +200,7 @@ def main() -> int:
             "--frames",
             str(frames),
             "--model",
-            args.model,
+            model,
             "--camera-fps",
             str(camera_fps),
             "--rerun-image-every-n",
@@ -212,7 +218,7 @@ def main() -> int:
         rows.append(
             {
                 "detector": {
-                    "onnx": "shipped model, onnxruntime",
+                    "onnx": f"{Path(model).name if model else 'shipped model'}, onnxruntime",
                     "light_torch": "shipped model, torch eager",
                     "r50": "torchvision R50-FPN 1200x800, torch eager",
                 }[case],
