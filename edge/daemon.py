@@ -35,7 +35,7 @@ from edge.field import Field
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError, ModelHealth, ModelOutputError
 from edge.journal import JournalEntry, JournalError, TargetJournal
 from edge.logs import RateLimitedLog
-from edge.mavlink.link import MavLink, SendResult, SprayTarget
+from edge.mavlink.link import TARGET_FLAG_NEW, TARGET_FLAG_UPDATE, MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import Nozzle, RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
 from edge.recording import Recorder, RecorderLogHandler, parse_rerun_spec
@@ -47,7 +47,6 @@ from edge.skeleton import decode_instance
 from edge.targets import Associator, Odometer, Sighting, Update, box_touches_edge, off_centre
 
 LOG = logging.getLogger("nutsedge.daemon")
-TARGET_FLAG_UPDATE = 2
 STATS_WINDOW = 10_000
 """Frames the latency percentiles of the summary are taken over."""
 
@@ -675,7 +674,9 @@ class Daemon:
                 radius_m=t.radius_m,
                 confidence=t.confidence,
                 captured_local_ns=frame.t_mono_ns,
-                flags=1 if t.sent_xy_odom_m is None else TARGET_FLAG_UPDATE,  # NEW until one went out
+                flags=TARGET_FLAG_NEW
+                if t.sent_xy_odom_m is None
+                else TARGET_FLAG_UPDATE,  # NEW until one went out
             )
             to_send.append((u, target, entry))
         self.journal.record([e for _, _, e in to_send])

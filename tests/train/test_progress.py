@@ -11,8 +11,7 @@ from pathlib import Path
 import pytest
 
 from edge.cli import main as nutsedge
-from train.progress import Progress
-from train.training.progress import ProgressLine
+from train.progress import Progress, ProgressLine
 
 SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "edge" / "models" / "nutsedge_edge.onnx"
 

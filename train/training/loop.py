@@ -33,6 +33,7 @@ from torch import nn
 from train.model.builders import build_model, parameter_groups
 from train.model.efficientnet_lite import Lite0LoadReport, load_lite0_imagenet, resolve_weights_path
 from train.model.weights import load_initial_weights
+from train.progress import ProgressLine
 from train.training.checkpoint import (
     CheckpointError,
     Position,
@@ -62,7 +63,6 @@ from train.training.distributed import (
     wrap_model,
 )
 from train.training.progress import (
-    ProgressLine,
     append_jsonl,
     plot_losses,
     read_jsonl,

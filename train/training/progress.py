@@ -1,21 +1,15 @@
-"""What a person watches: a stderr progress line, ``losses.jsonl`` and a ``losses.png`` plot.
-
-No tqdm, no matplotlib: the line is rewritten with ``\\r``; the plot is drawn with cv2.
+"""What a person reads after a run: ``losses.jsonl`` and a ``losses.png`` plot (drawn with cv2, no
+matplotlib). The stderr progress line is ``train.progress.ProgressLine``.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import sys
-import time
 from pathlib import Path
-from typing import TextIO
 
 import cv2
 import numpy as np
-
-from train.progress import default_interval_s, is_tty
 
 COLOURS_BGR = (
     (40, 40, 40),
@@ -26,56 +20,6 @@ COLOURS_BGR = (
     (0, 150, 200),
     (120, 120, 0),
 )
-
-
-class ProgressLine:
-    """``stage1 [ 120/1000] 12% loss 1.234 (mask 0.321) 3.1 img/s eta 4m`` on one rewritten line
-    on a terminal; into a file or a pipe, one appended line every 10 s (no carriage returns)."""
-
-    def __init__(self, *, stream: TextIO | None = None, min_interval_s: float | None = None) -> None:
-        self.stream = stream or sys.stderr
-        self.tty = is_tty(self.stream)
-        self.min_interval_s = default_interval_s(self.tty) if min_interval_s is None else min_interval_s
-        self._last = 0.0
-        self._t0 = time.monotonic()
-        self._images = 0
-        self._pending_newline = False
-
-    def update(
-        self,
-        *,
-        stage: str,
-        step: int,
-        total: int,
-        losses: dict[str, float],
-        images: int,
-        steps_left: int | None = None,
-    ) -> None:
-        """``steps_left``: the steps this run will still take in this stage, when it stops before
-        ``total`` (``--max-steps``); the ETA is for those (default ``total - step``)."""
-        self._images += images
-        now = time.monotonic()
-        left = total - step if steps_left is None else min(steps_left, total - step)
-        if now - self._last < self.min_interval_s and left > 0:
-            return
-        self._last = now
-        rate = self._images / max(now - self._t0, 1e-9)
-        eta_s = left * (images / rate) if rate > 0 else math.inf
-        parts = " ".join(f"{k.removeprefix('loss_')} {v:.3f}" for k, v in losses.items() if k != "loss")
-        eta = "?" if not math.isfinite(eta_s) else f"{eta_s:.0f}s" if eta_s < 120 else f"{eta_s / 60:.0f}m"
-        stop = f" (stops at {step + left})" if left < total - step else ""
-        line = (
-            f"{stage} [{step:>6}/{total}] {100 * step / max(total, 1):3.0f}% "
-            f"loss {losses.get('loss', float('nan')):.3f} ({parts}) {rate:.2f} img/s eta {eta}{stop}"
-        )
-        self.stream.write(f"\r{line}" if self.tty else f"{line}\n")
-        self.stream.flush()
-        self._pending_newline = self.tty
-
-    def close(self) -> None:
-        if self._pending_newline:
-            self.stream.write("\n")
-        self.stream.flush()
 
 
 def append_jsonl(path: Path, row: dict[str, object]) -> None:
