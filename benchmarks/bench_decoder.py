@@ -27,6 +27,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -38,7 +39,9 @@ import numpy.typing as npt
 
 from edge.skeleton import DecodedPlant, DecoderParams, box_map_from_roi, decode_frame, decode_instance
 from train.metrics.skeleton_similarity import skeleton_similarity
-from train.metrics.synthetic_plants import SyntheticPlant, degrade_map, plant_map, random_plant
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the synthetic plants of the tests
+from helpers.synthetic_plants import SyntheticPlant, degrade_map, plant_map, random_plant
 
 FRAME_HW = (800, 1200)
 ROI_PX = 28

@@ -25,11 +25,12 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the synthetic plants of the tests
 from _report import report
 from bench_decoder import FRAME_HW, Case, big_plant, decoder_for, evaluate
+from helpers.synthetic_plants import degrade_map, plant_map
 
 from edge.skeleton import DecoderParams, box_map_from_roi
-from train.metrics.synthetic_plants import degrade_map, plant_map
 
 HEAD_CHANNELS = (128, 128)  # configs/edge_shipped.toml mask_head_channels
 PREDICTOR_CHANNELS = 128

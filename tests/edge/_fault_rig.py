@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers.daemon import daemon_overrides
 
 from calib.model import CameraModel
 from edge.capture import DEFAULT_FIELD, CameraError, Frame, SimCamera
@@ -30,34 +31,12 @@ FRAME_WH = (480, 320)
 
 
 def overrides(model: Path, run_dir: Path, *extra: str) -> list[str]:
-    """Config overrides that make every detection a target (the test model has random weights)."""
-    return [
-        f'model.path="{model}"',
-        "model.threads=1",
-        f"camera.width_px={FRAME_WH[0]}",
-        f"camera.height_px={FRAME_WH[1]}",
-        "sim.realtime=false",
-        "targets.min_confidence=0.0",
-        "targets.latency_budget_ms=10000",
-        "targets.reach_y_m=[-5.0, 5.0]",
-        "targets.min_x_m=-5.0",
-        f'rerun.spec="save:{run_dir / "rec.rrd"}"',
-        "run.log_json=false",
-        *extra,
-    ]
+    """Config overrides that make every detection a target, on the rig's smaller camera."""
+    return daemon_overrides(model, run_dir, *extra, frame_wh=FRAME_WH)
 
 
 def make_daemon(model: Path, run_dir: Path, *extra: str) -> Daemon:
     return Daemon(config=load_config(None, overrides(model, run_dir, *extra)), run_dir=run_dir)
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 5.0, poll_s: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return cond()
 
 
 def step_until(d: Daemon, cond: Callable[[], bool], timeout_s: float) -> bool:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.metadata
 import os
 import shutil
@@ -89,27 +88,19 @@ def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny randomly initialised Mask R-CNN exported with the nutsedge contract (192x128 input,
     always 5 detections): it checks the daemon's plumbing and fail-closed rules, not detection quality."""
     import torch
+    from helpers.tiny_model import tiny_config
 
     from export.pipeline import export_model
     from train.model.builders import build_model
-    from train.training.config import load_config as load_train_config
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    cfg = load_train_config(REPO / "configs" / "tiny_test.toml")
-    model_cfg = dataclasses.replace(
-        cfg.model,
-        backbone="mobilenet_v3_large_fpn",
-        fpn_channels=32,
-        box_head_dim=64,
-        mask_head_channels=(16, 16),
-        mask_predictor_channels=16,
+    cfg = tiny_config(
         detections_per_img=5,
         box_score_thresh=0.0,  # always emit detections_per_img, whatever the random weights say
         input_width_px=192,
         input_height_px=128,
     )
-    cfg = dataclasses.replace(cfg, model=model_cfg)
     out = tmp_path_factory.mktemp("edge-model") / "tiny.onnx"
     export_model(
         model=build_model(cfg.model).eval(),

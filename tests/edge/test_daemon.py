@@ -15,27 +15,13 @@ from pathlib import Path
 
 import pytest
 from _mavproxy import start_mavproxy_router
+from helpers.daemon import daemon_overrides as overrides
 
 from edge.config import ConfigError, load_config
 from edge.daemon import Daemon, StartupError
 from edge.journal import read_journal
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def overrides(model: Path, run_dir: Path, *extra: str) -> list[str]:
-    return [
-        f'model.path="{model}"',
-        "model.threads=1",
-        "sim.realtime=false",
-        "targets.min_confidence=0.0",
-        "targets.latency_budget_ms=10000",
-        "targets.reach_y_m=[-5.0, 5.0]",
-        "targets.min_x_m=-5.0",
-        f'rerun.spec="save:{run_dir / "rec.rrd"}"',
-        "run.log_json=false",
-        *extra,
-    ]
 
 
 def run_daemon(model: Path, run_dir: Path, *extra: str) -> tuple[Daemon, dict]:  # type: ignore[type-arg]

@@ -22,8 +22,8 @@ from _fault_rig import (
     scripted_camera,
     sent_entries,
     step_until,
-    wait_until,
 )
+from helpers.wait import wait_until
 
 from edge.sdnotify import Notifier
 

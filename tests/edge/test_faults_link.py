@@ -24,8 +24,8 @@ from _fault_rig import (
     sent_entries,
     step_for,
     step_until,
-    wait_until,
 )
+from helpers.wait import wait_until
 
 from edge.daemon import Daemon
 from edge.mavlink.dialect import load_dialect

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from _fault_rig import wait_until
+from helpers.wait import wait_until
 
 from edge.mavlink.dialect import load_dialect
 from edge.mavlink.link import MavLink, split_datagram

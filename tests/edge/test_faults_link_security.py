@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
-from _fault_rig import make_daemon, step_for, wait_until
+from _fault_rig import make_daemon, step_for
+from helpers.wait import wait_until
 
 from edge.mavlink.link import MavLink, SprayTarget, refusal_key
 from edge.mavlink.signing import write_signing_key

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import onnx
 import pytest
-from _fault_rig import journal, make_daemon, wait_until
+from _fault_rig import journal, make_daemon
+from helpers.wait import wait_until
 
 from edge.daemon import StartupError
 from edge.mavlink.sim_autopilot import SimAutopilot

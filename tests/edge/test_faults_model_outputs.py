@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
-from _fault_rig import make_daemon, step_until, wait_until
+from _fault_rig import make_daemon, step_until
+from helpers.wait import wait_until
 from onnx import helper, numpy_helper
 
 from edge.cli_run import doctor_main

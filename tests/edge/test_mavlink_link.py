@@ -4,26 +4,18 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from helpers.wait import wait_until
 
 from edge.mavlink.dialect import load_dialect
 from edge.mavlink.errors import LinkError
 from edge.mavlink.link import MavLink, SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
 
 
 def make_link(sim: SimAutopilot, cache: Path, **kw: Any) -> MavLink:

@@ -4,24 +4,15 @@ from __future__ import annotations
 
 import socket
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from _mavproxy import start_mavproxy_router
+from helpers.wait import wait_until
 
 from edge.mavlink.link import MavLink, SprayTarget
 from edge.mavlink.relay import MAV_CMD_DO_REPEAT_RELAY
 from edge.mavlink.sim_autopilot import SimAutopilot
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return cond()
 
 
 def free_udp_port() -> int:
@@ -52,7 +43,7 @@ def test_signed_targets_and_commands_cross_mavproxy(
                     link.set_pipeline_healthy(True)
                     return link.healthy
 
-                assert wait_until(healthy, timeout_s=15), link.health()
+                assert wait_until(healthy, timeout_s=15, poll_s=0.02), link.health()
                 captured = time.monotonic_ns()
                 sent = link.send_target(
                     SprayTarget(

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers.wait import wait_until
 
 from edge.mavlink.link import CommandOutcome, MavLink, SprayTarget
 from edge.mavlink.relay import (
@@ -25,15 +26,6 @@ BAR = (
     Nozzle(relay_instance=1, y_cart_m=0.0, half_width_m=0.1),
     Nozzle(relay_instance=2, y_cart_m=0.2, half_width_m=0.1),
 )
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
 
 
 def collect_outcomes(sprayer: RelaySprayer, *, count: int, timeout_s: float = 3.0) -> list[CommandOutcome]:

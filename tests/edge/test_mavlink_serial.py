@@ -15,24 +15,16 @@ import sys
 import threading
 import time
 import tty
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers.wait import wait_until
 
 from edge.mavlink.link import MavLink, SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return cond()
 
 
 class NullModem:
@@ -98,7 +90,9 @@ def test_targets_cross_a_serial_line_to_the_autopilot(modem: NullModem, mavlink_
         ) as link,
     ):
         link.set_pipeline_healthy(True)
-        assert wait_until(lambda: (link.set_pipeline_healthy(True), link.healthy)[1]), link.health()
+        assert wait_until(
+            lambda: (link.set_pipeline_healthy(True), link.healthy)[1], timeout_s=10.0, poll_s=0.02
+        ), link.health()
         assert link.autopilot_system_id == sim.system_id
         assert link.time_fix() is not None
         result = link.send_target(
@@ -158,7 +152,11 @@ def test_nutsedge_run_sends_over_a_serial_link_with_baud(
         summary = json.loads((tmp_path / "run" / "summary.json").read_text())
         assert summary["targets_sent"] > 0, proc.stdout
         # Every target the daemon reports as sent arrived at the far end of the line.
-        assert wait_until(lambda: len(sim.received("NUTSEDGE_SPRAY_TARGET")) == summary["targets_sent"])
+        assert wait_until(
+            lambda: len(sim.received("NUTSEDGE_SPRAY_TARGET")) == summary["targets_sent"],
+            timeout_s=10.0,
+            poll_s=0.02,
+        )
         assert sim.received("HEARTBEAT"), "the daemon's heartbeat never crossed the serial line"
 
 

@@ -3,26 +3,18 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
 import pytest
+from helpers.wait import wait_until
 
 from edge.mavlink.dialect import load_dialect
 from edge.mavlink.link import MavLink, SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
 
 MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_ARDUPILOTMEGA = 10, 3
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
 
 
 def heartbeat_frame(d: ModuleType, *, key: bytes | None, timestamp_10us: int = 0, link_id: int = 0) -> bytes:

@@ -7,25 +7,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from helpers.synthetic_plants import SyntheticPlant, degrade_map, plant_box, plant_map, random_plant, star
 
 from edge.skeleton import DecoderParams, box_map_from_roi, decode_frame, decode_instance, thin
 from train.metrics.skeleton_similarity import skeleton_similarity
-from train.metrics.synthetic_plants import SyntheticPlant, degrade_map, plant_box, plant_map, random_plant
 
-
-def _star(centre: tuple[float, float], angles_deg: list[float], lengths: list[float]) -> SyntheticPlant:
-    cu, cv = centre
-    seg = np.array(
-        [
-            [cu, cv, cu + ln * math.cos(math.radians(a)), cv + ln * math.sin(math.radians(a))]
-            for a, ln in zip(angles_deg, lengths, strict=True)
-        ],
-        dtype=np.float32,
-    )
-    return SyntheticPlant(segments_px=seg, centre_px=centre, box_xyxy_px=plant_box(seg, pad_px=6.0))
-
-
-KNOWN = _star((200.3, 180.7), [10, 85, 160, 230, 300], [70, 110, 90, 60, 120])
+KNOWN = star((200.3, 180.7), [10, 85, 160, 230, 300], [70, 110, 90, 60, 120])
 
 
 def _centre_error(plant: SyntheticPlant, centre: tuple[float, float] | None) -> float:
@@ -79,7 +66,7 @@ def test_nan_map_is_zero_and_wrong_rank_is_an_error() -> None:
 
 def test_plant_cut_by_the_frame_border() -> None:
     frame_hw = (800, 1200)
-    plant = _star((25.0, 400.0), [0, 60, 120, 180, 250], [100, 90, 80, 110, 70])
+    plant = star((25.0, 400.0), [0, 60, 120, 180, 250], [100, 90, 80, 110, 70])
     box = plant_box(plant.segments_px, pad_px=6.0, frame_hw=frame_hw)
     clipped = SyntheticPlant(segments_px=plant.segments_px, centre_px=plant.centre_px, box_xyxy_px=box)
     assert box[0] == 0
@@ -91,7 +78,7 @@ def test_plant_cut_by_the_frame_border() -> None:
 
 
 def test_single_leaf_falls_back_to_the_centroid() -> None:
-    plant = _star((50.0, 50.0), [0], [100])
+    plant = star((50.0, 50.0), [0], [100])
     d = decode_instance(plant_map(plant), offset_uv_px=plant.box_xyxy_px[:2])
     assert d.centre_method == "centroid"
     assert d.centre_px is not None and abs(d.centre_px[1] - 50.0) < 2.0

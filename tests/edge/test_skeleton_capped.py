@@ -12,6 +12,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from helpers.synthetic_plants import degrade_map, plant_map, star
 
 from edge.skeleton import (
     DecoderParams,
@@ -23,26 +24,13 @@ from edge.skeleton import (
     thin,
 )
 from train.metrics.skeleton_similarity import as_pixels, nearest_distance_px, skeleton_similarity
-from train.metrics.synthetic_plants import SyntheticPlant, degrade_map, plant_box, plant_map
 
 FULL = DecoderParams(max_map_side_px=None)
 CAPPED = DecoderParams()  # the default cap
 
 
-def _star(centre: tuple[float, float], angles_deg: list[float], lengths: list[float]) -> SyntheticPlant:
-    cu, cv = centre
-    seg = np.array(
-        [
-            [cu, cv, cu + ln * math.cos(math.radians(a)), cv + ln * math.sin(math.radians(a))]
-            for a, ln in zip(angles_deg, lengths, strict=True)
-        ],
-        dtype=np.float32,
-    )
-    return SyntheticPlant(segments_px=seg, centre_px=centre, box_xyxy_px=plant_box(seg, pad_px=6.0))
-
-
 # A large plant: its box is ~290 × 270 px, so the default cap reduces it ~3.6×.
-BIG = _star((611.7, 402.2), [5, 70, 140, 200, 255, 320], [140, 120, 135, 140, 125, 110])
+BIG = star((611.7, 402.2), [5, 70, 140, 200, 255, 320], [140, 120, 135, 140, 125, 110])
 
 
 def _err(c: tuple[float, float] | None, ref: tuple[float, float]) -> float:
@@ -118,7 +106,7 @@ def test_capped_decode_of_model_like_maps_agrees_with_box_resolution() -> None:
 def test_capped_outputs_map_back_to_frame_pixels() -> None:
     # An elongated plant far from the origin: the map is 111 × 303 px, reduced to 29 × 80, so
     # the two axes scale differently (s_x = 80/303, s_y = 29/111) and offsets are large.
-    plant = _star((903.4, 517.8), [0, 70, 130, 180, 250, 300], [140, 50, 60, 150, 55, 50])
+    plant = star((903.4, 517.8), [0, 70, 130, 180, 250, 300], [140, 50, 60, 150, 55, 50])
     m = plant_map(plant)
     off = plant.box_xyxy_px[:2]
     d = decode_instance(m, params=CAPPED, offset_uv_px=off)

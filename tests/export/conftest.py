@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
+from helpers.tiny_model import tiny_config as tiny_helper_config
 
 from train.model.builders import build_model
-from train.training.config import RunConfig, load_config
-
-REPO = Path(__file__).resolve().parents[2]
-TINY_TOML = REPO / "configs" / "tiny_test.toml"
+from train.training.config import RunConfig
 
 
 @dataclass(frozen=True)
@@ -27,18 +23,7 @@ class Tiny:
 
 def tiny_config() -> RunConfig:
     """configs/tiny_test.toml with the cart's backbone, narrower, and a mask-IoU suppression set."""
-    cfg = load_config(TINY_TOML)
-    model = dataclasses.replace(
-        cfg.model,
-        backbone="mobilenet_v3_large_fpn",
-        fpn_channels=32,
-        box_head_dim=64,
-        mask_head_channels=(16, 16),
-        mask_predictor_channels=16,
-        detections_per_img=10,
-        mask_nms_thresh=0.5,
-    )
-    return dataclasses.replace(cfg, model=model)
+    return tiny_helper_config(detections_per_img=10, mask_nms_thresh=0.5)
 
 
 def tiny_model(seed: int = 0) -> Tiny:

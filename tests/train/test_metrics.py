@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers.synthetic_plants import plant_map, random_plant
 
 from train.metrics import (
     EvalParams,
@@ -26,7 +27,6 @@ from train.metrics import (
     size_weighted,
     skeleton_similarity,
 )
-from train.metrics.synthetic_plants import plant_map, random_plant
 
 
 def test_region_iou_by_hand() -> None:

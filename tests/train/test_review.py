@@ -8,9 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers.synthetic_plants import plant_map, random_plant
 
 from train.metrics import HumanPlant, ModelPlant, aggregate, evaluate_image
-from train.metrics.synthetic_plants import plant_map, random_plant
 from train.review import ReviewError, read_review, review_inputs, write_review
 
 

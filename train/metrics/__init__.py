@@ -6,7 +6,6 @@
 - rates.py: r_S-IoU / C_Ss (eq. (11)-(12)), r_d, r_a, r_FP, r_FN (IV-C)
 - image_eval.py: one image: pairs, R_a / R_c, auto-review from ground truth
 - table.py: the set-level table as a JSON-able dict
-- synthetic_plants.py: plants with known skeletons for checking decoder and metrics
 """
 
 from train.metrics.image_eval import (

@@ -44,6 +44,19 @@ def plant_box(
     return (x0, y0, x1, y1)
 
 
+def star(centre: tuple[float, float], angles_deg: list[float], lengths: list[float]) -> SyntheticPlant:
+    """A plant whose leaves leave ``centre`` (frame px) at ``angles_deg`` with ``lengths`` (px)."""
+    cu, cv = centre
+    seg = np.array(
+        [
+            [cu, cv, cu + ln * math.cos(math.radians(a)), cv + ln * math.sin(math.radians(a))]
+            for a, ln in zip(angles_deg, lengths, strict=True)
+        ],
+        dtype=np.float32,
+    )
+    return SyntheticPlant(segments_px=seg, centre_px=centre, box_xyxy_px=plant_box(seg, pad_px=6.0))
+
+
 def random_plant(
     rng: np.random.Generator,
     *,

@@ -1,0 +1,28 @@
+"""configs/tiny_test.toml narrowed to the cart's backbone: the tiny randomly initialised model the
+export tests check and the edge tests export (each adds its own ``model_changes``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from train.training.config import RunConfig, load_config
+
+REPO = Path(__file__).resolve().parents[2]
+TINY_TOML = REPO / "configs" / "tiny_test.toml"
+
+
+def tiny_config(**model_changes: Any) -> RunConfig:
+    """configs/tiny_test.toml with a narrow MobileNetV3-FPN (the cart's backbone), then ``model_changes``."""
+    cfg = load_config(TINY_TOML)
+    model = dataclasses.replace(
+        cfg.model,
+        backbone="mobilenet_v3_large_fpn",
+        fpn_channels=32,
+        box_head_dim=64,
+        mask_head_channels=(16, 16),
+        mask_predictor_channels=16,
+        **model_changes,
+    )
+    return dataclasses.replace(cfg, model=model)
