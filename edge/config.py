@@ -108,7 +108,7 @@ image_scale = 0.5
 # every frame): each image costs a resize and a JPEG encode on the recorder's thread.
 image_every_n = 1
 # A new .rrd file every rotate_mb (64 MB: ~1.5 minutes at 15 processed frames/s), each a new
-# file sink: the SDK's memory grows with a sink's life (edge/recording.py). Keep at most
+# file sink: the SDK's memory grows with a sink's life (edge/recording/writer.py). Keep at most
 # max_files of them (0 = keep all; 60 files: ~1.5 hours).
 rotate_mb = 64.0
 max_files = 60

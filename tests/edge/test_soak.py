@@ -15,7 +15,7 @@ FRAMES = 1000
 WARM_UP_FRAMES = 200
 # Measured in session 2 (tiny model, 3000 frames, 16 MB files): +14.8 MB, ~5 kB a frame, inside
 # the Rerun SDK (flat with Rerun off); each file was then a new SDK stream, which leaked (see
-# edge/recording.py). 25 MB over 800 frames (31 kB a frame) catches a leak of any frame-sized or
+# edge/recording/writer.py). 25 MB over 800 frames (31 kB a frame) catches a leak of any frame-sized or
 # per-detection buffer.
 MAX_GROWTH_MB = 25.0
 
@@ -50,7 +50,7 @@ def test_memory_stays_flat_over_a_bounded_soak(edge_model: Path, tmp_path: Path)
     assert laps >= 3, f"the soak should lap the strip several times, got {laps}"
     assert summary["targets_sent"] > 100, summary
     assert len(summary["recording"]) >= 2, "the rotating recording should have rotated"
-    # Each rotation once left an SDK stream behind with its threads (edge/recording.py).
+    # Each rotation once left an SDK stream behind with its threads (edge/recording/writer.py).
     assert max(threads) <= threads[0] + 2, f"threads grew with the rotations: {threads}"
     after_warm_up = [mb for frames, mb in samples if frames >= WARM_UP_FRAMES]
     growth = after_warm_up[-1] - after_warm_up[0]

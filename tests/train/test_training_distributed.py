@@ -14,7 +14,8 @@ import torch.multiprocessing as mp
 from train.model.builders import build_model
 from train.training.config import PARTS, RunConfig, config_from_dict, parse_config
 from train.training.data import epoch_order
-from train.training.loop import _stage_datasets, forward_losses, seed_everything, train_run
+from train.training.loop import forward_losses, seed_everything, train_run
+from train.training.stage import stage_datasets
 from train.training.toy_dataset import write_toy_coco
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -83,7 +84,7 @@ def test_two_gloo_processes_match_the_single_process_mean_gradient(tmp_path: Pat
     torch.set_num_threads(1)
     seed_everything(cfg.seed)
     start = build_model(cfg.model).state_dict()
-    train_ds, _ = _stage_datasets(cfg, cfg.stages[0])
+    train_ds, _ = stage_datasets(cfg, cfg.stages[0])
     order = epoch_order(len(train_ds), seed=cfg.seed, epoch=0)
     grads: dict[str, torch.Tensor] = {}
     for rank in (0, 1):

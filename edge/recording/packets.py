@@ -1,0 +1,160 @@
+"""What the loop hands the recorder's worker (the packets on its queues, the camera drawn in 3D)
+and what the recorder reports back (``RecorderStatus``)."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from edge.recording.overlays import FloatArray, MaskInput
+from edge.recording.spec import RerunMode
+
+if TYPE_CHECKING:
+    from calib.model import CameraModel
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RecordedCamera:
+    """The camera as drawn in 3D: K [3, 3] px for ``image_size_wh``, pose in the cart frame (FRD, m).
+
+    rotation_cart_from_cam: R [3, 3], a camera-frame (OpenCV: x right, y down, z out of the lens)
+        direction expressed in the cart frame (``calib.frames``).
+    camera_position_cart_m: [3] camera centre in the cart frame.
+    ground_z_cart_m: the ground is the plane z = ground_z_cart_m; targets are drawn on it.
+    footprint_cart_m: optional [P, 2] outline of the image on the ground (x, y), drawn closed.
+    """
+
+    camera_matrix_px: FloatArray
+    image_size_wh: tuple[int, int]
+    rotation_cart_from_cam: FloatArray
+    camera_position_cart_m: FloatArray
+    ground_z_cart_m: float = 0.0
+    footprint_cart_m: FloatArray | None = None
+
+    @classmethod
+    def from_model(cls, model: CameraModel) -> RecordedCamera:
+        """From a ``calib.model.CameraModel``; the footprint is the image border cast on the ground."""
+        w, h = model.image_size_wh
+        border = np.array(
+            [[u, -0.5] for u in np.linspace(-0.5, w - 0.5, 9)]
+            + [[w - 0.5, v] for v in np.linspace(-0.5, h - 0.5, 7)[1:]]
+            + [[u, h - 0.5] for u in np.linspace(w - 0.5, -0.5, 9)[1:]]
+            + [[-0.5, v] for v in np.linspace(h - 0.5, -0.5, 7)[1:-1]]
+        )
+        ground = model.pixel_to_ground(border)
+        footprint = ground[np.all(np.isfinite(ground), axis=1)]
+        return cls(
+            camera_matrix_px=np.asarray(model.camera_matrix, np.float64),
+            image_size_wh=(int(w), int(h)),
+            rotation_cart_from_cam=np.asarray(model.rotation_cart_from_cam, np.float64),
+            camera_position_cart_m=np.asarray(model.camera_position_cart_m, np.float64),
+            ground_z_cart_m=float(model.ground_z_cart_m),
+            footprint_cart_m=footprint if len(footprint) >= 3 else None,
+        )
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FramePacket:
+    """One frame's record, as ``Recorder.log_frame`` documents its arguments."""
+
+    frame_index: int
+    capture_wall_ns: int
+    image_rgb: npt.NDArray[np.uint8] | None
+    boxes_xyxy_px: npt.ArrayLike | None
+    scores: npt.ArrayLike | None
+    class_ids: npt.ArrayLike | None
+    masks: MaskInput | None
+    skeletons_px: Sequence[npt.ArrayLike] | None
+    centres_px: npt.ArrayLike | None
+    targets_cart_m: npt.ArrayLike | None
+    target_ids: Sequence[int] | npt.ArrayLike | None
+    target_radius_m: float | npt.ArrayLike | None
+    latency_ms: Mapping[str, float] | None
+    fps: float | None
+    drops: Mapping[str, int] | None
+    link_state: str | None
+    track_ids: npt.ArrayLike | None = None
+    cart_odom_m: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class FieldMapPacket:
+    """The strip's truth in the map frame (simulator): plant centres [P, 2] m and the strip's extent."""
+
+    plants_xy_m: FloatArray
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpraysPacket:
+    """Sprayed rectangles [S, 4] (x0, x1, y0, y1) m in the map frame."""
+
+    rects_m: FloatArray
+
+
+@dataclass(frozen=True, kw_only=True)
+class TextPacket:
+    """A line for the ``log`` entity."""
+
+    level: str
+    message: str
+    wall_ns: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class FlushPacket:
+    """A flush request: ``done`` is set once what was queued before it reached the sink."""
+
+    done: threading.Event
+    timeout_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class RecorderStatus:
+    """What the recorder has done, for the daemon's logs and health (never raises to get it).
+
+    healthy: the worker is alive, the last call into Rerun succeeded, and (connect) the viewer
+        is reachable. The daemon keeps spraying either way; it only reports this.
+    frames_dropped: per reason: "queue_full" (the worker is behind or blocked),
+        "viewer_unreachable" (connect mode, nothing listening), "closed" (after ``close``).
+    """
+
+    mode: RerunMode
+    healthy: bool
+    frames_queued: int
+    frames_logged: int
+    frames_dropped: dict[str, int]
+    errors: int
+    last_error: str | None
+    files: tuple[Path, ...]
+    paused_reason: str | None = None
+    """Why the recording is paused by its storage budget (None: it is not)."""
+
+
+@dataclass(kw_only=True)
+class Counters:
+    """What the worker counts, read by ``Recorder.status`` (under the recorder's lock)."""
+
+    queued: int = 0
+    logged: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    errors: int = 0
+    last_error: str | None = None
+    last_ok: bool = True
+    viewer_ok: bool = True
+    sink_ok: bool = True
+    paused_reason: str | None = None
+
+    def drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+
+
+STOP = object()
+"""Put on the frame queue by ``Recorder.close``: the worker stops after what is queued."""
