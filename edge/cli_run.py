@@ -170,6 +170,8 @@ def doctor_main(argv: list[str]) -> int:
     except ConfigError as exc:
         print(f"FAIL config: {exc}")
         return 2
+    import cv2
+
     from edge.capture import CameraError, open_source
     from edge.daemon import build_camera
     from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
@@ -186,7 +188,7 @@ def doctor_main(argv: list[str]) -> int:
                     "UNCALIBRATED nominal camera (targets may be off by cm): run `nutsedge calib`",
                 )
             )
-    except Exception as exc:
+    except (ValueError, OSError, cv2.error) as exc:  # CalibrationError is a ValueError
         results.append(("calibration", FAIL, str(exc)))
         cam = None
     try:
@@ -228,6 +230,7 @@ def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:
     """Open the configured link and wait up to ``timeout_s`` for the autopilot to be healthy."""
     if cfg.link.url == "sim":
         return ("link", OK, "simulated autopilot (loopback)")
+    from edge.mavlink.errors import LinkError
     from edge.mavlink.link import MavLink
 
     where = cfg.link.url + (f" at {cfg.link.baud} baud" if cfg.link.url.startswith("/dev/") else "")
@@ -245,7 +248,7 @@ def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:
         h = link.health()
         link.close()
         return ("link", OK if h.healthy else FAIL, where + ("" if h.healthy else ": " + "; ".join(h.reasons)))
-    except Exception as exc:  # any failure to open is reported, never raised: doctor reports all parts
+    except (LinkError, OSError, ValueError) as exc:  # reported, never raised: doctor reports all parts
         return ("link", FAIL, f"{where}: {exc}")
 
 

@@ -49,6 +49,7 @@ def main(argv: list[str]) -> int:
 
     from edge.capture import DEFAULT_FIELD
     from edge.field import FieldError, load_field
+    from edge.mavlink.errors import LinkError
     from edge.mavlink.signing import load_signing_key
     from edge.sim.motion import CartMotion, ProfileError, SpeedProfile
     from edge.sim.nozzles import NozzleBar
@@ -81,7 +82,7 @@ def main(argv: list[str]) -> int:
     )
     try:
         sprayer.start()
-    except Exception as exc:  # pymavlink raises OSError, ValueError, serial errors for a bad URL
+    except (LinkError, OSError, ValueError) as exc:  # a bad URL (serial errors are OSErrors)
         print(f"nutsedge sim-sprayer: cannot listen on {a.url!r}: {exc}", file=sys.stderr)
         return 3
     motion.start()

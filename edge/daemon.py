@@ -25,6 +25,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import cv2
 import numpy as np
 
 from calib.camera_file import load_camera
@@ -35,6 +36,7 @@ from edge.field import Field
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError, ModelHealth, ModelOutputError
 from edge.journal import JournalEntry, JournalError, TargetJournal
 from edge.logs import RateLimitedLog
+from edge.mavlink.errors import LinkError
 from edge.mavlink.link import TARGET_FLAG_NEW, TARGET_FLAG_UPDATE, MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import Nozzle, RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
@@ -239,7 +241,7 @@ class Daemon:
             raise StartupError(f"run folder {self.run_dir}: {exc}", exit_code=EXIT_CONFIG) from exc
         try:
             self.camera = build_camera(cfg)
-        except Exception as exc:
+        except (ValueError, OSError, cv2.error) as exc:  # CalibrationError is a ValueError
             raise StartupError(f"camera calibration: {exc}", exit_code=EXIT_CONFIG) from exc
         model_path = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
         threshold = None if cfg.model.score_threshold == "model" else float(cfg.model.score_threshold)
@@ -291,7 +293,6 @@ class Daemon:
         url = cfg.link.url
         key_path = Path(cfg.link.signing_key) if cfg.link.signing_key else None
         if url == "sim":
-            from edge.mavlink.errors import LinkError
             from edge.mavlink.signing import load_signing_key
 
             try:
@@ -319,7 +320,7 @@ class Daemon:
                 signing_key_path=key_path,
                 heartbeat_timeout_s=cfg.link.heartbeat_timeout_s,
             ).start()
-        except Exception as exc:
+        except (LinkError, OSError, ValueError) as exc:  # LinkError wraps pymavlink's own errors
             raise StartupError(f"link {url}: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
         if cfg.link.mode == "relay":
             # ArduPilot sprayer: per-nozzle relay commands timed from ground speed instead of

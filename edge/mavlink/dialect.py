@@ -144,7 +144,7 @@ def load_dialect(*, xml_path: Path = DIALECT_XML, cache_dir: Path | None = None)
         sys.modules[name] = module
         try:
             spec.loader.exec_module(module)
-        except Exception as err:
+        except Exception as err:  # generated code: whatever it raises means "regenerate it"
             del sys.modules[name]
             raise DialectError(
                 f"generated dialect {py_path} does not import: {err}", f"delete {out_dir} and run again"

@@ -346,5 +346,5 @@ class RecorderLogHandler(logging.Handler):
             return
         try:
             self.recorder.log_text(record.levelname, f"{record.name}: {record.getMessage()}")
-        except Exception:
+        except Exception:  # logging.Handler's contract: a handler never raises into the caller
             self.handleError(record)
