@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from edge.toml_config import ConfigError, read_toml
+
 DEFAULT_TOML = """\
 # nutsedge on-cart daemon configuration (`nutsedge run --config FILE`), as written by
 # `nutsedge config --default > FILE`. Every key is optional; these are the defaults.
@@ -133,10 +135,6 @@ MAX_FIRST_FRAME_TIMEOUT_S = 120.0
 MAX_LATENCY_BUDGET_MS = 10_000.0
 MAX_HEARTBEAT_TIMEOUT_S = 30.0
 """Upper bounds where a larger value would switch a fail-safe off (issue 13)."""
-
-
-class ConfigError(ValueError):
-    """A configuration key has a wrong type or value; the message names the key path."""
 
 
 LINK_URL_FORMS = (
@@ -439,14 +437,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     doc: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
-        try:
-            doc = tomllib.loads(p.read_text())
-        except FileNotFoundError as exc:
-            raise ConfigError(
-                f"{p}: no such config file; `nutsedge config --default > {p}` writes one"
-            ) from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+        doc = read_toml(p, hint=f"; `nutsedge config --default > {p}` writes one")
     for text in overrides or []:
         section, key, value = parse_override(text)
         doc.setdefault(section, {})

@@ -11,6 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from edge.toml_config import ConfigError
+
 BACKBONES = (
     "resnet18_fpn",
     "resnet50_fpn",
@@ -27,10 +29,6 @@ LITE0_BACKBONES = ("efficientnet_lite0_fpn", "efficientnet_lite0_fpn_s16")
 ARCHITECTURES = ("mask_rcnn", "faster_rcnn")
 MASK_LOSSES = ("kl", "ce")
 NORMS = ("batch", "group")
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, of the wrong type or out of range; the message names its key."""
 
 
 def _type_name(t: type | tuple[type, ...]) -> str:

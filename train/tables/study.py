@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from edge.toml_config import read_toml
 from train.model.config import BACKBONES, ConfigError, check_unknown, positive, take
 
 # --------------------------------------------------------------------------------------------
@@ -216,12 +216,7 @@ def parse_study(doc: Mapping[str, Any], *, source: Path) -> StudySpec:
 def load_study(path: str | Path) -> StudySpec:
     """Read a study TOML (configs/tables_small/study.toml, ...); errors name the file and key."""
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{p}: no such study file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+    doc = read_toml(p, what="study file")
     try:
         return parse_study(doc, source=p.resolve())
     except ConfigError as exc:

@@ -15,12 +15,12 @@ are resolved against the TOML file's folder.
 from __future__ import annotations
 
 import json
-import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from edge.toml_config import read_toml
 from train.model.config import (
     LITE0_BACKBONES,
     ConfigError,
@@ -232,12 +232,7 @@ def parse_config(doc: Mapping[str, Any], *, base_dir: Path) -> RunConfig:
 def load_config(path: str | Path) -> RunConfig:
     """Read and validate a training TOML; errors name the file and the key path."""
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{p}: no such config file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from exc
+    doc = read_toml(p)
     try:
         return parse_config(doc, base_dir=p.resolve().parent)
     except ConfigError as exc:
