@@ -46,9 +46,10 @@ def run_case(
 ) -> dict[str, Any]:
     from edge.capture import DEFAULT_FIELD
     from edge.config import load_config
-    from edge.daemon import Daemon, build_camera
+    from edge.daemon import Daemon
     from edge.field import load_field
     from edge.inference import InferenceEngine
+    from edge.parts import build_camera
     from edge.sim.drive import drive_strip
     from edge.sim.green import GreenParams, GreenThresholdDetector
     from edge.sim.motion import CartMotion, SpeedProfile

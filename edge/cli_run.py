@@ -173,8 +173,8 @@ def doctor_main(argv: list[str]) -> int:
     import cv2
 
     from edge.capture import CameraError, open_source
-    from edge.daemon import build_camera
-    from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
+    from edge.inference import InferenceEngine, ModelError
+    from edge.parts import build_camera, model_path
 
     try:
         cam = build_camera(cfg)
@@ -192,7 +192,7 @@ def doctor_main(argv: list[str]) -> int:
         results.append(("calibration", FAIL, str(exc)))
         cam = None
     try:
-        model = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
+        model = model_path(cfg)
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
         results.append(("model", OK, f"{model} v{eng.contract.version}, input {eng.contract.input_hw}"))
         results.append(("model outputs", *_model_self_test(eng, cfg)))
@@ -232,13 +232,14 @@ def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:
         return ("link", OK, "simulated autopilot (loopback)")
     from edge.mavlink.errors import LinkError
     from edge.mavlink.link import MavLink
+    from edge.parts import signing_key_path
 
     where = cfg.link.url + (f" at {cfg.link.baud} baud" if cfg.link.url.startswith("/dev/") else "")
     try:
         link = MavLink(
             url=cfg.link.url,
             baud=cfg.link.baud,
-            signing_key_path=Path(cfg.link.signing_key) if cfg.link.signing_key else None,
+            signing_key_path=signing_key_path(cfg),
         ).start()
         link.set_pipeline_healthy(True)
         deadline = time.monotonic() + timeout_s

@@ -18,7 +18,6 @@ import os
 import signal
 import threading
 import time
-import warnings
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,19 +27,25 @@ from typing import Any
 import cv2
 import numpy as np
 
-from calib.camera_file import load_camera
-from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
 from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
 from edge.config import Config
 from edge.field import Field
-from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError, ModelHealth, ModelOutputError
+from edge.inference import InferenceEngine, ModelError, ModelHealth, ModelOutputError
 from edge.journal import JournalEntry, JournalError, TargetJournal
 from edge.logs import RateLimitedLog
 from edge.mavlink.errors import LinkError
 from edge.mavlink.link import TARGET_FLAG_NEW, TARGET_FLAG_UPDATE, MavLink, SendResult, SprayTarget
-from edge.mavlink.relay import Nozzle, RelaySprayer
+from edge.mavlink.relay import RelaySprayer
 from edge.mavlink.sim_autopilot import SimAutopilot
-from edge.recording import Recorder, RecorderLogHandler, parse_rerun_spec
+from edge.parts import (
+    build_camera,
+    build_recorder,
+    model_path,
+    relay_nozzles,
+    score_threshold,
+    signing_key_path,
+)
+from edge.recording import Recorder, RecorderLogHandler
 from edge.sdnotify import Notifier
 from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.nozzles import NozzleBar
@@ -166,18 +171,6 @@ class RunStats:
         }
 
 
-def build_camera(cfg: Config) -> CameraModel:
-    size = (cfg.camera.width_px, cfg.camera.height_px)
-    if cfg.camera.calibration:
-        return load_camera(cfg.camera.calibration, image_size_wh=size)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", UncalibratedCameraWarning)
-        cam = default_camera(size, camera_xy_cart_m=(cfg.camera.default_x_m, 0.0))
-    for w in caught:
-        LOG.warning("%s", w.message, extra={"event": "uncalibrated_camera"})
-    return cam
-
-
 class Daemon:
     """``Daemon(config=cfg, run_dir=Path(...)).run()`` -> summary dict."""
 
@@ -243,14 +236,13 @@ class Daemon:
             self.camera = build_camera(cfg)
         except (ValueError, OSError, cv2.error) as exc:  # CalibrationError is a ValueError
             raise StartupError(f"camera calibration: {exc}", exit_code=EXIT_CONFIG) from exc
-        model_path = Path(cfg.model.path) if cfg.model.path else SHIPPED_MODEL
-        threshold = None if cfg.model.score_threshold == "model" else float(cfg.model.score_threshold)
+        model = model_path(cfg)
         if self._engine_override is not None:
             self.engine = self._engine_override
         else:
             try:
                 self.engine = InferenceEngine(
-                    model_path=model_path, threads=cfg.model.threads, score_threshold=threshold
+                    model_path=model, threads=cfg.model.threads, score_threshold=score_threshold(cfg)
                 )
             except ModelError as exc:
                 raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
@@ -291,7 +283,7 @@ class Daemon:
             retry_max_s=cfg.camera.retry_max_s,
         )
         url = cfg.link.url
-        key_path = Path(cfg.link.signing_key) if cfg.link.signing_key else None
+        key_path = signing_key_path(cfg)
         if url == "sim":
             from edge.mavlink.signing import load_signing_key
 
@@ -325,26 +317,8 @@ class Daemon:
         if cfg.link.mode == "relay":
             # ArduPilot sprayer: per-nozzle relay commands timed from ground speed instead of
             # target messages; nozzles evenly across the sprayer's reach at the cart origin.
-            lo, hi = cfg.targets.reach_y_m
-            n = cfg.link.relay_nozzles
-            half = (hi - lo) / (2 * n)
-            nozzles = [
-                Nozzle(relay_instance=i, y_cart_m=lo + half * (2 * i + 1), half_width_m=half)
-                for i in range(n)
-            ]
-            self.relay = RelaySprayer(link=self.link, nozzles=nozzles, nozzle_x_cart_m=0.0).start()
-        spec = parse_rerun_spec(cfg.rerun.spec, run_dir=self.run_dir)
-        self.recorder = Recorder(
-            spec=spec,
-            run_dir=self.run_dir,
-            jpeg_quality=cfg.rerun.jpeg_quality,
-            image_scale=cfg.rerun.image_scale,
-            image_every_n=cfg.rerun.image_every_n,
-            rotate_mb=cfg.rerun.rotate_mb,
-            max_files=cfg.rerun.max_files or None,
-            min_free_mb=cfg.rerun.min_free_mb,
-            max_total_mb=cfg.rerun.max_total_mb,
-        )
+            self.relay = RelaySprayer(link=self.link, nozzles=relay_nozzles(cfg), nozzle_x_cart_m=0.0).start()
+        self.recorder = build_recorder(cfg, self.run_dir)
         self.recorder.log_camera(self.camera)
         # The Python log lines (this loop, the link, the camera) go to the recording's log view too.
         self._log_handler = RecorderLogHandler(self.recorder)
@@ -376,7 +350,7 @@ class Daemon:
             "started",
             extra={
                 "event": "started",
-                "model": str(model_path),
+                "model": str(model),
                 "source": cfg.camera.source,
                 "link": url,
                 "run_dir": str(self.run_dir),
