@@ -51,7 +51,7 @@ from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.nozzles import NozzleBar
 from edge.sim.sprayer import ScoringSprayer
 from edge.skeleton import decode_instance
-from edge.targets import Associator, Odometer, Sighting, Update, box_touches_edge, off_centre
+from edge.targets import Associator, Odometer, Update, drop_reason, grounded_sightings, plant_centres_px
 
 LOG = logging.getLogger("nutsedge.daemon")
 STATS_WINDOW = 10_000
@@ -482,33 +482,23 @@ class Daemon:
             for inst in result.instances
         ]
         t2 = time.perf_counter()
-        centres_px = np.array(
-            [
-                p.centre_px
-                if p.centre_px is not None
-                else ((i.box_xyxy_px[0] + i.box_xyxy_px[2]) / 2, (i.box_xyxy_px[1] + i.box_xyxy_px[3]) / 2)
-                for p, i in zip(plants, result.instances, strict=True)
-            ],
-            np.float64,
-        ).reshape(-1, 2)
+        centres_px = plant_centres_px(
+            [p.centre_px for p in plants], [i.box_xyxy_px for i in result.instances]
+        )
         ground = self.camera.pixel_to_ground(centres_px)
         image_wh = (frame.image_rgb.shape[1], frame.image_rgb.shape[0])
         self.odometer.advance(time.monotonic_ns(), self._speed_mps())
         s_capture = self.odometer.at(frame.t_mono_ns)
-        grounded = [k for k, g in enumerate(ground) if np.all(np.isfinite(g))]
-        sightings = [
-            Sighting(
-                x_cart_m=float(ground[k][0]),
-                y_cart_m=float(ground[k][1]),
-                confidence=result.instances[k].score,
-                radius_m=self.cfg.targets.spray_radius_m,
-                frame_index=frame.index,
-                t_capture_ns=frame.t_mono_ns,
-                truncated=box_touches_edge(result.instances[k].box_xyxy_px, image_wh),
-                off_centre=off_centre((float(centres_px[k][0]), float(centres_px[k][1])), image_wh),
-            )
-            for k in grounded
-        ]
+        grounded, sightings = grounded_sightings(
+            ground_cart_m=ground,
+            centres_px=centres_px,
+            confidences=[i.score for i in result.instances],
+            boxes_xyxy_px=[i.box_xyxy_px for i in result.instances],
+            image_wh=image_wh,
+            radius_m=self.cfg.targets.spray_radius_m,
+            frame_index=frame.index,
+            t_capture_ns=frame.t_mono_ns,
+        )
         updates = self.associator.update(sightings, s_capture)
         # Each detection's track (target) id, -1 for one not on the ground: its colour in Rerun.
         track_ids = np.full(len(result.instances), -1, np.int64)
@@ -630,15 +620,17 @@ class Daemon:
                 extra={"update": t.sent_xy_odom_m is not None},
             )
             age_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
-            reason = ""
-            if not self.model_health.healthy:
-                reason = "model_unhealthy"
-            elif t.confidence < cfg.min_confidence:
-                reason = "low_confidence"
-            elif not (cfg.reach_y_m[0] <= y <= cfg.reach_y_m[1]) or x < cfg.min_x_m:
-                reason = "out_of_reach"
-            elif age_ms > cfg.latency_budget_ms:
-                reason = f"stale_frame ({age_ms:.0f} ms > {cfg.latency_budget_ms:.0f} ms)"
+            reason = drop_reason(
+                x_cart_m=x,
+                y_cart_m=y,
+                confidence=t.confidence,
+                age_ms=age_ms,
+                model_healthy=self.model_health.healthy,
+                min_confidence=cfg.min_confidence,
+                reach_y_m=cfg.reach_y_m,
+                min_x_m=cfg.min_x_m,
+                latency_budget_ms=cfg.latency_budget_ms,
+            )
             if reason:
                 outcomes.append(self._dropped(entry, reason))
                 continue
@@ -667,7 +659,7 @@ class Daemon:
                 outcomes.append(
                     dataclasses.replace(entry, event="sent", capture_time_usec=result.time_capture_usec)
                 )
-                u.track.sent_xy_odom_m = (u.track.x_odom_m, u.track.y_m)
+                u.track.mark_sent()
                 sent_ids.append(target.target_id)
                 sent_xy.append((target.x_cart_m, target.y_cart_m))
             else:

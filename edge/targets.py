@@ -36,6 +36,7 @@ import bisect
 import dataclasses
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,6 +113,75 @@ def off_centre(centre_uv_px: tuple[float, float], image_wh: tuple[int, int]) -> 
     return float(math.hypot(centre_uv_px[0] - w / 2, centre_uv_px[1] - h / 2) / (0.5 * math.hypot(w, h)))
 
 
+def plant_centres_px(
+    centres_px: Sequence[tuple[float, float] | None], boxes_xyxy_px: Sequence[Sequence[float]]
+) -> npt.NDArray[np.float64]:
+    """[N, 2] (u, v) frame px: each decoded plant centre, or its box's centre where the decoder
+    found none."""
+    return np.array(
+        [
+            c if c is not None else ((b[0] + b[2]) / 2, (b[1] + b[3]) / 2)
+            for c, b in zip(centres_px, boxes_xyxy_px, strict=True)
+        ],
+        np.float64,
+    ).reshape(-1, 2)
+
+
+def grounded_sightings(
+    *,
+    ground_cart_m: npt.NDArray[np.float64],
+    centres_px: npt.NDArray[np.float64],
+    confidences: Sequence[float],
+    boxes_xyxy_px: Sequence[tuple[float, float, float, float]],
+    image_wh: tuple[int, int],
+    radius_m: float,
+    frame_index: int,
+    t_capture_ns: int,
+) -> tuple[list[int], list[Sighting]]:
+    """The detections whose centre reaches the ground (a finite ``ground_cart_m`` [N, 2] row) as
+    sightings, with their detection indices."""
+    grounded = [k for k, g in enumerate(ground_cart_m) if np.all(np.isfinite(g))]
+    sightings = [
+        Sighting(
+            x_cart_m=float(ground_cart_m[k][0]),
+            y_cart_m=float(ground_cart_m[k][1]),
+            confidence=confidences[k],
+            radius_m=radius_m,
+            frame_index=frame_index,
+            t_capture_ns=t_capture_ns,
+            truncated=box_touches_edge(boxes_xyxy_px[k], image_wh),
+            off_centre=off_centre((float(centres_px[k][0]), float(centres_px[k][1])), image_wh),
+        )
+        for k in grounded
+    ]
+    return grounded, sightings
+
+
+def drop_reason(
+    *,
+    x_cart_m: float,
+    y_cart_m: float,
+    confidence: float,
+    age_ms: float,
+    model_healthy: bool,
+    min_confidence: float,
+    reach_y_m: tuple[float, float],
+    min_x_m: float,
+    latency_budget_ms: float,
+) -> str:
+    """Why a target must not be sent ("" when it may), first rule first: an unhealthy model, a
+    low confidence, out of the sprayer's reach, a frame older than the latency budget."""
+    if not model_healthy:
+        return "model_unhealthy"
+    if confidence < min_confidence:
+        return "low_confidence"
+    if not (reach_y_m[0] <= y_cart_m <= reach_y_m[1]) or x_cart_m < min_x_m:
+        return "out_of_reach"
+    if age_ms > latency_budget_ms:
+        return f"stale_frame ({age_ms:.0f} ms > {latency_budget_ms:.0f} ms)"
+    return ""
+
+
 @dataclass
 class Track:
     target_id: int
@@ -131,6 +201,10 @@ class Track:
 
     def cart_xy_m(self, odometer_m: float) -> tuple[float, float]:
         return (self.x_odom_m - odometer_m, self.y_m)
+
+    def mark_sent(self) -> None:
+        """The sprayer has this track where it is now: later moves are measured from here."""
+        self.sent_xy_odom_m = (self.x_odom_m, self.y_m)
 
 
 @dataclass(frozen=True)
