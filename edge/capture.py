@@ -376,6 +376,18 @@ class ImageFolderSource:
         pass
 
 
+def is_sim_source(spec: str) -> bool:
+    """Whether a ``camera.source`` string names the simulated camera (``sim:FIELD``)."""
+    return spec.startswith("sim:")
+
+
+def source_comes_back(spec: str) -> bool:
+    """Whether a source that stops is reopened: a device or a stream comes back; a simulated
+    field, a file or a folder that ended has ended."""
+    p = Path(spec)
+    return not is_sim_source(spec) and not (p.is_dir() or p.is_file())
+
+
 def open_source(
     spec: str,
     *,
@@ -391,7 +403,7 @@ def open_source(
 ) -> FrameSource:
     """Open the source a ``camera.source`` string names; CameraError says what is wrong."""
     w, h = camera.image_size_wh
-    if spec.startswith("sim:"):
+    if is_sim_source(spec):
         target = spec[4:]
         path = DEFAULT_FIELD if target in ("", "default") else Path(target)
         if not path.exists():

@@ -27,7 +27,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from edge.capture import CameraError, Frame, FrameGrabber, SimCamera, open_source
+from edge.capture import (
+    CameraError,
+    Frame,
+    FrameGrabber,
+    SimCamera,
+    is_sim_source,
+    open_source,
+    source_comes_back,
+)
 from edge.config import Config
 from edge.field import Field
 from edge.inference import InferenceEngine, ModelError, ModelHealth, ModelOutputError
@@ -247,7 +255,7 @@ class Daemon:
             except ModelError as exc:
                 raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
         # One pass over a simulated field with the simulated sprayer: one clock for both (issue 8).
-        if cfg.camera.source.startswith("sim:") and cfg.link.url == "sim" and cfg.sim.laps == 1:
+        if is_sim_source(cfg.camera.source) and cfg.link.url == "sim" and cfg.sim.laps == 1:
             self.cart_motion = self._cart_motion_override or CartMotion(
                 profile=SpeedProfile.constant(cfg.sim.speed_mps), start_x_m=cfg.sim.start_x_m
             )
@@ -268,9 +276,7 @@ class Daemon:
             raise StartupError(f"camera: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
         self.field = source.field if isinstance(source, SimCamera) else None
         reopen = None
-        source_path = Path(cfg.camera.source)
-        if not cfg.camera.source.startswith("sim:") and not (source_path.is_dir() or source_path.is_file()):
-            # A device or a stream comes back; a file or a folder that ended has ended.
+        if source_comes_back(cfg.camera.source):
 
             def reopen() -> Any:
                 return open_source(cfg.camera.source, camera=self.camera, fps=cfg.camera.fps)
