@@ -64,10 +64,10 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
     import warnings
 
     from calib.model import default_camera
-    from edge.capture import SimCamera
     from edge.config import Config
     from edge.field import load_field
     from edge.inference import InferenceEngine
+    from edge.sim.camera import SimCamera
     from edge.sim.green import GreenThresholdDetector
     from edge.sim.oracle import OracleDetector
     from edge.skeleton import decode_instance
@@ -113,7 +113,7 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
         frame = cam.read()
         if frame is None:
             break
-        x_now["x"] = float(frame.truth.get("cart_x_m", x_k))
+        x_now["x"] = cam.cart_x_m_of_frame(frame.index)
         frames += 1
         res = det.infer(frame.image_rgb)
         h, w = frame.image_rgb.shape[:2]

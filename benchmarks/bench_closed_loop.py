@@ -44,16 +44,16 @@ def run_case(
     sets: list[str],
     name: str,
 ) -> dict[str, Any]:
-    from edge.capture import DEFAULT_FIELD
     from edge.config import load_config
     from edge.daemon import Daemon
-    from edge.field import load_field
+    from edge.field import DEFAULT_FIELD, load_field
     from edge.inference import InferenceEngine
     from edge.parts import build_camera
     from edge.sim.drive import drive_strip
     from edge.sim.green import GreenParams, GreenThresholdDetector
     from edge.sim.motion import CartMotion, SpeedProfile
     from edge.sim.oracle import OracleDetector
+    from edge.sim.rig import SimRig
     from edge.sim.score import write_score
 
     base = ["sim.realtime=true", 'rerun.spec="off"', "run.log_json=true"]
@@ -73,15 +73,14 @@ def run_case(
 
         engine = torch_detector("r50", None)
     end_x_m = start_x_m + length_m
+    rig = SimRig(cfg=cfg, realtime=cfg.sim.realtime, motion=motion)
     daemon = Daemon(
         config=cfg,
         run_dir=Path(os.environ.get("TMPDIR", "/tmp")) / f"closed-loop-{os.getpid()}",
         engine=cast(InferenceEngine, engine),
-        cart_motion=motion,
+        rig=rig,
     )
-    run = drive_strip(
-        daemon, motion, camera=camera, field_map=field_map, start_x_m=start_x_m, end_x_m=end_x_m
-    )
+    run = drive_strip(daemon, rig, start_x_m=start_x_m, end_x_m=end_x_m)
     summary, score, sprays, sprayer, region = run.summary, run.score, run.sprays, run.sprayer, run.region
     paths = write_score(
         RESULTS / name,

@@ -92,7 +92,7 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
     if not args.glibc_mmap:
         fix_mmap_threshold()  # as `nutsedge run` does
     if args.eager_sim:
-        from edge.capture import SimCamera
+        from edge.sim.camera import SimCamera
 
         SimCamera.develop_on_retrieve = False
 
@@ -126,7 +126,7 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
         "cpu_share": round(cpu / wall / (os.cpu_count() or 1), 3),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "recording_mb": round(rec_bytes / 1e6, 2),
-        "frames_skipped": daemon.grabber.stats.replaced if daemon.grabber else None,
+        "frames_skipped": daemon.parts.grabber.stats.replaced if daemon.parts.grabber else None,
         **score,
     }
 

@@ -56,7 +56,7 @@ print(n, round(time.monotonic() - t0, 3))
 def run_case(
     *, model: Path, datagrams: bool, rate: float, seconds: float, burst: int, after_s: float
 ) -> dict[str, Any]:
-    import edge.daemon as daemon_mod
+    import edge.parts as parts_mod
     from edge.config import load_config
     from edge.daemon import Daemon
     from edge.mavlink.link import MavLink
@@ -74,12 +74,12 @@ def run_case(
         ],
     )
     # The one switch between the two readers; the daemon builds its link itself.
-    daemon_mod.MavLink = functools.partial(MavLink, udp_datagrams=datagrams)  # type: ignore[misc, assignment]
+    parts_mod.MavLink = functools.partial(MavLink, udp_datagrams=datagrams)  # type: ignore[misc, assignment]
     d = Daemon(config=cfg, run_dir=run_dir)
     try:
         d.start()
-        assert d.link is not None
-        link = d.link
+        assert d.parts.link is not None
+        link = d.parts.link
         port = int(link._conn.port.getsockname()[1])
         t_end = time.monotonic() + 3.0
         while time.monotonic() < t_end:

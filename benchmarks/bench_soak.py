@@ -169,7 +169,7 @@ def main(argv: list[str]) -> int:
                 frames_seen = d.stats.frames
                 # The daemon keeps the last STATS_WINDOW latencies: this window's are the newest.
                 lat = np.asarray(list(d.stats.latency_ms)[-frames:] if frames else [], np.float64)
-                rec = d.recorder.status() if d.recorder is not None else None
+                rec = d.parts.recorder.status() if d.parts.recorder is not None else None
                 rows.append(
                     {
                         "t_s": round(now - t0, 1),
@@ -181,10 +181,12 @@ def main(argv: list[str]) -> int:
                         "lat_p95_ms": round(float(np.percentile(lat, 95)), 1) if lat.size else None,
                         "sent": d.stats.sent,
                         "plants": d.stats.plants,
-                        "laps": getattr(d.grabber.source, "lap", None) if d.grabber else None,
+                        "laps": getattr(d.parts.grabber.source, "lap", None) if d.parts.grabber else None,
                         "rec_dropped": sum(rec.frames_dropped.values()) if rec else 0,
                         "rec_files": len(rec.files) if rec else 0,
-                        "sim_received": getattr(d.sim, "_received_total", None),
+                        "sim_received": getattr(
+                            getattr(d.parts.rig, "autopilot", None), "_received_total", None
+                        ),
                         "load1": round(os.getloadavg()[0], 2),
                     }
                 )

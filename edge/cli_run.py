@@ -24,7 +24,6 @@ import json
 import logging
 import shutil
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -83,8 +82,10 @@ def run_main(argv: list[str]) -> int:
     except ConfigError as exc:
         print(f"nutsedge run: config: {exc}", file=sys.stderr)
         return 2
-    from edge.daemon import Daemon, RunDirError, StartupError, new_run_dir, prepare_run_dir
+    from edge.daemon import Daemon
     from edge.logs import setup_logging
+    from edge.parts import StartupError
+    from edge.run_dir import RunDirError, new_run_dir, prepare_run_dir
 
     run_dir = Path(a.run_dir) if a.run_dir else new_run_dir(cfg.run.runs_dir)
     try:
@@ -172,9 +173,9 @@ def doctor_main(argv: list[str]) -> int:
         return 2
     import cv2
 
-    from edge.capture import CameraError, open_source
+    from edge.capture import CameraError
     from edge.inference import InferenceEngine, ModelError
-    from edge.parts import build_camera, model_path
+    from edge.parts import build_camera, build_rig, model_path, open_frame_source
 
     try:
         cam = build_camera(cfg)
@@ -200,7 +201,8 @@ def doctor_main(argv: list[str]) -> int:
         results.append(("model", FAIL, str(exc)))
     if cam is not None:
         try:
-            src = open_source(cfg.camera.source, camera=cam, fps=cfg.camera.fps, realtime=False)
+            rig = build_rig(cfg, realtime=False)
+            src = open_frame_source(cfg, cam, realtime=False, rig=rig)
             frame = src.read()
             src.close()
             ok = (
@@ -232,7 +234,7 @@ def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:
         return ("link", OK, "simulated autopilot (loopback)")
     from edge.mavlink.errors import LinkError
     from edge.mavlink.link import MavLink
-    from edge.parts import signing_key_path
+    from edge.parts import signing_key_path, wait_until_healthy
 
     where = cfg.link.url + (f" at {cfg.link.baud} baud" if cfg.link.url.startswith("/dev/") else "")
     try:
@@ -241,11 +243,7 @@ def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:
             baud=cfg.link.baud,
             signing_key_path=signing_key_path(cfg),
         ).start()
-        link.set_pipeline_healthy(True)
-        deadline = time.monotonic() + timeout_s
-        while not link.healthy and time.monotonic() < deadline:
-            time.sleep(0.1)
-            link.set_pipeline_healthy(True)
+        wait_until_healthy(link, timeout_s)
         h = link.health()
         link.close()
         return ("link", OK if h.healthy else FAIL, where + ("" if h.healthy else ": " + "; ".join(h.reasons)))
@@ -257,9 +255,9 @@ def _model_self_test(engine: Any, cfg: Config) -> tuple[str, str]:
     """One inference on the shipped test frame (the demo field under the configured camera
     size, where it has plants) through the engine's own output checks."""
     from calib.model import default_camera
-    from edge.capture import DEFAULT_FIELD, SimCamera
-    from edge.field import load_field
+    from edge.field import DEFAULT_FIELD, load_field
     from edge.inference import ModelOutputError
+    from edge.sim.camera import SimCamera
 
     size = (cfg.camera.width_px, cfg.camera.height_px)
     sim = SimCamera(

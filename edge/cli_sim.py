@@ -47,8 +47,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this long (0: until SIGTERM)")
     a = p.parse_args(argv)
 
-    from edge.capture import DEFAULT_FIELD
-    from edge.field import FieldError, load_field
+    from edge.field import DEFAULT_FIELD, FieldError, load_field
     from edge.mavlink.errors import LinkError
     from edge.mavlink.signing import load_signing_key
     from edge.sim.motion import CartMotion, ProfileError, SpeedProfile

@@ -26,6 +26,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+DEFAULT_FIELD = Path(__file__).resolve().parent / "assets" / "demo_field" / "field.json"
+"""The bundled demo field (``sim:default``); edge/assets/demo_field/README.md says how it is made."""
 FORMAT = "nutsedge-field"
 VERSION = 1
 

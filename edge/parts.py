@@ -1,22 +1,59 @@
-"""Parts of the loop built from a ``Config``, in one place for the daemon, ``nutsedge doctor`` and
-the benchmarks: the camera model, the model file, the signing key's path, the relay nozzles and
-the recorder. Each reads the config once and returns a ready part (or the value it needs); the
-caller maps failures to its own errors (the daemon's ``StartupError``, doctor's FAIL line)."""
+"""Parts of the loop built from a ``Config``, in one place for the daemon, ``nutsedge doctor``, the
+benchmarks and the simulator (issue 14): the camera model, the model, the frame source, the link
+or relay, the recorder and the journal. Each builder reads the config once and returns a ready
+part (or the value it needs); ``Parts.open`` opens them all for the daemon, mapping each failure
+to a ``StartupError`` whose exit code says whether a restart can help."""
 
 from __future__ import annotations
 
 import logging
+import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+import cv2
 
 from calib.camera_file import load_camera
 from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
+from edge.capture import CameraError, FrameGrabber, FrameSource, open_source, source_comes_back
 from edge.config import Config
-from edge.inference import SHIPPED_MODEL
-from edge.mavlink.relay import Nozzle
+from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
+from edge.journal import JournalError, TargetJournal
+from edge.mavlink.errors import LinkError
+from edge.mavlink.link import MavLink
+from edge.mavlink.relay import Nozzle, RelaySprayer
+from edge.mavlink.signing import load_signing_key
 from edge.recording import Recorder, parse_rerun_spec
+from edge.rig import Rig
 
 LOG = logging.getLogger("nutsedge.daemon")
+
+EXIT_CONFIG = 2
+"""A file the operator must fix: the config, the camera calibration, the signing key."""
+EXIT_MODEL = 3
+"""The model file is missing or does not hold the nutsedge contract."""
+EXIT_UNAVAILABLE = 4
+"""The camera or the link could not be opened (unplugged, not up yet): a restart may help.
+deploy/nutsedge.service lists EXIT_CONFIG and EXIT_MODEL in ``RestartPreventExitStatus=`` and
+restarts on this one."""
+EXIT_JOURNAL_FAILED = 5
+"""The target journal could no longer be written (a full disk): spraying stopped at once. Listed
+in ``RestartPreventExitStatus=`` too: a restart cannot free the disk."""
+LINK_HEALTHY_WAIT_S = 5.0
+"""How long start-up waits for the autopilot's heartbeat before going on (targets wait for it)."""
+
+
+class StartupError(RuntimeError):
+    """Something the daemon needs is missing or broken; nothing was sprayed.
+
+    ``exit_code`` says whether retrying can help (``EXIT_UNAVAILABLE``) or a person must fix a
+    file first (``EXIT_CONFIG``, ``EXIT_MODEL``)."""
+
+    def __init__(self, message: str, *, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 def build_camera(cfg: Config) -> CameraModel:
@@ -70,3 +107,125 @@ def build_recorder(cfg: Config, run_dir: Path) -> Recorder:
         min_free_mb=cfg.rerun.min_free_mb,
         max_total_mb=cfg.rerun.max_total_mb,
     )
+
+
+def build_rig(cfg: Config, *, realtime: bool) -> Rig | None:
+    """The simulator rig when the config names a simulated camera or link (``sim:...``,
+    ``link.url = "sim"``), else None. Imported here only: the loop itself knows no simulator."""
+    from edge.sim.rig import SimRig
+
+    return SimRig.from_config(cfg, realtime=realtime)
+
+
+def open_frame_source(cfg: Config, camera: CameraModel, *, realtime: bool, rig: Rig | None) -> FrameSource:
+    """The configured frame source: the rig's camera, else ``camera.source`` (CameraError)."""
+    own = rig.open_camera(camera) if rig is not None else None
+    if own is not None:
+        return own
+    return open_source(cfg.camera.source, camera=camera, fps=cfg.camera.fps, realtime=realtime)
+
+
+def build_grabber(cfg: Config, camera: CameraModel, source: FrameSource) -> FrameGrabber:
+    """The grabber thread over ``source`` (not started); a device or stream is reopened when lost."""
+    reopen = None
+    if source_comes_back(cfg.camera.source):
+
+        def reopen() -> FrameSource:
+            return open_source(cfg.camera.source, camera=camera, fps=cfg.camera.fps)
+
+    return FrameGrabber(
+        source=source,
+        size_wh=camera.image_size_wh,
+        reopen=reopen,
+        retry_initial_s=cfg.camera.retry_initial_s,
+        retry_max_s=cfg.camera.retry_max_s,
+    )
+
+
+def build_link(cfg: Config, *, url: str, signing_key: bytes | None) -> MavLink:
+    """The MAVLink link to ``url`` (started); raises LinkError, OSError or ValueError."""
+    return MavLink(
+        url=url,
+        system_id=cfg.link.system_id,
+        baud=cfg.link.baud,
+        signing_key=signing_key,
+        heartbeat_timeout_s=cfg.link.heartbeat_timeout_s,
+    ).start()
+
+
+def wait_until_healthy(link: MavLink, timeout_s: float, stop: Any = None) -> bool:
+    """Declare the pipeline healthy and wait up to ``timeout_s`` for the autopilot's heartbeat
+    (``stop``: an Event that ends the wait early); whether the link is healthy."""
+    link.set_pipeline_healthy(True)
+    deadline = time.monotonic() + timeout_s
+    while not link.healthy and time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+        time.sleep(0.05)
+        link.set_pipeline_healthy(True)
+    return link.healthy
+
+
+@dataclass
+class Parts:
+    """The daemon's parts; ``open`` fills them in order, so after a failed start the ones that
+    opened are there to be closed."""
+
+    journal: TargetJournal | None = None
+    camera: CameraModel | None = None
+    model: Path | None = None
+    engine: InferenceEngine | None = None
+    rig: Rig | None = None
+    grabber: FrameGrabber | None = None
+    link_url: str = ""
+    link: MavLink | None = None
+    relay: RelaySprayer | None = None
+    recorder: Recorder | None = None
+
+    def open(
+        self,
+        cfg: Config,
+        run_dir: Path,
+        *,
+        realtime: bool,
+        engine: InferenceEngine | None = None,
+        rig: Rig | None = None,
+    ) -> None:
+        """Open every part of ``cfg`` (``engine`` / ``rig`` given: those instead of the configured
+        model / the config's simulator rig); raises StartupError, nothing sprayed."""
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            self.journal = TargetJournal(run_dir / "targets.jsonl")
+        except (OSError, JournalError) as exc:
+            raise StartupError(f"run folder {run_dir}: {exc}", exit_code=EXIT_CONFIG) from exc
+        try:
+            self.camera = camera = build_camera(cfg)
+        except (ValueError, OSError, cv2.error) as exc:  # CalibrationError is a ValueError
+            raise StartupError(f"camera calibration: {exc}", exit_code=EXIT_CONFIG) from exc
+        self.model = model_path(cfg)
+        try:
+            self.engine = engine or InferenceEngine(
+                model_path=self.model, threads=cfg.model.threads, score_threshold=score_threshold(cfg)
+            )
+        except ModelError as exc:
+            raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
+        self.rig = rig if rig is not None else build_rig(cfg, realtime=realtime)
+        try:
+            source = open_frame_source(cfg, camera, realtime=realtime, rig=self.rig)
+        except CameraError as exc:
+            raise StartupError(f"camera: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
+        self.grabber = build_grabber(cfg, camera, source)
+        key_path = signing_key_path(cfg)
+        try:
+            key = load_signing_key(key_path) if key_path else None
+        except LinkError as exc:
+            raise StartupError(f"link.signing_key: {exc}", exit_code=EXIT_CONFIG) from exc
+        self.link_url = (self.rig.open_autopilot(key) if self.rig is not None else None) or cfg.link.url
+        try:
+            self.link = build_link(cfg, url=self.link_url, signing_key=key)
+        except (LinkError, OSError, ValueError) as exc:  # LinkError wraps pymavlink's own errors
+            raise StartupError(f"link {self.link_url}: {exc}", exit_code=EXIT_UNAVAILABLE) from exc
+        if cfg.link.mode == "relay":
+            # ArduPilot sprayer: per-nozzle relay commands timed from ground speed instead of
+            # target messages; nozzles evenly across the sprayer's reach at the cart origin.
+            self.relay = RelaySprayer(link=self.link, nozzles=relay_nozzles(cfg), nozzle_x_cart_m=0.0).start()
+        self.recorder = build_recorder(cfg, run_dir)
+        self.recorder.log_camera(camera)

@@ -204,6 +204,7 @@ class MavLink:
         target_component: int = MAV_COMP_ID_AUTOPILOT1,
         baud: int = 57600,
         signing_key_path: Path | None = None,
+        signing_key: bytes | None = None,
         heartbeat_period_s: float = 1.0,
         heartbeat_timeout_s: float = 3.0,
         pipeline_healthy_ttl_s: float = 3.0,
@@ -217,7 +218,12 @@ class MavLink:
     ) -> None:
         """``udp_datagrams``: on a UDP transport, read the socket in bursts and decode each
         datagram on its own (see ``_read_datagrams``); False keeps pymavlink's byte-stream
-        reader (the comparison in benchmarks/bench_flood.py)."""
+        reader (the comparison in benchmarks/bench_flood.py).
+
+        ``signing_key``: the 32-byte key already read (the daemon reads the file once, for the
+        link and the simulated autopilot); else ``signing_key_path`` is read here."""
+        if signing_key is not None and signing_key_path is not None:
+            raise ValueError("give signing_key or signing_key_path, not both")
         for name, value in [
             ("heartbeat_period_s", heartbeat_period_s),
             ("heartbeat_timeout_s", heartbeat_timeout_s),
@@ -238,7 +244,9 @@ class MavLink:
         self._target_system = target_system
         self._target_component = target_component
         self._baud = baud
-        self._key: bytes | None = None if signing_key_path is None else load_signing_key(signing_key_path)
+        self._key: bytes | None = (
+            signing_key if signing_key_path is None else load_signing_key(signing_key_path)
+        )
         self._heartbeat_period_ns = int(heartbeat_period_s * 1e9)
         self._heartbeat_timeout_ns = int(heartbeat_timeout_s * 1e9)
         self._heartbeat_timeout_s = heartbeat_timeout_s

@@ -11,11 +11,9 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from calib.model import CameraModel
-from edge.field import Field
-from edge.sim.motion import CartMotion
 from edge.sim.plan import Spray
-from edge.sim.score import ScoreRegion, SprayScore, seen_region
+from edge.sim.rig import SimRig
+from edge.sim.score import ScoreRegion, SprayScore
 from edge.sim.sprayer import ScoringSprayer, score_sprayer
 
 if TYPE_CHECKING:
@@ -34,18 +32,15 @@ class DriveResult:
     """Wall time from the cart's start to the daemon's stop, s (NaN if it never started)."""
 
 
-def drive_strip(
-    daemon: Daemon,
-    motion: CartMotion,
-    *,
-    camera: CameraModel,
-    field_map: Field,
-    start_x_m: float,
-    end_x_m: float,
-    margin_m: float = 0.05,
-) -> DriveResult:
-    """Run ``daemon`` (built with ``cart_motion=motion``) until the cart's field x reaches
-    ``end_x_m``, then score every target its sprayer holds (as if the cart drove on)."""
+def drive_strip(daemon: Daemon, rig: SimRig, *, start_x_m: float, end_x_m: float) -> DriveResult:
+    """Run ``daemon`` (built with ``rig=rig``, a rig on a shared cart) until the cart's field x
+    reaches ``end_x_m``, then score every target its sprayer holds (as if the cart drove on)
+    over the strip from ``start_x_m`` to ``end_x_m`` the camera saw."""
+    motion = rig.motion
+    if motion is None:
+        raise TypeError(
+            "drive_strip needs a rig on a shared cart (a sim: camera, link.url = sim, sim.laps = 1)"
+        )
     done = threading.Event()
 
     def stop_at_end() -> None:
@@ -61,17 +56,10 @@ def drive_strip(
         done.set()
     t0 = motion.t0_mono_ns
     drive_s = (time.monotonic_ns() - t0) / 1e9 if t0 is not None else math.nan
-    sprayer = daemon.sim
-    if not isinstance(sprayer, ScoringSprayer):
-        raise TypeError("drive_strip needs a daemon on the scoring sprayer (link.url = sim, a cart_motion)")
-    region = seen_region(
-        cart_x_first_m=start_x_m,
-        cart_x_last_m=end_x_m,
-        footprint_cart_m=camera.footprint_cart_m(),
-        bar_y_range_m=sprayer.bar.y_range_m,
-        field_length_m=field_map.length_m,
-        margin_m=margin_m,
-    )
+    sprayer, field_map, camera = rig.autopilot, rig.field, daemon.parts.camera
+    if not isinstance(sprayer, ScoringSprayer) or field_map is None or camera is None:
+        raise TypeError("drive_strip: the daemon did not start its rig's camera and scoring sprayer")
+    region = rig.scored_region(camera, cart_x_first_m=start_x_m, cart_x_last_m=end_x_m)
     score, sprays = score_sprayer(sprayer, field_map=field_map, region=region, until_s=math.inf)
     return DriveResult(
         summary=summary, sprayer=sprayer, region=region, score=score, sprays=sprays, drive_s=drive_s

@@ -1,7 +1,7 @@
 """Shared rig of the fault suite (tests/edge/test_faults_*.py): a daemon configured for loopback
 tests, a camera whose faults a test scripts, and small helpers that bound every wait.
 
-The scripted camera replaces only the frame source (``edge.daemon.open_source`` is swapped for
+The scripted camera replaces only the frame source (``edge.parts.open_source`` is swapped for
 the rig's ``open``); the grabber, the model, the link, the journal and the recorder are the
 real ones.
 """
@@ -20,11 +20,12 @@ import pytest
 from helpers.daemon import daemon_overrides
 
 from calib.model import CameraModel
-from edge.capture import DEFAULT_FIELD, CameraError, Frame, SimCamera
+from edge.capture import CameraError, Frame
 from edge.config import load_config
 from edge.daemon import Daemon
-from edge.field import load_field
+from edge.field import DEFAULT_FIELD, load_field
 from edge.journal import JournalContents, read_journal
+from edge.sim.camera import SimCamera
 
 FRAME_WH = (480, 320)
 """Smaller than the default 1200x800 (the tiny test model's input is 192x128 anyway): less CPU."""
@@ -167,7 +168,7 @@ class ScriptedCamera:
         else:  # frozen
             assert self._last_good is not None, "a frozen frame needs a good one before it"
             img = self._last_good.image_rgb.copy()
-        frame = Frame(index=k, image_rgb=img, t_mono_ns=now_mono, t_wall_ns=now_wall, truth={"kind": kind})
+        frame = Frame(index=k, image_rgb=img, t_mono_ns=now_mono, t_wall_ns=now_wall, origin=kind)
         if kind == "good":
             self._last_good = frame
             self.good_indices.append(k)
@@ -185,8 +186,8 @@ def scripted_camera(
 ) -> Iterator[ScriptedCamera]:
     """Swap the daemon's camera for a scripted one (before ``start``). The camera source string
     must name a device (not ``sim:`` nor a folder) so that the daemon reconnects a lost camera."""
-    from edge.daemon import build_camera
+    from edge.parts import build_camera
 
     rig = ScriptedCamera(camera=build_camera(daemon.cfg), script=script, **kw)
-    monkeypatch.setattr("edge.daemon.open_source", rig.open)
+    monkeypatch.setattr("edge.parts.open_source", rig.open)
     yield rig

@@ -15,10 +15,12 @@ from edge.capture import (
     FrameGrabber,
     Grabbed,
     ImageFolderSource,
-    SimCamera,
     open_source,
 )
+from edge.config import load_config
 from edge.field import FieldError, load_field
+from edge.sim.camera import SimCamera
+from edge.sim.rig import open_sim_camera
 
 
 def _field(tmp_path: Path, dot_xy_m: tuple[float, float], length_m: float = 3.0) -> Path:
@@ -69,11 +71,11 @@ def test_sim_camera_puts_a_plant_where_the_camera_model_says(tmp_path: Path, cam
     for _ in range(4):
         frame = sim.read()
         assert frame is not None
-        x_cart = frame.truth["cart_x_m"]
+        x_cart = sim.cart_x_m_of_frame(frame.index)
         expected = camera.ground_to_pixel(np.array([[1.5 - x_cart, 0.05]]))[0]
         got = _red_centre(frame.image_rgb)
         assert np.linalg.norm(got - expected) < 1.5, (frame.index, got, expected)
-    assert frame.truth["cart_x_m"] == pytest.approx(1.1 + 3 * 0.05)
+    assert sim.cart_x_m_of_frame(frame.index) == pytest.approx(1.1 + 3 * 0.05)
     # The cart drives forward (+x): the plant moves down the image (image up = forward).
     assert sim.cart_x_at(1) > sim.cart_x_at(0)
 
@@ -116,7 +118,7 @@ def test_sim_camera_ends_at_the_end_of_the_strip(tmp_path: Path, camera) -> None
     twice = SimCamera(field_map=field, camera=camera, fps=10, speed_mps=2.0, realtime=False, laps=2)
     xs = []
     while (f := twice.read()) is not None:
-        xs.append((f.index, f.truth["cart_x_m"]))
+        xs.append((f.index, twice.cart_x_m_of_frame(f.index)))
     assert len(xs) == 2 * frames and twice.lap == 2
     assert [i for i, _ in xs] == list(range(2 * frames))
     assert xs[frames][1] == pytest.approx(0.0) and xs[frames - 1][1] > 0
@@ -151,7 +153,9 @@ def test_field_file_errors(tmp_path: Path) -> None:
 
 def test_open_source_errors(tmp_path: Path, camera) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(CameraError, match="no field file"):
-        open_source("sim:/nope/field.json", camera=camera, fps=10)
+        open_sim_camera("sim:/nope/field.json", camera=camera, cfg=load_config(None, []), realtime=False)
+    with pytest.raises(CameraError, match="opened by the simulator rig"):
+        open_source("sim:default", camera=camera, fps=10)  # the production opener knows no simulator
     with pytest.raises(CameraError, match="no such file, folder or device"):
         open_source(str(tmp_path / "missing.mp4"), camera=camera, fps=10)
     (tmp_path / "empty").mkdir()
@@ -310,7 +314,7 @@ def test_a_30_fps_sim_camera_renders_only_the_frames_taken(tmp_path: Path, camer
     g.close()
     assert len(rendered) == len(frames) and g.stats.frames >= 2 * len(frames)
     for f in frames:
-        x_cart = f.truth["cart_x_m"]
+        x_cart = sim.cart_x_m_of_frame(f.index)
         assert x_cart == pytest.approx(1.1 + 0.5 * f.index / 30)
         expected = camera.ground_to_pixel(np.array([[1.5 - x_cart, 0.05]]))[0]
         assert np.linalg.norm(_red_centre(f.image_rgb) - expected) < 1.5

@@ -15,11 +15,13 @@ from pathlib import Path
 
 import pytest
 from _mavproxy import start_mavproxy_router
+from helpers.daemon import autopilot, started_autopilot
 from helpers.daemon import daemon_overrides as overrides
 
 from edge.config import ConfigError, load_config
-from edge.daemon import Daemon, StartupError
+from edge.daemon import Daemon
 from edge.journal import read_journal
+from edge.parts import StartupError
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -33,8 +35,8 @@ def run_daemon(model: Path, run_dir: Path, *extra: str) -> tuple[Daemon, dict]: 
         while d.step():
             pass
     finally:
-        if d.sim is not None:  # the last frame's packets may still be on the loopback socket
-            received = d.sim.wait_for("NUTSEDGE_SPRAY_TARGET", count=d.stats.sent, timeout_s=2.0)
+        if started_autopilot(d) is not None:  # the last frame's packets may still be on the loopback socket
+            received = autopilot(d).wait_for("NUTSEDGE_SPRAY_TARGET", count=d.stats.sent, timeout_s=2.0)
         summary = d.close()
     summary["received"] = received
     return d, summary
@@ -68,7 +70,7 @@ def test_bounded_run_sends_targets_the_autopilot_receives(edge_model: Path, tmp_
             assert m["time_capture_usec"] == e["capture_time_usec"] and m["signed"] is False
         assert [m["flags"] for m in theirs] == [1] + [2] * (len(theirs) - 1)
     # Plausible ground coordinates: inside the nominal camera's footprint (0.08-0.52 m ahead).
-    footprint = d.camera.footprint_cart_m()
+    footprint = d.parts.camera.footprint_cart_m()
     for e in sent:
         assert footprint[:, 0].min() - 0.05 <= e["x_cart_m"] <= footprint[:, 0].max() + 0.05
         assert abs(e["y_cart_m"]) <= abs(footprint[:, 1]).max() + 0.05
@@ -93,13 +95,12 @@ def test_losing_the_heartbeat_stops_targets(edge_model: Path, tmp_path: Path) ->
             if not d.step() or d.stats.sent > 0:
                 break
         assert d.stats.sent > 0
-        assert d.sim is not None
-        d.sim.send_heartbeat = False
+        autopilot(d).send_heartbeat = False
         time.sleep(2.5)
-        before = len(d.sim.received("NUTSEDGE_SPRAY_TARGET"))
+        before = len(autopilot(d).received("NUTSEDGE_SPRAY_TARGET"))
         for _ in range(3):
             d.step()
-        after = len(d.sim.received("NUTSEDGE_SPRAY_TARGET"))
+        after = len(autopilot(d).received("NUTSEDGE_SPRAY_TARGET"))
     finally:
         summary = d.close()
     assert after == before, "targets left after the autopilot's heartbeat was lost"
@@ -190,10 +191,9 @@ def test_relay_mode_drives_the_nozzles_with_commands(edge_model: Path, tmp_path:
         d.start()
         while d.step():
             pass
-        assert d.sim is not None
         time.sleep(1.5)  # pulses are scheduled ahead of the bar; let them fire
-        commands = d.sim.received("COMMAND_LONG")
-        targets = d.sim.received("NUTSEDGE_SPRAY_TARGET")
+        commands = autopilot(d).received("COMMAND_LONG")
+        targets = autopilot(d).received("NUTSEDGE_SPRAY_TARGET")
     finally:
         summary = d.close()
     assert targets == []  # relay mode sends no target messages

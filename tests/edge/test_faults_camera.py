@@ -23,6 +23,7 @@ from _fault_rig import (
     sent_entries,
     step_until,
 )
+from helpers.daemon import autopilot
 from helpers.wait import wait_until
 
 from edge.sdnotify import Notifier
@@ -57,10 +58,10 @@ def test_bad_frames_are_dropped_by_reason_and_targets_resume(
             assert step_until(d, lambda: cam.script_done and d.stats.sent > 0, timeout_s=20)
             frames_at_end_of_script = d.stats.frames
             assert step_until(d, lambda: d.stats.frames >= frames_at_end_of_script + 3, timeout_s=10)
-            assert d.grabber is not None and d.sim is not None
-            drops = dict(d.grabber.stats.dropped)
-            reconnects = d.grabber.stats.reconnects
-            received = d.sim.wait_for("NUTSEDGE_SPRAY_TARGET", count=d.stats.sent, timeout_s=2.0)
+            assert d.parts.grabber is not None
+            drops = dict(d.parts.grabber.stats.dropped)
+            reconnects = d.parts.grabber.stats.reconnects
+            received = autopilot(d).wait_for("NUTSEDGE_SPRAY_TARGET", count=d.stats.sent, timeout_s=2.0)
     finally:
         summary = d.close()
     assert drops == {"corrupt": 5, "wrong_size": 3, "frozen": 3, "camera_lost": 1}, drops
@@ -83,8 +84,8 @@ def test_a_lost_camera_stops_the_heartbeat_and_targets_until_it_returns(
     try:
         with scripted_camera(monkeypatch, d, [(4, "good"), (1, how)], down_s=5.0) as cam:
             d.start()
-            assert d.link is not None and d.sim is not None and d.grabber is not None
-            grabber, sim = d.grabber, d.sim
+            assert d.parts.link is not None and d.parts.grabber is not None
+            grabber, sim = d.parts.grabber, autopilot(d)
             sim_minus_mono_ns = sim.time_boot_ns() - time.monotonic_ns()
             assert step_until(d, lambda: cam.lost_at is not None, timeout_s=10)
             sent_before_loss = d.stats.sent

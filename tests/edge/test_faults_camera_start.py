@@ -10,10 +10,12 @@ import cv2
 import numpy as np
 import pytest
 from _fault_rig import journal, make_daemon, scripted_camera, step_for
+from helpers.daemon import autopilot
 
-from edge.capture import DEFAULT_FIELD, SimCamera, decode_image_file
-from edge.daemon import StartupError, build_camera
-from edge.field import load_field
+from edge.capture import decode_image_file
+from edge.field import DEFAULT_FIELD, load_field
+from edge.parts import StartupError, build_camera
+from edge.sim.camera import SimCamera
 
 DEVICE = 'camera.source="/dev/video-scripted"'
 
@@ -54,7 +56,7 @@ def test_a_folder_of_undecodable_jpegs_is_a_startup_failure(edge_model: Path, tm
     d = make_daemon(edge_model, run_dir, f'camera.source="{folder}"', "camera.first_frame_timeout_s=3")
     with pytest.raises(StartupError, match=r"^camera: .*gave no decodable 480x320 frame .*corrupt 3"):
         d.run()
-    assert d.sim is not None and d.sim.received("NUTSEDGE_SPRAY_TARGET") == []
+    assert autopilot(d).received("NUTSEDGE_SPRAY_TARGET") == []
     assert journal(run_dir).entries == []
 
 
@@ -85,9 +87,9 @@ def test_a_truncated_jpeg_is_dropped_and_sends_nothing(edge_model: Path, tmp_pat
     rgb, why = decode_image_file(folder / "001.jpg")
     assert rgb is None and why == "truncated JPEG (no end-of-image marker)"
     summary = d.run()
-    assert d.grabber is not None and d.grabber.stats.dropped["corrupt"] == 1
+    assert d.parts.grabber is not None and d.parts.grabber.stats.dropped["corrupt"] == 1
     # Unpaced, the grabber may replace the first good frame by the last before the loop takes it.
-    assert summary["frames"] + d.grabber.stats.replaced == 2
+    assert summary["frames"] + d.parts.grabber.stats.replaced == 2
     assert summary["stop_reason"] == "end of source"
     assert summary["targets_sent"] > 0, "the control: the good frames send targets"
     assert not [e for e in journal(run_dir).entries if e["frame_index"] == 1], "the truncated frame sent"
@@ -100,7 +102,7 @@ def test_a_single_image_file_is_a_one_frame_source(edge_model: Path, tmp_path: P
     write_jpeg(tmp_path / "one.jpg", demo_frames_bgr(d.cfg, 1)[0])
     summary = d.run()
     assert summary["frames"] == 1 and summary["stop_reason"] == "end of source"
-    assert d.grabber is not None and d.grabber.stats.reconnects == 0
+    assert d.parts.grabber is not None and d.parts.grabber.stats.reconnects == 0
 
 
 def test_a_file_that_is_not_an_image_or_video_is_refused(edge_model: Path, tmp_path: Path) -> None:

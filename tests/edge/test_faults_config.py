@@ -17,9 +17,10 @@ from typing import Any
 
 import pytest
 from _fault_rig import journal, make_daemon
+from helpers.daemon import autopilot, started_autopilot
 
 from edge.config import Config, ConfigError, load_config
-from edge.daemon import StartupError
+from edge.parts import StartupError
 
 
 def all_keys() -> dict[str, Any]:
@@ -176,7 +177,7 @@ def test_a_value_this_machine_lacks_is_a_startup_error(edge_model: Path, tmp_pat
     with pytest.raises(StartupError, match=message):
         d.run()
     assert journal(tmp_path).entries == []
-    assert d.sim is None or d.sim.received("NUTSEDGE_SPRAY_TARGET") == []
+    assert started_autopilot(d) is None or autopilot(d).received("NUTSEDGE_SPRAY_TARGET") == []
 
 
 def test_a_bad_signing_key_is_a_startup_error(edge_model: Path, tmp_path: Path) -> None:
@@ -190,5 +191,5 @@ def test_a_bad_signing_key_is_refused_before_anything_is_sent(edge_model: Path, 
     d = make_daemon(edge_model, tmp_path, 'link.signing_key="/nonexistent/mavlink.key"')
     with pytest.raises(Exception, match=r"signing key"):
         d.run()
-    assert d.link is None
+    assert d.parts.link is None
     assert journal(tmp_path).entries == []

@@ -16,8 +16,9 @@ from pathlib import Path
 import pytest
 from _fault_rig import journal, make_daemon, overrides, sent_entries, step_for, step_until
 
-from edge.daemon import EXIT_JOURNAL_FAILED, write_json_atomic
 from edge.mavlink.sim_autopilot import SimAutopilot
+from edge.parts import EXIT_JOURNAL_FAILED
+from edge.run_dir import write_json_atomic
 
 REPO = Path(__file__).resolve().parents[2]
 REALTIME = ("sim.realtime=true", "camera.fps=10", "sim.speed_mps=0.5", "sim.laps=0")
@@ -81,8 +82,8 @@ def test_the_recording_yields_the_disk_to_the_journal(edge_model: Path, small_di
     )
     try:
         d.start()
-        assert d.recorder is not None
-        recorder = d.recorder
+        assert d.parts.recorder is not None
+        recorder = d.parts.recorder
         assert step_until(d, lambda: recorder.status().paused_reason is not None, timeout_s=30), (
             recorder.status()
         )

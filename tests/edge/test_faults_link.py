@@ -25,6 +25,7 @@ from _fault_rig import (
     step_for,
     step_until,
 )
+from helpers.daemon import autopilot
 from helpers.wait import wait_until
 
 from edge.daemon import Daemon
@@ -103,8 +104,8 @@ def test_an_autopilot_restart_resyncs_time_before_targets_flow_again(
         step_for(d, 1.0)
         new_targets = second.received("NUTSEDGE_SPRAY_TARGET")
         first_contact_ns = int(second.received()[0]["received_boot_ns"])
-        assert d.link is not None
-        reboots = d.link.autopilot_reboots
+        assert d.parts.link is not None
+        reboots = d.parts.link.autopilot_reboots
     finally:
         d.close()
         if second is not None:
@@ -162,7 +163,7 @@ def signed_daemon(
     )
     try:
         d.start()
-        assert d.link is not None and d.link.healthy
+        assert d.parts.link is not None and d.parts.link.healthy
         yield d, load_dialect()
     finally:
         d.close()
@@ -172,8 +173,8 @@ def test_forged_replayed_and_unsigned_frames_are_counted_and_change_nothing(
     signed_daemon: tuple[Daemon, ModuleType], tmp_path: Path
 ) -> None:
     d, dialect = signed_daemon
-    assert d.link is not None and d.sim is not None
-    link, sim = d.link, d.sim
+    assert d.parts.link is not None
+    link, sim = d.parts.link, autopilot(d)
     assert step_until(d, lambda: d.stats.sent > 0, timeout_s=10)
     speed_before = link.motion()
     assert speed_before is not None and speed_before.ground_speed_mps < 5.0
@@ -252,8 +253,8 @@ def test_a_saturated_link_keeps_the_frame_rate_and_stays_correct(edge_model: Pat
     d = make_daemon(edge_model, tmp_path, *REALTIME)
     try:
         d.start()
-        assert d.link is not None and d.sim is not None
-        link, sim = d.link, d.sim
+        assert d.parts.link is not None
+        link, sim = d.parts.link, autopilot(d)
         port = int(link._conn.port.getsockname()[1])  # the daemon's own UDP port (pymavlink's socket)
         step_for(d, 1.0)
         base_fps = step_for(d, 2.0) / 2.0

@@ -35,8 +35,8 @@ def test_a_signing_key_mismatch_is_named_and_counted(
         )
         try:
             d.start()
-            assert d.link is not None
-            link = d.link
+            assert d.parts.link is not None
+            link = d.parts.link
             assert not link.healthy
             reasons = "; ".join(link.health().reasons)
             step_for(d, 1.0)
@@ -75,7 +75,9 @@ def test_the_same_key_is_no_mismatch(edge_model: Path, tmp_path: Path) -> None:
         )
         try:
             d.start()
-            assert d.link is not None and d.link.healthy, d.link.health() if d.link else None
+            assert d.parts.link is not None and d.parts.link.healthy, (
+                d.parts.link.health() if d.parts.link else None
+            )
         finally:
             summary = d.close()
     assert summary["link_rejects"]["bad_signature"] == 0 and summary["link_rejects"]["unsigned"] == 0

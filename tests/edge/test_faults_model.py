@@ -12,8 +12,8 @@ import pytest
 from _fault_rig import journal, make_daemon
 from helpers.wait import wait_until
 
-from edge.daemon import StartupError
 from edge.mavlink.sim_autopilot import SimAutopilot
+from edge.parts import StartupError
 
 
 def with_metadata(model: Path, out: Path, **changes: str | None) -> Path:
@@ -96,7 +96,9 @@ def test_a_bad_model_stops_the_start_before_anything_is_sent(
     d = make_daemon(bad, run_dir, f'link.url="{autopilot.peer_url}"')
     with pytest.raises(StartupError, match=r"^model: .*" + message):
         d.run()
-    assert d.link is None and d.grabber is None, "the daemon went on starting after the model failed"
+    assert d.parts.link is None and d.parts.grabber is None, (
+        "the daemon went on starting after the model failed"
+    )
     assert not wait_until(lambda: bool(autopilot.received()), timeout_s=0.3), autopilot.received()
     assert journal(run_dir).entries == []
     assert json.loads((run_dir / "summary.json").read_text())["targets_sent"] == 0

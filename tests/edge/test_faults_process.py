@@ -31,6 +31,7 @@ from _fault_rig import (
     step_for,
     step_until,
 )
+from helpers.daemon import autopilot as daemon_autopilot
 
 from edge.mavlink.sim_autopilot import SimAutopilot
 
@@ -153,7 +154,7 @@ def test_sigkill_mid_run_loses_no_journalled_target(
     # The next start on the same run directory cuts a torn tail and appends after it.
     d = make_daemon(edge_model, run_dir, f'link.url="{autopilot.peer_url}"', "run.max_frames=2")
     d.run()
-    assert d.journal is not None and d.journal.recovered_torn_bytes == j.torn_tail
+    assert d.parts.journal is not None and d.parts.journal.recovered_torn_bytes == j.torn_tail
     after = journal(run_dir)
     assert not after.torn
     assert after.entries[: len(entries)] == entries
@@ -197,8 +198,8 @@ def test_a_full_disk_under_the_recording_does_not_stop_spraying(
     )
     try:
         d.start()
-        assert d.recorder is not None and d.sim is not None
-        recorder = d.recorder
+        assert d.parts.recorder is not None
+        recorder = d.parts.recorder
         assert step_until(d, lambda: d.stats.sent > 0, timeout_s=10)
         # The storage budget pauses the recording (rerun.min_free_mb), or, below its floor,
         # the SDK's failed write makes the recorder unhealthy: either way spraying goes on.
@@ -209,7 +210,7 @@ def test_a_full_disk_under_the_recording_does_not_stop_spraying(
         sent_at_full = d.stats.sent
         frames = step_for(d, 2.0)
         assert d.stats.sent > sent_at_full, "targets stopped when the recording's disk filled"
-        received = settled_received(d.sim)
+        received = settled_received(daemon_autopilot(d))
     finally:
         summary = d.close()
     print("recorder status when the disk was full:", status)

@@ -11,14 +11,15 @@ from typing import cast
 
 import pytest
 
-from edge.capture import DEFAULT_FIELD
 from edge.config import load_config
-from edge.daemon import Daemon, build_camera
-from edge.field import load_field
+from edge.daemon import Daemon
+from edge.field import DEFAULT_FIELD, load_field
 from edge.inference import InferenceEngine
+from edge.parts import build_camera
 from edge.sim.drive import drive_strip
 from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.oracle import OracleDetector
+from edge.sim.rig import SimRig
 from edge.sim.score import SprayScore, write_score
 
 
@@ -44,12 +45,14 @@ def closed_loop(
     motion = CartMotion(profile=SpeedProfile.constant(speed_mps), start_x_m=start_x_m)
     camera = build_camera(cfg)
     oracle = OracleDetector(field_map=field_map, camera=camera, motion=motion, mode=mode)  # type: ignore[arg-type]
+    rig = SimRig(cfg=cfg, realtime=cfg.sim.realtime, motion=motion)
     daemon = Daemon(
-        config=cfg, run_dir=tmp_path / "run", engine=cast(InferenceEngine, oracle), cart_motion=motion
+        config=cfg,
+        run_dir=tmp_path / "run",
+        engine=cast(InferenceEngine, oracle),
+        rig=rig,
     )
-    run = drive_strip(
-        daemon, motion, camera=camera, field_map=field_map, start_x_m=start_x_m, end_x_m=end_x_m
-    )
+    run = drive_strip(daemon, rig, start_x_m=start_x_m, end_x_m=end_x_m)
     summary, score, sprays, sprayer = run.summary, run.score, run.sprays, run.sprayer
     assert summary["stop_reason"] == "strip length", summary
     write_score(
@@ -91,7 +94,7 @@ def test_sim_camera_renders_the_shared_clock_position() -> None:
     import numpy as np
 
     from calib.model import UncalibratedCameraWarning, default_camera
-    from edge.capture import SimCamera
+    from edge.sim.camera import SimCamera
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UncalibratedCameraWarning)
@@ -108,13 +111,15 @@ def test_sim_camera_renders_the_shared_clock_position() -> None:
         cart_x_at_mono_ns=motion.position_m,
     )
     still = sim.read()
-    assert still is not None and still.truth["cart_x_m"] == 1.0  # not started: the cart stands
+    assert still is not None and sim.cart_x_m_of_frame(still.index) == 1.0  # not started: the cart stands
     motion.start()
     time.sleep(0.25)
     frame = sim.read()
     assert frame is not None
-    assert frame.truth["cart_x_m"] == pytest.approx(motion.position_m(frame.t_mono_ns), abs=1e-9)
-    assert frame.truth["cart_x_m"] > 1.0 + 0.5 * 0.2  # past the first knot: the profile, not speed_mps
+    assert sim.cart_x_m_of_frame(frame.index) == pytest.approx(motion.position_m(frame.t_mono_ns), abs=1e-9)
+    assert (
+        sim.cart_x_m_of_frame(frame.index) > 1.0 + 0.5 * 0.2
+    )  # past the first knot: the profile, not speed_mps
     # The image is the field at that position (no noise here): sampled at the truth position it
     # matches far better than 2 cm further on.
     img = field_map.load_image()
@@ -127,5 +132,5 @@ def test_sim_camera_renders_the_shared_clock_position() -> None:
         px = field_map.field_to_image_px(np.stack([ground[:, 0] + x_m, ground[:, 1]], 1))
         return img[px[:, 1].astype(int), px[:, 0].astype(int), 1].astype(float)
 
-    x = frame.truth["cart_x_m"]
+    x = sim.cart_x_m_of_frame(frame.index)
     assert np.abs(got - sampled(x)).mean() < 0.5 * np.abs(got - sampled(x + 0.02)).mean()

@@ -43,8 +43,8 @@ def test_memory_stays_flat_over_a_bounded_soak(edge_model: Path, tmp_path: Path)
             if d.stats.frames % 100 == 0 and (not samples or samples[-1][0] != d.stats.frames):
                 samples.append((d.stats.frames, resident_mb()))
                 threads.append(thread_count())
-        assert d.grabber is not None
-        laps = getattr(d.grabber.source, "lap", 0)
+        assert d.parts.grabber is not None
+        laps = getattr(d.parts.grabber.source, "lap", 0)
     finally:
         summary = d.close()
     assert laps >= 3, f"the soak should lap the strip several times, got {laps}"

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from edge.daemon import Daemon
+from edge.mavlink.sim_autopilot import SimAutopilot
+from edge.sim.rig import SimRig
+
 
 def daemon_overrides(
     model: Path, run_dir: Path, *extra: str, frame_wh: tuple[int, int] | None = None
@@ -24,3 +28,16 @@ def daemon_overrides(
         "run.log_json=false",
         *extra,
     ]
+
+
+def autopilot(d: Daemon) -> SimAutopilot:
+    """The simulated autopilot of a daemon on ``link.url = "sim"`` (started)."""
+    found = started_autopilot(d)
+    assert found is not None, "the daemon has no simulated autopilot (link.url = sim, started)"
+    return found
+
+
+def started_autopilot(d: Daemon) -> SimAutopilot | None:
+    """The simulated autopilot, or None when the daemon did not get as far as starting it."""
+    rig = d.parts.rig
+    return rig.autopilot if isinstance(rig, SimRig) else None
