@@ -32,7 +32,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 from edge.mavlink.errors import LinkError
-from edge.mavlink.link import CommandOutcome, MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import CommandOutcome, SprayTarget
 
 log = logging.getLogger(__name__)
 

@@ -16,7 +16,8 @@ import pytest
 from helpers.wait import wait_until
 
 from edge.mavlink.dialect import load_dialect
-from edge.mavlink.link import MavLink, split_datagram
+from edge.mavlink.frames import split_datagram
+from edge.mavlink.link import MavLink
 from edge.mavlink.sim_autopilot import SimAutopilot
 
 

@@ -16,7 +16,9 @@ import pytest
 from _fault_rig import make_daemon, step_for
 from helpers.wait import wait_until
 
-from edge.mavlink.link import MavLink, SprayTarget, refusal_key
+from edge.mavlink.frames import refusal_key
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import SprayTarget
 from edge.mavlink.signing import write_signing_key
 from edge.mavlink.sim_autopilot import SimAutopilot
 

@@ -14,7 +14,8 @@ from helpers.wait import wait_until
 
 from edge.mavlink.dialect import load_dialect
 from edge.mavlink.errors import LinkError
-from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
 
 

@@ -10,7 +10,8 @@ import numpy as np
 from _mavproxy import start_mavproxy_router
 from helpers.wait import wait_until
 
-from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import SprayTarget
 from edge.mavlink.relay import MAV_CMD_DO_REPEAT_RELAY
 from edge.mavlink.sim_autopilot import SimAutopilot
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 from helpers.wait import wait_until
 
-from edge.mavlink.link import CommandOutcome, MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import CommandOutcome, SprayTarget
 from edge.mavlink.relay import (
     MAV_CMD_DO_REPEAT_RELAY,
     MAV_CMD_DO_SET_RELAY,

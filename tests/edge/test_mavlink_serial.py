@@ -21,7 +21,8 @@ from pathlib import Path
 import pytest
 from helpers.wait import wait_until
 
-from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
 
 REPO = Path(__file__).resolve().parents[2]

@@ -11,7 +11,8 @@ import pytest
 from helpers.wait import wait_until
 
 from edge.mavlink.dialect import load_dialect
-from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import SprayTarget
 from edge.mavlink.sim_autopilot import SimAutopilot
 
 MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_ARDUPILOTMEGA = 10, 3

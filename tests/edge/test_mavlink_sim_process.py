@@ -11,7 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import SprayTarget
 
 
 def test_sim_autopilot_process_receives_a_target_and_exits_0_on_sigterm(

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from edge.mavlink.link import MavLink, SprayTarget
+from edge.mavlink.link import MavLink
+from edge.mavlink.link_types import SprayTarget
 from edge.mavlink.relay import MAV_CMD_DO_REPEAT_RELAY
 from edge.sim.motion import CartMotion, SpeedProfile
 from edge.sim.nozzles import NozzleBar
