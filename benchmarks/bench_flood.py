@@ -80,7 +80,7 @@ def run_case(
         d.start()
         assert d.link is not None
         link = d.link
-        port = int(link._conn.port.getsockname()[1])
+        port = link.local_port
         t_end = time.monotonic() + 3.0
         while time.monotonic() < t_end:
             d.step()

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import socket
 import threading
 import time
 from collections import deque
@@ -293,6 +294,13 @@ class MavLink:
         """Incoming frames dropped so far, by cause."""
         reader = self._reader
         return RejectCounts() if reader is None else reader.rejects()
+
+    @property
+    def local_port(self) -> int | None:
+        """The local port of the link's UDP or TCP socket (what a peer or a test sends to);
+        None before ``start()``, after ``close()`` and on a serial port."""
+        port = getattr(self._conn, "port", None)
+        return int(port.getsockname()[1]) if isinstance(port, socket.socket) else None
 
     # ----------------------------------------------------------------- sending
 

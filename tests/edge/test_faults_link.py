@@ -254,7 +254,7 @@ def test_a_saturated_link_keeps_the_frame_rate_and_stays_correct(edge_model: Pat
         d.start()
         assert d.link is not None and d.sim is not None
         link, sim = d.link, d.sim
-        port = int(link._conn.port.getsockname()[1])  # the daemon's own UDP port (pymavlink's socket)
+        port = link.local_port  # the daemon's own UDP port (pymavlink's socket)
         step_for(d, 1.0)
         base_fps = step_for(d, 2.0) / 2.0
         flood = subprocess.Popen(

@@ -47,7 +47,7 @@ def test_a_garbage_flood_does_not_make_the_link_unhealthy(burst: bool) -> None:
         try:
             link.set_pipeline_healthy(True)
             assert wait_until(lambda: link.healthy, timeout_s=8), link.health()
-            port = int(link._conn.port.getsockname()[1])  # the link's own UDP socket
+            port = link.local_port  # the link's own UDP socket
             sent: list[int] = []
             rate, seconds = (1e9, 0.5) if burst else (3000.0, 5.0)
             flooder = threading.Thread(
@@ -106,7 +106,7 @@ def test_a_burst_of_signed_frames_is_decoded_in_arrival_order(mavlink_key: tuple
         frames.append(bytes(msg.pack(mav)))
     link = MavLink(url="udpin:127.0.0.1:0", signing_key_path=key_path).start()
     try:
-        port = int(link._conn.port.getsockname()[1])
+        port = link.local_port
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             for f in frames:  # faster than one reader turn: one burst
                 sock.sendto(f, ("127.0.0.1", port))
