@@ -43,12 +43,16 @@ def _export_variant(out: Path, backbone: str, width_px: int, height_px: int) -> 
 
     from export.pipeline import export_model
     from train.model.builders import build_model
+    from train.model.config import BACKBONES, one_of
     from train.training.config import load_config
 
     torch.manual_seed(0)
     cfg = load_config(REPO / "configs" / "edge_shipped.toml")
     model_cfg = dataclasses.replace(
-        cfg.model, backbone=backbone, input_width_px=width_px, input_height_px=height_px
+        cfg.model,
+        backbone=one_of(backbone, BACKBONES, "model.backbone"),
+        input_width_px=width_px,
+        input_height_px=height_px,
     )
     cfg = dataclasses.replace(cfg, model=model_cfg)
     export_model(

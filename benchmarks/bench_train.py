@@ -32,7 +32,7 @@ import torch
 
 from train.coco import load_coco
 from train.model.builders import build_model
-from train.model.config import ModelConfig
+from train.model.config import BACKBONES, ModelConfig, one_of
 from train.training.config import PARTS
 from train.training.data import SampleSpec, make_sample
 from train.training.loop import forward_losses
@@ -45,7 +45,12 @@ def model_config(backbone: str, width_px: int, height_px: int) -> ModelConfig:
     name = "edge_kl_mbv3.toml" if backbone.startswith("mobilenet") else "paper_r101_kl.toml"
     table = tomllib.loads((ROOT / "configs" / name).read_text())["model"]
     cfg = ModelConfig.from_table(table)
-    return dataclasses.replace(cfg, backbone=backbone, input_width_px=width_px, input_height_px=height_px)
+    return dataclasses.replace(
+        cfg,
+        backbone=one_of(backbone, BACKBONES, "model.backbone"),
+        input_width_px=width_px,
+        input_height_px=height_px,
+    )
 
 
 def bench_case(

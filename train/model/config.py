@@ -1,34 +1,42 @@
 """The model's typed configuration (the ``[model]`` table of a training TOML).
 
 One frozen dataclass, validated once; every error names the key path, e.g.
-``model.backbone: must be one of (...), got 'r34'``. Parsing helpers here are reused by the
-training configuration (train/training/config.py).
+``model.backbone: must be one of (...), got 'r34'``. Keys that take one of a fixed set of values
+are ``Literal`` types, their allowed values the tuples beside them (``BACKBONES`` for
+``Backbone``...). Parsing helpers here are reused by the training configuration
+(train/training/config.py).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Literal, TypeVar, get_args
 
 from edge.toml_config import ConfigError
 
-BACKBONES = (
+Backbone = Literal[
     "resnet18_fpn",
     "resnet50_fpn",
     "resnet101_fpn",
     "mobilenet_v3_large_fpn",
     "efficientnet_lite0_fpn",
     "efficientnet_lite0_fpn_s16",
-)
+]
+BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
 """resnet50/101 are the paper's (section IV); mobilenet_v3_large and efficientnet_lite0 (ImageNet
 weights through ``[init] backbone_weights_path``) are the cart's; resnet18 is for tests.
 ``efficientnet_lite0_fpn`` reads strides 8 / 16 / 32, ``..._s16`` strides 16 / 32 only."""
-LITE0_BACKBONES = ("efficientnet_lite0_fpn", "efficientnet_lite0_fpn_s16")
+LITE0_BACKBONES: tuple[Backbone, ...] = ("efficientnet_lite0_fpn", "efficientnet_lite0_fpn_s16")
 """The backbones whose body takes Lite0's ImageNet weights and Lite's [-1, 1] input."""
-ARCHITECTURES = ("mask_rcnn", "faster_rcnn")
-MASK_LOSSES = ("kl", "ce")
-NORMS = ("batch", "group")
+Architecture = Literal["mask_rcnn", "faster_rcnn"]
+ARCHITECTURES: tuple[Architecture, ...] = get_args(Architecture)
+MaskLoss = Literal["kl", "ce"]
+MASK_LOSSES: tuple[MaskLoss, ...] = get_args(MaskLoss)
+Norm = Literal["batch", "group"]
+NORMS: tuple[Norm, ...] = get_args(Norm)
+
+_Choice = TypeVar("_Choice", bound=str)
 
 
 def _type_name(t: type | tuple[type, ...]) -> str:
@@ -59,7 +67,8 @@ def check_unknown(table: Mapping[str, Any], allowed: set[str], where: str) -> No
         raise ConfigError(f"{where}: unknown key(s) {extra}; allowed: {sorted(allowed)}")
 
 
-def one_of(value: str, choices: tuple[str, ...], path: str) -> str:
+def one_of(value: str, choices: tuple[_Choice, ...], path: str) -> _Choice:
+    """``value``, checked to be one of ``choices`` (typed as they are: a ``Literal`` in, one out)."""
     if value not in choices:
         raise ConfigError(f"{path}: must be one of {choices}, got {value!r}")
     return value
@@ -78,12 +87,12 @@ class ModelConfig:
     (the data loader letterboxes them; the export needs that fixed size) and never resizes inside.
     """
 
-    architecture: str = "mask_rcnn"
+    architecture: Architecture = "mask_rcnn"
     """"mask_rcnn" (Algs. b-d) or "faster_rcnn" (Alg. a, no mask branch)."""
-    mask_loss: str = "kl"
+    mask_loss: MaskLoss = "kl"
     """"kl": eq. (6) against P_S (or a binary mask); "ce": eq. (5), torchvision's BCE on binary masks."""
-    backbone: str = "mobilenet_v3_large_fpn"
-    norm: str = "batch"
+    backbone: Backbone = "mobilenet_v3_large_fpn"
+    norm: Norm = "batch"
     """Trainable "batch" norm or "group" norm (32 groups); frozen BN is a no-op from scratch."""
     fpn_channels: int = 256
     num_classes: int = 2

@@ -18,7 +18,7 @@ import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 from edge.toml_config import read_toml
 from train.model.config import (
@@ -32,9 +32,13 @@ from train.model.config import (
 )
 from train.synth.nspm import DEFAULT_SIGMA_PX
 
-PRECISIONS = ("auto", "fp32", "bf16", "fp16")
-OPTIMIZERS = ("adamw", "sgd")
-PARTS = ("backbone", "rpn", "box_head", "mask_head")
+Precision = Literal["auto", "fp32", "bf16", "fp16"]
+PRECISIONS: tuple[Precision, ...] = get_args(Precision)
+Optimizer = Literal["adamw", "sgd"]
+OPTIMIZERS: tuple[Optimizer, ...] = get_args(Optimizer)
+Part = Literal["backbone", "rpn", "box_head", "mask_head"]
+"""A part of the network a stage trains (``train_parts``); its losses count only while it does."""
+PARTS: tuple[Part, ...] = get_args(Part)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,7 +56,7 @@ class InitConfig:
 class TrainConfig:
     batch_size: int = 2
     """Images per process per step (the global batch is batch_size × world size)."""
-    precision: str = "auto"
+    precision: Precision = "auto"
     """"auto": bf16 autocast on CUDA when supported (else fp16 with a grad scaler), bf16 on a CPU
     with native bf16 (oneDNN; else fp32); "fp32", "bf16", "fp16" force one (fp16 only on CUDA)."""
     num_workers: int = 0
@@ -80,12 +84,12 @@ class StageConfig:
     """0: run all epochs; > 0: stop the stage after this many steps."""
     lr: float = 1e-3
     weight_decay: float = 1e-4
-    optimizer: str = "adamw"
+    optimizer: Optimizer = "adamw"
     momentum: float = 0.9
     warmup_steps: int = 0
     backbone_lr_mult: float = 1.0
     """lr multiplier for the backbone (stage 2 fine-tunes it gently)."""
-    train_parts: tuple[str, ...] = PARTS
+    train_parts: tuple[Part, ...] = PARTS
     """Parts updated in this stage; the others are frozen and their losses left out of the total
     (stage 1 of III-B.3: backbone, rpn, box_head)."""
 
@@ -159,9 +163,7 @@ def _parse_stage(t: Mapping[str, Any], i: int, base: Path) -> StageConfig:
     d = StageConfig(name="", train_json=("",))
     scalar = names - {"name", "train_json", "val_json", "train_parts"}
     kw: dict[str, Any] = {n: take(t, n, w, type(getattr(d, n)), getattr(d, n)) for n in scalar}
-    parts = _str_list(t, "train_parts", w, PARTS)
-    for p in parts:
-        one_of(p, PARTS, f"{w}.train_parts")
+    parts = tuple(one_of(p, PARTS, f"{w}.train_parts") for p in _str_list(t, "train_parts", w, PARTS))
     if not parts:
         raise ConfigError(f"{w}.train_parts: must name at least one of {PARTS}")
     cfg = StageConfig(
