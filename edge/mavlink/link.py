@@ -326,7 +326,8 @@ class MavLink:
             return self._refuse("; ".join(health.reasons))
         if not pipeline_ok:
             return self._refuse("pipeline not reported healthy (set_pipeline_healthy)")
-        assert fix is not None and sysid is not None  # implied by health
+        if fix is None or sysid is None:  # the reader thread dropped them after health() was read
+            return self._refuse("no time fix (TIMESYNC not answered by the autopilot)")
         capture_usec = fix.to_autopilot_usec(target.captured_local_ns)
         if not 0 <= capture_usec <= _UINT64_MAX:
             return self._refuse(f"capture time {capture_usec} µs is outside the autopilot's time base")
