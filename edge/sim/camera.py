@@ -101,6 +101,8 @@ class SimCamera:
         self._lap_first_index = 0
         self._noise_bank = self._make_noise_bank()
         self._cart_x_m_by_index: dict[int, float] = {}
+        self.frames_rendered = 0
+        """Images rendered so far: a grab the consumer never retrieves costs no render."""
 
     def _make_noise_bank(self) -> npt.NDArray[np.uint8]:
         """Per-pixel sensor noise (σ = 2 grey levels) as uint8 around 128: a bank of 4 fields
@@ -196,6 +198,7 @@ class SimCamera:
         self, x_m: float, speed_mps: float, gain: float, noise_at: tuple[int, int, int]
     ) -> npt.NDArray[np.uint8]:
         """The exposure: the field under the camera, motion blur, gain and sensor noise."""
+        self.frames_rendered += 1
         img = self._render(x_m)
         blur_px = int(round(speed_mps * self.exposure_s / self._m_per_px))
         if blur_px >= 2:

@@ -294,14 +294,6 @@ def test_a_30_fps_sim_camera_renders_only_the_frames_taken(tmp_path: Path, camer
     sim = SimCamera(
         field_map=field, camera=camera, fps=30, speed_mps=0.5, start_x_m=1.1, exposure_ms=0, exposure_noise=0
     )
-    rendered: list[float] = []
-    real_render = sim._render
-
-    def counting_render(x_m: float) -> np.ndarray:
-        rendered.append(x_m)
-        return real_render(x_m)
-
-    sim._render = counting_render  # type: ignore[method-assign]
     time.sleep(0.3)  # a model loading between the camera's opening and the first grab
     g = FrameGrabber(source=sim, size_wh=camera.image_size_wh).start()
     frames = []
@@ -312,7 +304,7 @@ def test_a_30_fps_sim_camera_renders_only_the_frames_taken(tmp_path: Path, camer
         frames.append(f)
         time.sleep(0.1)  # a slow detector
     g.close()
-    assert len(rendered) == len(frames) and g.stats.frames >= 2 * len(frames)
+    assert sim.frames_rendered == len(frames) and g.stats.frames >= 2 * len(frames)
     for f in frames:
         x_cart = sim.cart_x_m_of_frame(f.index)
         assert x_cart == pytest.approx(1.1 + 0.5 * f.index / 30)
