@@ -7,7 +7,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
-RUN=${RUN:-runs/edge-v2}
 mkdir -p data
 [ -f data/lib-train/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train --templates 60 --backgrounds 16 --seed 0
 [ -f data/lib-test/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-test --templates 20 --backgrounds 6 --seed 99
@@ -27,10 +26,16 @@ $BIN/nutsedge synth images --library data/lib-hard --out data/ds-hard -n 100 --s
 # that the demo-style closed-loop figures rest on ~100 plants with the demo field.
 [ -f data/field-own/field.json ] || $BIN/nutsedge synth field --out data/field-own --length-m 16 --density 8 --seed 4244
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
-if ls "$RUN"/checkpoints/step_*.pt >/dev/null 2>&1; then
-  $BIN/nutsedge train --resume "$RUN"
-else
-  $BIN/nutsedge train --config configs/edge_v2.toml --run-dir "$RUN"
-fi
+train() {  # CONFIG RUN_DIR: start, or resume from the newest checkpoint; a finished run is kept
+  if [ -f "$2/model_final.pt" ]; then return 0; fi
+  if ls "$2"/checkpoints/step_*.pt >/dev/null 2>&1; then
+    $BIN/nutsedge train --resume "$2"
+  else
+    $BIN/nutsedge train --config "$1" --run-dir "$2"
+  fi
+}
+train configs/edge_v2.toml runs/edge-v2                 # stage 1: 600 steps from ImageNet
+train configs/edge_v2_stage2.toml runs/edge-v2b         # stage 2: 640 more from runs/edge-v2/model_final.pt
 # Export (up to 24 plants a frame; the mask head only for scores >= 0.3), the threshold with the
-# best F1 on the validation set, then every figure of edge/models/MODEL_CARD.md: scripts/eval_edge_v2.sh
+# best F1 on the validation set, then every figure of edge/models/MODEL_CARD.md:
+#   RUN=runs/edge-v2b NAME=v2b scripts/eval_edge_v2.sh
