@@ -367,58 +367,34 @@ class Daemon:
     # -- shutdown ----------------------------------------------------------------------------
 
     def close(self) -> dict[str, Any]:
-        """Stop spraying first (link closed: no heartbeat, no targets), then flush everything."""
+        """Stop spraying first (link closed: no heartbeat, no targets), then flush everything;
+        the run's summary (also ``summary.json``)."""
         p = self.parts
         self.notifier.stopping()
-        if p.relay is not None:
-            p.relay.close()  # closes any open valve while the link is still up
-        summary: dict[str, Any] = {}
-        if p.link is not None:
-            p.link.set_pipeline_healthy(False)
-            summary["link_rejects"] = dataclasses.asdict(p.link.rejects())
-            p.link.close()
-        if p.grabber is not None:
-            p.grabber.close()
-        if p.rig is not None:
-            assert p.camera is not None
-            score = p.rig.finish(
-                first_capture_ns=self.stats.first_capture_ns,
-                last_capture_ns=self.stats.last_capture_ns,
-                camera=p.camera,
-                run_dir=self.run_dir,
-                recorder=p.recorder,
-            )
-            p.rig.close()
-            if score is not None:
-                summary["spray_score"] = score
+        stopped = p.stop_spraying()
+        scored = p.finish_rig(
+            first_capture_ns=self.stats.first_capture_ns,
+            last_capture_ns=self.stats.last_capture_ns,
+            run_dir=self.run_dir,
+        )
+        self.notifier.close()
+        journal_error = p.close_journal()
+        if journal_error is not None:
+            LOG.error("%s", journal_error, extra={"event": "journal_failed"})
+            self.exit_code = EXIT_JOURNAL_FAILED
+        if self._log_handler is not None:
+            logging.getLogger().removeHandler(self._log_handler)
+            self._log_handler = None
         summary = {
             **self.stats.summary(),
             "stop_reason": self.stop_reason,
             "model_healthy": self.model_health.healthy,
             "exit_code": self.exit_code,
-            **summary,
+            **stopped,
+            **scored,
             "run_dir": str(self.run_dir),
+            **p.close_files(),
         }
-        self.notifier.close()
-        if p.journal is not None:
-            try:
-                p.journal.close()
-            except JournalError as exc:
-                LOG.error("%s", exc, extra={"event": "journal_failed"})
-                self.exit_code = EXIT_JOURNAL_FAILED
-                summary["exit_code"] = self.exit_code
-            summary["journal"] = str(p.journal.path)
-        if self._log_handler is not None:
-            logging.getLogger().removeHandler(self._log_handler)
-            self._log_handler = None
-        if p.recorder is not None:
-            p.recorder.close()
-            summary["recording"] = [str(path) for path in p.recorder.paths]
-            paused = p.recorder.status().paused_reason
-            if paused is not None:
-                summary["recording_paused"] = paused
-        if p.grabber is not None:
-            summary["camera_drops"] = {**dict(p.grabber.stats.dropped), "replaced": p.grabber.stats.replaced}
         try:
             write_json_atomic(self.run_dir / "summary.json", summary)
         except OSError as exc:

@@ -6,6 +6,7 @@ to a ``StartupError`` whose exit code says whether a restart can help."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 import warnings
@@ -229,3 +230,64 @@ class Parts:
             self.relay = RelaySprayer(link=self.link, nozzles=relay_nozzles(cfg), nozzle_x_cart_m=0.0).start()
         self.recorder = build_recorder(cfg, run_dir)
         self.recorder.log_camera(camera)
+
+    # -- closing, in the daemon's order ---------------------------------------------------------
+
+    def stop_spraying(self) -> dict[str, Any]:
+        """Close the relay's valves, then the link (no heartbeat, no targets) and the camera;
+        what the link rejected over the run (``link_rejects``)."""
+        out: dict[str, Any] = {}
+        if self.relay is not None:
+            self.relay.close()  # closes any open valve while the link is still up
+        if self.link is not None:
+            self.link.set_pipeline_healthy(False)
+            out["link_rejects"] = dataclasses.asdict(self.link.rejects())
+            self.link.close()
+        if self.grabber is not None:
+            self.grabber.close()
+        return out
+
+    def finish_rig(
+        self, *, first_capture_ns: int | None, last_capture_ns: int | None, run_dir: Path
+    ) -> dict[str, Any]:
+        """The rig's score of the run (``spray_score``, before the recorder closes), then the rig closed."""
+        if self.rig is None:
+            return {}
+        assert self.camera is not None  # the rig is built after the camera
+        score = self.rig.finish(
+            first_capture_ns=first_capture_ns,
+            last_capture_ns=last_capture_ns,
+            camera=self.camera,
+            run_dir=run_dir,
+            recorder=self.recorder,
+        )
+        self.rig.close()
+        return {} if score is None else {"spray_score": score}
+
+    def close_journal(self) -> JournalError | None:
+        """Close the journal (its last lines durable); the error when the disk refused them."""
+        if self.journal is None:
+            return None
+        try:
+            self.journal.close()
+        except JournalError as exc:
+            return exc
+        return None
+
+    def close_files(self) -> dict[str, Any]:
+        """Close the recording; where the journal and the recording are, and the camera's drops."""
+        out: dict[str, Any] = {}
+        if self.journal is not None:
+            out["journal"] = str(self.journal.path)
+        if self.recorder is not None:
+            self.recorder.close()
+            out["recording"] = [str(path) for path in self.recorder.paths]
+            paused = self.recorder.status().paused_reason
+            if paused is not None:
+                out["recording_paused"] = paused
+        if self.grabber is not None:
+            out["camera_drops"] = {
+                **dict(self.grabber.stats.dropped),
+                "replaced": self.grabber.stats.replaced,
+            }
+        return out
