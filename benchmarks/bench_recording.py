@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import report
 
 from edge.journal import JournalEntry, TargetJournal
-from edge.recording import Recorder
+from edge.recording import Detections, LoopStatus, Recorder, TargetMarks
 
 W, H, N_DET = 1200, 800, 10
 
@@ -54,18 +54,24 @@ def frame_data(rng: np.random.Generator) -> dict[str, Any]:
     centres = (boxes[:, :2] + boxes[:, 2:]) / 2
     skeletons = [np.column_stack([np.tile(c, (4, 1)), c + rng.uniform(-60, 60, (4, 2))]) for c in centres]
     return {
-        "boxes_xyxy_px": boxes,
-        "scores": rng.uniform(0.3, 1.0, N_DET),
-        "masks": masks,
-        "skeletons_px": skeletons,
-        "centres_px": centres,
-        "targets_cart_m": rng.uniform(-0.3, 0.3, (N_DET, 2)),
-        "target_ids": np.arange(N_DET),
-        "target_radius_m": 0.03,
-        "latency_ms": {"capture": 3.0, "infer": 100.0, "decode": 15.0, "send": 0.4},
-        "fps": 5.0,
-        "drops": {"stale": 0, "low_score": 2},
-        "link_state": "up",
+        "detections": Detections(
+            boxes_xyxy_px=boxes,
+            scores=rng.uniform(0.3, 1.0, N_DET),
+            masks=masks,
+            skeletons_px=skeletons,
+            centres_px=centres,
+        ),
+        "targets": TargetMarks(
+            targets_cart_m=rng.uniform(-0.3, 0.3, (N_DET, 2)),
+            target_ids=np.arange(N_DET),
+            target_radius_m=0.03,
+        ),
+        "status": LoopStatus(
+            latency_ms={"capture": 3.0, "infer": 100.0, "decode": 15.0, "send": 0.4},
+            fps=5.0,
+            drops={"stale": 0, "low_score": 2},
+            link_state="up",
+        ),
     }
 
 

@@ -35,7 +35,7 @@ from edge.parts import (
     StartupError,
     wait_until_healthy,
 )
-from edge.recording import RecorderLogHandler
+from edge.recording import Detections, LoopStatus, RecorderLogHandler, TargetMarks
 from edge.rig import Rig
 from edge.run_dir import write_json_atomic
 from edge.run_stats import RunStats
@@ -312,19 +312,25 @@ class Daemon:
             frame_index=frame.index,
             capture_wall_ns=frame.t_wall_ns,
             image_rgb=frame.image_rgb,
-            boxes_xyxy_px=np.array(boxes, np.float32).reshape(-1, 4),
-            scores=np.array([i.score for i in result.instances], np.float32),
-            masks=[(i.prob_box, i.offset_uv_px) for i in result.instances],
-            skeletons_px=[plant.segments_px for plant in plants],
-            centres_px=centres_px,
-            targets_cart_m=np.array(sent.xy_cart_m, np.float64).reshape(-1, 2),
-            target_ids=sent.ids,
-            target_radius_m=self.cfg.targets.spray_radius_m,
-            latency_ms=timings,
-            fps=self.stats.processing_fps(),
-            drops=self._drop_counts(),
-            link_state="healthy" if p.link.healthy else "; ".join(p.link.health().reasons),
-            track_ids=track_ids,
+            detections=Detections(
+                boxes_xyxy_px=np.array(boxes, np.float32).reshape(-1, 4),
+                scores=np.array([i.score for i in result.instances], np.float32),
+                masks=[(i.prob_box, i.offset_uv_px) for i in result.instances],
+                skeletons_px=[plant.segments_px for plant in plants],
+                centres_px=centres_px,
+                track_ids=track_ids,
+            ),
+            targets=TargetMarks(
+                targets_cart_m=np.array(sent.xy_cart_m, np.float64).reshape(-1, 2),
+                target_ids=sent.ids,
+                target_radius_m=self.cfg.targets.spray_radius_m,
+            ),
+            status=LoopStatus(
+                latency_ms=timings,
+                fps=self.stats.processing_fps(),
+                drops=self._drop_counts(),
+                link_state="healthy" if p.link.healthy else "; ".join(p.link.health().reasons),
+            ),
             cart_odom_m=s_capture,
         )
 

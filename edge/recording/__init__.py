@@ -50,10 +50,11 @@ the same in every frame.
 Timelines: ``frame`` (sequence = frame index) and ``capture_time`` (timestamp of the capture).
 
 Modules, one job each: ``spec`` (the flag), ``entities`` (paths and timelines), ``overlays`` (pure
-conversions, colours, the map's targets), ``packets`` (what the loop hands over, the status),
-``storage`` (the disk budget), ``blueprint`` (the layout, one blueprint stream for all files),
-``recorder`` (the caller's side), ``writer`` (the worker thread), ``draw`` (packets -> entities);
-the SDK's private internals are in ``edge.rerun_compat``.
+conversions, colours, the map's targets), ``packets`` (what the loop hands over: a frame's
+``Detections``, ``TargetMarks`` and ``LoopStatus``; the status), ``storage`` (the disk budget),
+``blueprint`` (the layout, one blueprint stream for all files), ``recorder`` (the caller's side),
+``writer`` (the worker thread), ``draw`` (packets -> entities); the SDK's private internals are in
+``edge.rerun_compat``.
 """
 
 from __future__ import annotations
@@ -99,8 +100,11 @@ from edge.recording.overlays import (
     skeleton_strips_px,
 )
 from edge.recording.packets import (
+    Detections,
+    LoopStatus,
     RecordedCamera,
     RecorderStatus,
+    TargetMarks,
 )
 from edge.recording.recorder import (
     Recorder,
@@ -153,7 +157,9 @@ __all__ = [
     "TIMELINE_CAPTURE",
     "TIMELINE_FRAME",
     "BlueprintPerFile",
+    "Detections",
     "FloatArray",
+    "LoopStatus",
     "MapTargets",
     "MaskInput",
     "RecordedCamera",
@@ -163,6 +169,7 @@ __all__ = [
     "RerunMode",
     "RerunSpec",
     "RerunSpecError",
+    "TargetMarks",
     "default_blueprint",
     "encode_jpeg",
     "mask_outlines_px",

@@ -47,7 +47,16 @@ from edge.recording.overlays import (
     scale_uv_px,
     skeleton_strips_px,
 )
-from edge.recording.packets import FieldMapPacket, FramePacket, RecordedCamera, SpraysPacket, TextPacket
+from edge.recording.packets import (
+    Detections,
+    FieldMapPacket,
+    FramePacket,
+    LoopStatus,
+    RecordedCamera,
+    SpraysPacket,
+    TargetMarks,
+    TextPacket,
+)
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -173,28 +182,61 @@ class Drawer:
     def log_frame(self, rec: rr.RecordingStream, f: FramePacket) -> None:
         import rerun as rr
 
-        s = self.image_scale
-        tracks = None if f.track_ids is None else np.asarray(f.track_ids, np.int64).reshape(-1)
         rec.set_time(TIMELINE_FRAME, sequence=f.frame_index)
         rec.set_time(TIMELINE_CAPTURE, timestamp=np.datetime64(f.capture_wall_ns, "ns"))
         if f.image_rgb is not None and f.frame_index % self.image_every_n == 0:
-            img: npt.NDArray[Any] = np.asarray(f.image_rgb)
-            if s != 1.0:
-                h, w = img.shape[:2]
-                size = (max(1, round(w * s)), max(1, round(h * s)))
-                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-            if self.jpeg_quality is None:
-                rec.log(PATH_IMAGE, rr.Image(img, color_model="L" if img.ndim == 2 else "RGB"))
-            else:
-                rec.log(
-                    PATH_IMAGE,
-                    rr.EncodedImage(contents=encode_jpeg(img, self.jpeg_quality), media_type="image/jpeg"),
-                )
-        if f.boxes_xyxy_px is not None:
-            boxes = np.asarray(f.boxes_xyxy_px, np.float64).reshape(-1, 4) * s
+            self.log_image(rec, f.image_rgb)
+        if f.detections is not None:
+            self.log_detections(rec, f.detections)
+        if f.cart_odom_m is not None:
+            rec.log(PATH_FIELD_CART, rr.Transform3D(translation=[float(f.cart_odom_m), 0.0, 0.0]))
+        if f.targets is not None:
+            self.log_targets(rec, f.targets, f.cart_odom_m)
+        st = f.status if f.status is not None else LoopStatus()
+        for stage, ms in (st.latency_ms or {}).items():
+            rec.log(f"{PATH_LATENCY}/{stage}", rr.Scalars(float(ms)))
+        if st.fps is not None:
+            rec.log(PATH_FPS, rr.Scalars(float(st.fps)))
+        for reason, count in (st.drops or {}).items():
+            rec.log(f"{PATH_DROPS}/{reason}", rr.Scalars(float(count)))
+        dropped, errors = self.counts()
+        rec.log(f"{PATH_RECORDER}/frames_dropped", rr.Scalars(float(dropped)))
+        rec.log(f"{PATH_RECORDER}/errors", rr.Scalars(float(errors)))
+        if st.link_state is not None and st.link_state != self.link_state:
+            self.link_state = st.link_state
+            level = "INFO" if st.link_state in ("up", "healthy", "ok") else "WARN"
+            rec.log(PATH_LINK, rr.TextLog(f"link {st.link_state}", level=level))
+
+    def log_image(self, rec: rr.RecordingStream, image_rgb: npt.NDArray[np.uint8]) -> None:
+        """camera/image: the frame × ``image_scale``, JPEG (``jpeg_quality``) or raw."""
+        import rerun as rr
+
+        s = self.image_scale
+        img: npt.NDArray[Any] = np.asarray(image_rgb)
+        if s != 1.0:
+            h, w = img.shape[:2]
+            size = (max(1, round(w * s)), max(1, round(h * s)))
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        if self.jpeg_quality is None:
+            rec.log(PATH_IMAGE, rr.Image(img, color_model="L" if img.ndim == 2 else "RGB"))
+        else:
+            rec.log(
+                PATH_IMAGE,
+                rr.EncodedImage(contents=encode_jpeg(img, self.jpeg_quality), media_type="image/jpeg"),
+            )
+
+    def log_detections(self, rec: rr.RecordingStream, d: Detections) -> None:
+        """camera/detections, masks, skeletons, centres: frame px × ``image_scale``, each plant in
+        the colour of its track id."""
+        import rerun as rr
+
+        s = self.image_scale
+        tracks = None if d.track_ids is None else np.asarray(d.track_ids, np.int64).reshape(-1)
+        if d.boxes_xyxy_px is not None:
+            boxes = np.asarray(d.boxes_xyxy_px, np.float64).reshape(-1, 4) * s
             n = len(boxes)
-            scores = np.asarray(f.scores if f.scores is not None else np.full(n, math.nan), np.float64)
-            cls = np.asarray(f.class_ids if f.class_ids is not None else np.zeros(n), np.int64).reshape(-1)
+            scores = np.asarray(d.scores if d.scores is not None else np.full(n, math.nan), np.float64)
+            cls = np.asarray(d.class_ids if d.class_ids is not None else np.zeros(n), np.int64).reshape(-1)
             labels = [
                 f"{self.class_names[c] if 0 <= c < len(self.class_names) else c} {sc:.2f}"
                 for c, sc in zip(cls.tolist(), scores.reshape(-1).tolist(), strict=True)
@@ -214,55 +256,39 @@ class Drawer:
                     colors=owner_colours(np.arange(n), tracks),
                 ),
             )
-        if f.masks is not None:
-            outlines, owner = mask_outlines_px(f.masks, s)
+        if d.masks is not None:
+            outlines, owner = mask_outlines_px(d.masks, s)
             rec.log(PATH_MASKS, rr.LineStrips2D(outlines, colors=owner_colours(owner, tracks), radii=0.6))
-        if f.skeletons_px is not None:
-            strips, plant = skeleton_strips_px(f.skeletons_px, s)
+        if d.skeletons_px is not None:
+            strips, plant = skeleton_strips_px(d.skeletons_px, s)
             rec.log(PATH_SKELETONS, rr.LineStrips2D(strips, colors=owner_colours(plant, tracks), radii=1.0))
-        if f.centres_px is not None:
-            uv = scale_uv_px(f.centres_px, s)
+        if d.centres_px is not None:
+            uv = scale_uv_px(d.centres_px, s)
             colours = owner_colours(np.arange(len(uv)), tracks)
             rec.log(PATH_CENTRES, rr.Points2D(uv, radii=3.0, colors=colours))
-        if f.cart_odom_m is not None:
-            rec.log(PATH_FIELD_CART, rr.Transform3D(translation=[float(f.cart_odom_m), 0.0, 0.0]))
-        if f.targets_cart_m is not None:
-            self.log_targets(rec, f)
-        for stage, ms in (f.latency_ms or {}).items():
-            rec.log(f"{PATH_LATENCY}/{stage}", rr.Scalars(float(ms)))
-        if f.fps is not None:
-            rec.log(PATH_FPS, rr.Scalars(float(f.fps)))
-        for reason, count in (f.drops or {}).items():
-            rec.log(f"{PATH_DROPS}/{reason}", rr.Scalars(float(count)))
-        dropped, errors = self.counts()
-        rec.log(f"{PATH_RECORDER}/frames_dropped", rr.Scalars(float(dropped)))
-        rec.log(f"{PATH_RECORDER}/errors", rr.Scalars(float(errors)))
-        if f.link_state is not None and f.link_state != self.link_state:
-            self.link_state = f.link_state
-            level = "INFO" if f.link_state in ("up", "healthy", "ok") else "WARN"
-            rec.log(PATH_LINK, rr.TextLog(f"link {f.link_state}", level=level))
 
-    def log_targets(self, rec: rr.RecordingStream, f: FramePacket) -> None:
+    def log_targets(self, rec: rr.RecordingStream, t: TargetMarks, cart_odom_m: float | None) -> None:
+        """world/targets on the ground plane, and (with the odometry and the ids) the map's targets."""
         import rerun as rr
 
-        xy = np.asarray(f.targets_cart_m, np.float64).reshape(-1, 2)
+        xy = np.asarray(t.targets_cart_m, np.float64).reshape(-1, 2)
         m = len(xy)
         ground_z = self.ground_z_m()
         xyz = np.column_stack([xy, np.full(m, ground_z)])
         radii = np.broadcast_to(
-            np.asarray(f.target_radius_m if f.target_radius_m is not None else 0.02, np.float64), (m,)
+            np.asarray(t.target_radius_m if t.target_radius_m is not None else 0.02, np.float64), (m,)
         )
-        ids = [] if f.target_ids is None else [int(i) for i in np.asarray(f.target_ids).reshape(-1)]
+        ids = [] if t.target_ids is None else [int(i) for i in np.asarray(t.target_ids).reshape(-1)]
         have_ids = len(ids) == m
         labels = [f"#{i}" for i in ids] if have_ids else None
         colours = plant_colours(ids) if have_ids else plant_colours(np.arange(m))
         rec.log(PATH_TARGETS, rr.Points3D(xyz, radii=radii, labels=labels, colors=colours))
-        if f.cart_odom_m is None or not have_ids:
+        if cart_odom_m is None or not have_ids:
             return
         # On the map: the newest MAP_TARGETS targets sent stay drawn where each was sent, on one
         # entity (an entity per target grew the SDK for every target of the shift).
         for k, tid in enumerate(ids):
-            self.map_targets.add(tid, (xyz[k, 0] + float(f.cart_odom_m), xyz[k, 1], ground_z), radii[k])
+            self.map_targets.add(tid, (xyz[k, 0] + float(cart_odom_m), xyz[k, 1], ground_z), radii[k])
         held = self.map_targets.ids()
         rec.log(
             PATH_FIELD_TARGETS,

@@ -60,27 +60,67 @@ class RecordedCamera:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
+class Detections:
+    """What the model saw in one frame, in that frame's pixels (the recorder scales them to the
+    logged image). Every field is optional: a field left None is not drawn.
+
+    boxes_xyxy_px [N, 4]: (u1, v1, u2, v2) of each detection; scores [N] (None: drawn as nan);
+        class_ids [N], an index into the recorder's ``class_names`` (None: all class 0).
+    masks: per instance ``(map [h, w], offset (u, v))`` or one frame composite (``mask_outlines_px``).
+    skeletons_px: per plant, leaf segments [K, 4] (u1, v1, u2, v2) frame px (paper III-B.4).
+    centres_px [N, 2]: plant centres (u, v) frame px.
+    track_ids [N]: the track (target) id of each detection, -1 when it has none: its colour and label.
+    """
+
+    boxes_xyxy_px: npt.ArrayLike | None = None
+    scores: npt.ArrayLike | None = None
+    class_ids: npt.ArrayLike | None = None
+    masks: MaskInput | None = None
+    skeletons_px: Sequence[npt.ArrayLike] | None = None
+    centres_px: npt.ArrayLike | None = None
+    track_ids: npt.ArrayLike | None = None
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class TargetMarks:
+    """The targets sent for one frame, as drawn on the ground (not ``edge.send.SentTargets``, which
+    is what was sent and journalled).
+
+    targets_cart_m [M, 2]: (x, y) m in the cart frame (FRD) at the frame's capture.
+    target_ids [M]: their target ids (labels, colours, and the ``field`` map; None: unlabelled).
+    target_radius_m: the spray radius, scalar or [M] (None: 0.02 m).
+    """
+
+    targets_cart_m: npt.ArrayLike
+    target_ids: Sequence[int] | npt.ArrayLike | None = None
+    target_radius_m: float | npt.ArrayLike | None = None
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class LoopStatus:
+    """How the loop is doing at this frame, drawn under ``metrics/`` and ``link/``.
+
+    latency_ms: milliseconds per stage; fps: frames per second; drops: cumulative counts per
+    reason; link_state: e.g. "up", "no heartbeat" (logged when it changes).
+    """
+
+    latency_ms: Mapping[str, float] | None = None
+    fps: float | None = None
+    drops: Mapping[str, int] | None = None
+    link_state: str | None = None
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
 class FramePacket:
     """One frame's record, as ``Recorder.log_frame`` documents its arguments."""
 
     frame_index: int
     capture_wall_ns: int
     image_rgb: npt.NDArray[np.uint8] | None
-    boxes_xyxy_px: npt.ArrayLike | None
-    scores: npt.ArrayLike | None
-    class_ids: npt.ArrayLike | None
-    masks: MaskInput | None
-    skeletons_px: Sequence[npt.ArrayLike] | None
-    centres_px: npt.ArrayLike | None
-    targets_cart_m: npt.ArrayLike | None
-    target_ids: Sequence[int] | npt.ArrayLike | None
-    target_radius_m: float | npt.ArrayLike | None
-    latency_ms: Mapping[str, float] | None
-    fps: float | None
-    drops: Mapping[str, int] | None
-    link_state: str | None
-    track_ids: npt.ArrayLike | None = None
-    cart_odom_m: float | None = None
+    detections: Detections | None
+    targets: TargetMarks | None
+    status: LoopStatus | None
+    cart_odom_m: float | None
 
 
 @dataclass(frozen=True, kw_only=True)

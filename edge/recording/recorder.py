@@ -10,23 +10,25 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from edge.recording.overlays import MaskInput
 from edge.recording.packets import (
     STOP,
     Counters,
+    Detections,
     FieldMapPacket,
     FlushPacket,
     FramePacket,
+    LoopStatus,
     RecordedCamera,
     RecorderStatus,
     SpraysPacket,
+    TargetMarks,
     TextPacket,
 )
 from edge.recording.spec import RerunSpec, parse_rerun_spec
@@ -148,34 +150,20 @@ class Recorder:
         frame_index: int,
         capture_wall_ns: int,
         image_rgb: npt.NDArray[np.uint8] | None = None,
-        boxes_xyxy_px: npt.ArrayLike | None = None,
-        scores: npt.ArrayLike | None = None,
-        class_ids: npt.ArrayLike | None = None,
-        masks: MaskInput | None = None,
-        skeletons_px: Sequence[npt.ArrayLike] | None = None,
-        centres_px: npt.ArrayLike | None = None,
-        targets_cart_m: npt.ArrayLike | None = None,
-        target_ids: Sequence[int] | npt.ArrayLike | None = None,
-        target_radius_m: float | npt.ArrayLike | None = None,
-        latency_ms: Mapping[str, float] | None = None,
-        fps: float | None = None,
-        drops: Mapping[str, int] | None = None,
-        link_state: str | None = None,
-        track_ids: npt.ArrayLike | None = None,
+        detections: Detections | None = None,
+        targets: TargetMarks | None = None,
+        status: LoopStatus | None = None,
         cart_odom_m: float | None = None,
     ) -> bool:
         """Queue one frame's record; True if queued, False if dropped (off, closed, queue full).
 
         image_rgb: uint8 [H, W, 3] RGB (or [H, W] grey) frame.
-        boxes_xyxy_px [N, 4], scores [N], class_ids [N] (index into ``class_names``): detections.
-        masks: per instance ``(map [h, w], offset (u, v))`` or one frame composite (``mask_outlines_px``).
-        skeletons_px: per plant, leaf segments [K, 4] (u1, v1, u2, v2) frame px (paper III-B.4).
-        centres_px [N, 2]: plant centres (u, v) frame px.
-        targets_cart_m [M, 2] (x, y) cart frame, target_ids [M], target_radius_m scalar or [M].
-        latency_ms: per stage; drops: cumulative counts per reason; link_state: e.g. "up", "no heartbeat".
-        track_ids [N]: the track (target) id of each detection, -1 when it has none: its colour and label.
+        detections: what the model saw, in frame pixels (``Detections``).
+        targets: the targets sent, in the cart frame (``TargetMarks``).
+        status: latency per stage, fps, drops, the link's state (``LoopStatus``).
         cart_odom_m: the cart's odometry (m travelled) at capture: its pose on the ``field`` map, where
         the targets are drawn too.
+        None leaves that part out of this frame.
         """
         if self._thread is None:
             return False
@@ -186,20 +174,9 @@ class Recorder:
             frame_index=int(frame_index),
             capture_wall_ns=int(capture_wall_ns),
             image_rgb=image_rgb,
-            boxes_xyxy_px=boxes_xyxy_px,
-            scores=scores,
-            class_ids=class_ids,
-            masks=masks,
-            skeletons_px=skeletons_px,
-            centres_px=centres_px,
-            targets_cart_m=targets_cart_m,
-            target_ids=target_ids,
-            target_radius_m=target_radius_m,
-            latency_ms=latency_ms,
-            fps=fps,
-            drops=drops,
-            link_state=link_state,
-            track_ids=track_ids,
+            detections=detections,
+            targets=targets,
+            status=status,
             cart_odom_m=cart_odom_m,
         )
         try:

@@ -31,12 +31,15 @@ from edge.recording import (
     PATH_MASKS,
     PATH_SKELETONS,
     PATH_TARGETS,
+    Detections,
+    LoopStatus,
     MapTargets,
     RecordedCamera,
     Recorder,
     RecorderLogHandler,
     RerunSpec,
     RerunSpecError,
+    TargetMarks,
     mask_outlines_px,
     parse_rerun_spec,
     skeleton_strips_px,
@@ -95,18 +98,24 @@ def frame_kwargs(i: int, rng: np.random.Generator, *, n_targets: int = 2) -> dic
         "frame_index": i,
         "capture_wall_ns": 1_700_000_000_000_000_000 + i * 200_000_000,
         "image_rgb": rng.integers(0, 255, (120, 160, 3), dtype=np.uint8),
-        "boxes_xyxy_px": np.array([[10.0, 10, 90, 70], [100, 50, 150, 110]]),
-        "scores": np.array([0.93, 0.61]),
-        "masks": [(prob, (10, 10)), (prob[:, :50], (100, 50))],
-        "skeletons_px": [np.array([[50.0, 40, 70, 20], [50, 40, 30, 60]]), np.zeros((0, 4))],
-        "centres_px": np.array([[50.0, 40], [125, 80]]),
-        "targets_cart_m": rng.uniform(-0.2, 0.2, (n_targets, 2)),
-        "target_ids": np.arange(n_targets) + 100 * i,
-        "target_radius_m": 0.03,
-        "latency_ms": {"infer": 95.0 + i, "decode": 12.5},
-        "fps": 5.0,
-        "drops": {"stale": i},
-        "link_state": "up" if i < 2 else "no heartbeat",
+        "detections": Detections(
+            boxes_xyxy_px=np.array([[10.0, 10, 90, 70], [100, 50, 150, 110]]),
+            scores=np.array([0.93, 0.61]),
+            masks=[(prob, (10, 10)), (prob[:, :50], (100, 50))],
+            skeletons_px=[np.array([[50.0, 40, 70, 20], [50, 40, 30, 60]]), np.zeros((0, 4))],
+            centres_px=np.array([[50.0, 40], [125, 80]]),
+        ),
+        "targets": TargetMarks(
+            targets_cart_m=rng.uniform(-0.2, 0.2, (n_targets, 2)),
+            target_ids=np.arange(n_targets) + 100 * i,
+            target_radius_m=0.03,
+        ),
+        "status": LoopStatus(
+            latency_ms={"infer": 95.0 + i, "decode": 12.5},
+            fps=5.0,
+            drops={"stale": i},
+            link_state="up" if i < 2 else "no heartbeat",
+        ),
     }
 
 
@@ -436,14 +445,15 @@ def test_connect_to_a_dead_port_never_blocks_nor_raises(tmp_path: Path) -> None:
     script = textwrap.dedent(
         f"""
         import time, numpy as np
-        from edge.recording import Recorder
+        from edge.recording import LoopStatus, Recorder, TargetMarks
         r = Recorder(spec="connect:rerun+http://127.0.0.1:{port}/proxy", probe_interval_s=0.2)
         img = np.zeros((800, 1200, 3), np.uint8)
         worst = 0.0
         for i in range(40):
             t = time.perf_counter()
-            r.log_frame(frame_index=i, capture_wall_ns=time.time_ns(), image_rgb=img, fps=5.0,
-                        targets_cart_m=np.zeros((2, 2)), target_ids=[1, 2])
+            r.log_frame(frame_index=i, capture_wall_ns=time.time_ns(), image_rgb=img,
+                        status=LoopStatus(fps=5.0),
+                        targets=TargetMarks(targets_cart_m=np.zeros((2, 2)), target_ids=[1, 2]))
             r.log_text("info", "hello")
             worst = max(worst, time.perf_counter() - t)
             time.sleep(0.02)
