@@ -7,6 +7,11 @@ Fail closed: no target leaves before the camera, the model and the link are heal
 older than its latency budget sends nothing; losing the autopilot's heartbeat stops spraying
 (the link refuses); SIGTERM / SIGINT stop spraying, flush the journal and the recording, and
 exit 0. ``Daemon`` is a loop with ``start / step / close`` (``run`` drives it).
+
+Over 400 lines because the loop's fail-closed reactions (camera lost, model unhealthy, journal
+failed, link frames rejected) stay beside the loop they guard, each a short method; building and
+closing the parts (edge.parts), the target rules (edge.targets), sending (edge.send), counting
+(edge.run_stats) and the simulator (edge.sim.rig) live elsewhere.
 """
 
 from __future__ import annotations
