@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
 import warnings
 from dataclasses import dataclass
@@ -154,12 +155,12 @@ def build_link(cfg: Config, *, url: str, signing_key: bytes | None) -> MavLink:
     ).start()
 
 
-def wait_until_healthy(link: MavLink, timeout_s: float, stop: Any = None) -> bool:
+def wait_until_healthy(link: MavLink, timeout_s: float, stop: threading.Event | None = None) -> bool:
     """Declare the pipeline healthy and wait up to ``timeout_s`` for the autopilot's heartbeat
     (``stop``: an Event that ends the wait early); whether the link is healthy."""
     link.set_pipeline_healthy(True)
     deadline = time.monotonic() + timeout_s
-    while not link.healthy and time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+    while not link.healthy and time.monotonic() < deadline and not (stop and stop.is_set()):
         time.sleep(0.05)
         link.set_pipeline_healthy(True)
     return link.healthy
@@ -203,8 +204,12 @@ class Parts:
             raise StartupError(f"camera calibration: {exc}", exit_code=EXIT_CONFIG) from exc
         self.model = model_path(cfg)
         try:
-            self.engine = engine or InferenceEngine(
-                model_path=self.model, threads=cfg.model.threads, score_threshold=score_threshold(cfg)
+            self.engine = (
+                engine
+                if engine is not None
+                else InferenceEngine(
+                    model_path=self.model, threads=cfg.model.threads, score_threshold=score_threshold(cfg)
+                )
             )
         except ModelError as exc:
             raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
