@@ -216,3 +216,25 @@ def test_study_errors_name_the_key(tmp_path: Path) -> None:
     bad.write_text(text.replace("miss_prob = 0.05", "miss_prob = 2.0"))
     with pytest.raises(ConfigError, match=r"miss_prob"):
         load_study(bad)
+
+
+def test_a_study_can_randomise_the_training_appearance(tmp_path: Path) -> None:
+    """``[data] appearance``: D_sb / D_sp drawn with a train.synth.appearance preset (each image's
+    labels record the values drawn), the test set with its own (default: the paper's images)."""
+    from train.tables.data import build_library, build_synth
+
+    text = SMOKE.source.read_text().replace('"smoke_base.toml"', f'"{SMOKE.base_config}"')
+    study = tmp_path / "randomised.toml"
+    study.write_text(text.replace("workers = 1\n", 'workers = 1\nappearance = "randomised"\n'))
+    spec = load_study(study)
+    assert spec.data.appearance == "randomised" and spec.data.test_appearance == "paper"
+    study.write_text(text.replace("workers = 1\n", 'workers = 1\nappearance = "glossy"\n'))
+    with pytest.raises(ConfigError, match=r"data\.appearance"):
+        load_study(study)
+    lib = tmp_path / "lib"
+    build_library(lib, n_templates=3, n_backgrounds=1, seed=0, patch_px=128)
+    for name, preset in (("rand", spec.data.appearance), ("paper", spec.data.test_appearance)):
+        build_synth(tmp_path / name, lib, n_images=2, seed=1, data=spec.data, appearance=preset)
+    rand = (tmp_path / "rand" / "annotations.json").read_text()
+    paper = (tmp_path / "paper" / "annotations.json").read_text()
+    assert '"appearance"' in rand and '"appearance"' not in paper

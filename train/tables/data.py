@@ -142,9 +142,14 @@ def build_library(folder: Path, *, n_templates: int, n_backgrounds: int, seed: i
     mark_done(folder, {"templates": n_templates, "backgrounds": n_backgrounds, "seed": seed})
 
 
-def build_synth(folder: Path, library: Path, *, n_images: int, seed: int, data: DataSpec) -> None:
+def build_synth(
+    folder: Path, library: Path, *, n_images: int, seed: int, data: DataSpec, appearance: str = "paper"
+) -> None:
+    """A synthetic set of ``n_images`` from ``library`` (``appearance``: a preset or TOML file of
+    train.synth.appearance; "paper": none)."""
     if is_done(folder):
         return
+    from train.synth.appearance import load_appearance
     from train.synth.dataset import SynthConfig, synth_dataset
     from train.synth.recombine import RecombineParams
 
@@ -155,6 +160,7 @@ def build_synth(folder: Path, library: Path, *, n_images: int, seed: int, data: 
         recombine=RecombineParams(density_per_mpx=data.density_per_mpx),
         background_pool=data.background_pool,
         workers=data.workers,
+        appearance=load_appearance(appearance),
     )
     summary = synth_dataset(library, folder, cfg, progress=False)
     mark_done(folder, summary)
@@ -201,14 +207,30 @@ def build_data(study: StudySpec, out: Path, log: Callable[[str], None]) -> DataP
         seed=seeds["lib_test"],
         patch_px=d.patch_px,
     )
-    build_synth(root / "synth", root / "lib_train", n_images=d.n_train, seed=seeds["synth"], data=d)
-    build_synth(root / "raw", root / "lib_train", n_images=d.n_raw, seed=seeds["raw"], data=d)
+    build_synth(
+        root / "synth",
+        root / "lib_train",
+        n_images=d.n_train,
+        seed=seeds["synth"],
+        data=d,
+        appearance=d.appearance,
+    )
+    build_synth(
+        root / "raw", root / "lib_train", n_images=d.n_raw, seed=seeds["raw"], data=d, appearance=d.appearance
+    )
     r_json = root / "raw" / "coco_r.json"
     if not r_json.is_file():
         info = write_box_view(root / "raw", r_json, noise=d.box_noise, seed=seeds["raw"])
         log(
             f"D_r stand-in: {info['boxes']} noisy boxes of {info['true_boxes']} plants on {info['images']} images"
         )
-    build_synth(root / "test", root / "lib_test", n_images=d.n_test, seed=seeds["test"], data=d)
+    build_synth(
+        root / "test",
+        root / "lib_test",
+        n_images=d.n_test,
+        seed=seeds["test"],
+        data=d,
+        appearance=d.test_appearance,
+    )
     log(f"data ready in {root} ({time.monotonic() - t0:.1f} s)")
     return data_paths(study, out)

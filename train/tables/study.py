@@ -9,6 +9,7 @@ from typing import Any
 
 from edge.toml_config import read_toml
 from train.model.config import BACKBONES, ConfigError, check_unknown, positive, take
+from train.synth.appearance import load_appearance
 
 # --------------------------------------------------------------------------------------------
 # The paper's numbers
@@ -100,6 +101,11 @@ class DataSpec:
     seed: int = 0
     workers: int = 2
     box_noise: BoxNoise = field(default_factory=BoxNoise)
+    appearance: str = "paper"
+    """Appearance randomisation of the training sets D_sb / D_sp and D_r (a preset of
+    train.synth.appearance.PRESETS or a TOML file; "paper": none, the paper's images)."""
+    test_appearance: str = "paper"
+    """The same for the test set D_t_S (default "paper": the paper's test images)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -152,7 +158,9 @@ def _parse_data(t: Mapping[str, Any]) -> DataSpec:
         "n_test_backgrounds",
     )
     opt_ints = {"patch_px": 320, "background_pool": 4, "seed": 0, "workers": 2}
-    check_unknown(t, {*ints, *opt_ints, "image_wh", "density_per_mpx", "box_noise"}, w)
+    check_unknown(
+        t, {*ints, *opt_ints, "image_wh", "density_per_mpx", "box_noise", "appearance", "test_appearance"}, w
+    )
     kw: dict[str, Any] = {n: take(t, n, w, int, ...) for n in ints}
     kw.update({n: take(t, n, w, int, d) for n, d in opt_ints.items()})
     for n in (*ints, "patch_px", "background_pool", "workers"):
@@ -163,6 +171,12 @@ def _parse_data(t: Mapping[str, Any]) -> DataSpec:
         edge_jitter_frac=take(bn, "edge_jitter_frac", f"{w}.box_noise", float, 0.05),
         miss_prob=take(bn, "miss_prob", f"{w}.box_noise", float, 0.05),
     )
+    for key in ("appearance", "test_appearance"):
+        kw[key] = take(t, key, w, str, "paper")
+        try:
+            load_appearance(kw[key])
+        except (ValueError, OSError) as exc:
+            raise ConfigError(f"{w}.{key}: {exc}") from exc
     wh = _pair(t, "image_wh", w, int)
     if min(wh) < 64:
         raise ConfigError(f"{w}.image_wh: must be at least 64x64 px, got {wh}")
