@@ -14,6 +14,7 @@ tests put around the production loop, in one object the daemon sees only as an `
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,7 @@ def open_sim_camera(
     camera: CameraModel,
     cfg: Config,
     realtime: bool,
-    cart_x_at_mono_ns: Any = None,
+    cart_x_at_mono_ns: Callable[[int], float] | None = None,
 ) -> SimCamera:
     """The simulated camera of a ``sim:`` source under ``[sim]``; CameraError names a missing field."""
     path = sim_field_path(spec)
