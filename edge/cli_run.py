@@ -262,7 +262,7 @@ def _model_self_test(engine: Any, cfg: Config) -> tuple[str, str]:
     size = (cfg.camera.width_px, cfg.camera.height_px)
     sim = SimCamera(
         field_map=load_field(DEFAULT_FIELD),
-        camera=default_camera(size, camera_xy_cart_m=(0.3, 0.0)),
+        camera=default_camera(size, camera_xy_cart_m=(0.3, 0.0), warn=False),  # a test frame, not the cart
         fps=10.0,
         speed_mps=1.0,
         start_x_m=TEST_FRAME_X_M,

@@ -10,7 +10,6 @@ import dataclasses
 import logging
 import threading
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ from typing import Any
 import cv2
 
 from calib.camera_file import load_camera
-from calib.model import CameraModel, UncalibratedCameraWarning, default_camera
+from calib.model import UNCALIBRATED_WARNING, CameraModel, default_camera
 from edge.capture import CameraError, FrameGrabber, FrameSource, open_source, source_comes_back
 from edge.config import Config
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
@@ -60,15 +59,15 @@ class StartupError(RuntimeError):
 
 def build_camera(cfg: Config) -> CameraModel:
     """The calibrated camera of ``camera.calibration`` at the configured size, else the nominal
-    one (with a logged warning, event ``uncalibrated_camera``)."""
+    one, said once in the log (event ``uncalibrated_camera``)."""
     size = (cfg.camera.width_px, cfg.camera.height_px)
     if cfg.camera.calibration:
         return load_camera(cfg.camera.calibration, image_size_wh=size)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", UncalibratedCameraWarning)
-        cam = default_camera(size, camera_xy_cart_m=(cfg.camera.default_x_m, 0.0))
-    for w in caught:
-        LOG.warning("%s", w.message, extra={"event": "uncalibrated_camera"})
+    cam = default_camera(size, camera_xy_cart_m=(cfg.camera.default_x_m, 0.0), warn=False)
+    LOG.warning(
+        UNCALIBRATED_WARNING.format(what="intrinsics and pose nominal, from default_camera"),
+        extra={"event": "uncalibrated_camera"},
+    )
     return cam
 
 
