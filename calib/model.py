@@ -337,17 +337,25 @@ def nominal_camera_matrix(image_size_wh: tuple[int, int]) -> FloatArray:
     return np.array([[f_px, 0.0, (w - 1) / 2.0], [0.0, f_px, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
-def warn_if_uncalibrated(model: CameraModel, *, source: str = "") -> None:
-    """Warn (``warnings`` and the log) when the model's intrinsics or pose are nominal."""
+def uncalibrated_message(model: CameraModel, *, source: str = "") -> str | None:
+    """The CAMERA NOT CALIBRATED line for a model whose intrinsics or pose are nominal, else None."""
     missing = [
         name
         for name, ok in (("intrinsics", model.intrinsics_calibrated), ("pose", model.pose_calibrated))
         if not ok
     ]
     if not missing:
+        return None
+    return UNCALIBRATED_WARNING.format(
+        what=f"{' and '.join(missing)} nominal" + (f", from {source}" if source else "")
+    )
+
+
+def warn_if_uncalibrated(model: CameraModel, *, source: str = "") -> None:
+    """Warn (``warnings`` and the log) when the model's intrinsics or pose are nominal."""
+    message = uncalibrated_message(model, source=source)
+    if message is None:
         return
-    what = f"{' and '.join(missing)} nominal" + (f", from {source}" if source else "")
-    message = UNCALIBRATED_WARNING.format(what=what)
     LOG.warning(message)
     warnings.warn(message, UncalibratedCameraWarning, stacklevel=3)
 

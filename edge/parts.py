@@ -17,7 +17,7 @@ from typing import Any
 import cv2
 
 from calib.camera_file import load_camera
-from calib.model import UNCALIBRATED_WARNING, CameraModel, default_camera
+from calib.model import CameraModel, default_camera, uncalibrated_message
 from edge.capture import CameraError, FrameGrabber, FrameSource, open_source, source_comes_back
 from edge.config import Config
 from edge.inference import SHIPPED_MODEL, InferenceEngine, ModelError
@@ -64,10 +64,9 @@ def build_camera(cfg: Config) -> CameraModel:
     if cfg.camera.calibration:
         return load_camera(cfg.camera.calibration, image_size_wh=size)
     cam = default_camera(size, camera_xy_cart_m=(cfg.camera.default_x_m, 0.0), warn=False)
-    LOG.warning(
-        UNCALIBRATED_WARNING.format(what="intrinsics and pose nominal, from default_camera"),
-        extra={"event": "uncalibrated_camera"},
-    )
+    message = uncalibrated_message(cam, source="default_camera")
+    if message is not None:
+        LOG.warning(message, extra={"event": "uncalibrated_camera"})
     return cam
 
 

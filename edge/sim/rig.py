@@ -91,9 +91,8 @@ class SimRig:
     @classmethod
     def from_config(cls, cfg: Config, *, realtime: bool, motion: CartMotion | None = None) -> SimRig | None:
         """The rig of ``cfg``, or None when neither the camera nor the link is simulated."""
-        if not is_sim_source(cfg.camera.source) and cfg.link.url != SIM_LINK_URL:
-            return None
-        return cls(cfg=cfg, realtime=realtime, motion=motion)
+        rig = cls(cfg=cfg, realtime=realtime, motion=motion)
+        return rig if rig.owns_camera or rig.owns_link else None
 
     # -- what the loop asks of it ------------------------------------------------------------
 
