@@ -101,6 +101,9 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
         confirm_hits=a.confirm_hits if a.confirm_hits is not None else cfg.targets.confirm_hits,
         confirm_by_x_m=a.confirm_by_x_m if a.confirm_by_x_m is not None else cfg.targets.confirm_by_x_m,
         central_off_centre=a.central if a.central is not None else cfg.targets.central_off_centre,
+        same_frame_merge_m=a.same_frame_merge_m
+        if a.same_frame_merge_m is not None
+        else cfg.targets.same_frame_merge_m,
     )
     gate_m = 2 * cfg.targets.spray_radius_m
     tracks: dict[int, Trk] = {}
@@ -247,6 +250,9 @@ def main() -> int:
     )
     p.add_argument("--confirm-by-x-m", type=float, default=None, help="default: targets.confirm_by_x_m")
     p.add_argument("--central", type=float, default=None, help="default: targets.central_off_centre")
+    p.add_argument(
+        "--same-frame-merge-m", type=float, default=None, help="default: targets.same_frame_merge_m (0 = off)"
+    )
     a = p.parse_args()
     load = os.getloadavg()
     rows = [run_case(d.strip(), float(s), a) for d in a.detectors.split(",") for s in a.speeds.split(",")]

@@ -80,6 +80,10 @@ association_radius_m = 0.04
 confirm_hits = 2
 confirm_by_x_m = 0.06
 central_off_centre = 0.5
+# A new sighting this close (m) to a stronger sighting of the same frame is a piece of that
+# plant detected apart (the spray aimed at the stronger one covers it): it starts no track.
+# 0 = off. Keep it at most spray_radius_m, or close plants lose their own target.
+same_frame_merge_m = 0.03
 # Cart speed when the autopilot does not report one, m/s.
 fallback_speed_mps = 1.0
 spray_radius_m = 0.03
@@ -171,6 +175,7 @@ class TargetsConfig:
     confirm_hits: int = 2
     confirm_by_x_m: float = 0.06
     central_off_centre: float = 0.5
+    same_frame_merge_m: float = 0.03
     fallback_speed_mps: float = 1.0
     spray_radius_m: float = 0.03
 

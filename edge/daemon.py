@@ -89,6 +89,7 @@ class Daemon:
             confirm_hits=config.targets.confirm_hits,
             confirm_by_x_m=config.targets.confirm_by_x_m,
             central_off_centre=config.targets.central_off_centre,
+            same_frame_merge_m=config.targets.same_frame_merge_m,
         )
         self.model_health = ModelHealth()
         self._rate_log = RateLimitedLog(LOG, interval_s=10.0)

@@ -24,6 +24,16 @@ sent, once it has ``confirm_hits`` sightings, or one central whole view, or when
 about to reach the bar (x ≤ ``confirm_by_x_m`` in the cart frame): one stray view far from the
 image centre sends nothing.
 
+The model sometimes detects one plant twice in a frame (a leaf group apart from the rest), and
+one sighting per track and frame left the second piece to start a track of its own: on the hard
+field at 1 m/s, 10 of 44 plants got a second target 1-6 cm from the first (1.24 targets per
+plant). So an unmatched sighting within ``same_frame_merge_m`` of a stronger sighting of the
+same frame (one that matched a track, or a more confident new one) starts no track. The daemon
+uses the spray radius (3 cm): a piece that close is covered by the spray aimed at the other.
+Measured lockstep (benchmarks/bench_centres.py, v2.1, 1 m/s): at 3 cm the hard field's
+duplicates fell from 10 to 5 (1.24 to 1.12 targets per plant) with every plant still tracked on
+four fields; at 4 cm to 2, but field-own lost a plant that stood within 4 cm of another.
+
 A confirmed track is sent at its first confirmed sighting, at each later sighting until one send
 went out (a first try dropped for a stale frame, low confidence or a link down must not lose the
 plant), and again (same id, flag UPDATE) only if its estimate moves by more than ``update_move_m``. It is
@@ -232,8 +242,10 @@ class Associator:
         confirm_hits: int = 1,
         confirm_by_x_m: float = -math.inf,
         central_off_centre: float = 0.5,
+        same_frame_merge_m: float = 0.0,
     ):
-        """``confirm_hits`` = 1 sends every track at its first sighting (no confirmation)."""
+        """``confirm_hits`` = 1 sends every track at its first sighting (no confirmation);
+        ``same_frame_merge_m`` = 0 lets every unmatched sighting start a track."""
         if radius_m <= 0:
             raise ValueError(f"radius_m must be > 0, got {radius_m}")
         self.radius_m = radius_m
@@ -242,6 +254,9 @@ class Associator:
             raise ValueError(f"truncated_radius_m must be >= radius_m, got {self.truncated_radius_m}")
         if confirm_hits < 1:
             raise ValueError(f"confirm_hits must be >= 1, got {confirm_hits}")
+        if same_frame_merge_m < 0:
+            raise ValueError(f"same_frame_merge_m must be >= 0, got {same_frame_merge_m}")
+        self.same_frame_merge_m = same_frame_merge_m
         self.update_move_m = update_move_m
         self.forget_behind_m = forget_behind_m
         self.confirm_hits = confirm_hits
@@ -280,8 +295,9 @@ class Associator:
                 taken.add(i)
                 merged = self._merge(self.tracks[j], pts[i], sightings[i])
                 updates.append(dataclasses.replace(merged, sighting=i))
+        fresh = self._fresh(pts, sightings, taken)
         for i, s in enumerate(sightings):
-            if i in taken:
+            if i not in fresh:
                 continue
             t = Track(
                 target_id=self._next_id,
@@ -300,6 +316,22 @@ class Associator:
             send = self._confirm(t, s)
             updates.append(Update(track=t, is_new=True, moved=False, sighting=i, send=send))
         return updates
+
+    def _fresh(self, pts: npt.NDArray[np.float64], sightings: list[Sighting], taken: set[int]) -> set[int]:
+        """The unmatched sightings that start a track: each one unless a stronger sighting of the
+        same frame (one that matched a track, or a more confident new one) lies within
+        ``same_frame_merge_m`` of it, which makes it a piece of that plant detected apart."""
+        unmatched = [i for i in range(len(sightings)) if i not in taken]
+        if self.same_frame_merge_m <= 0:
+            return set(unmatched)
+        kept = sorted(taken)
+        fresh: set[int] = set()
+        for i in sorted(unmatched, key=lambda k: -sightings[k].confidence):
+            if kept and float(np.min(np.linalg.norm(pts[kept] - pts[i], axis=1))) <= self.same_frame_merge_m:
+                continue
+            kept.append(i)
+            fresh.add(i)
+        return fresh
 
     def _tier(self, s: Sighting) -> int:
         if s.truncated:

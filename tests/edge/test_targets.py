@@ -178,3 +178,24 @@ def test_the_estimate_is_the_median_of_the_best_views() -> None:
 def test_confirmation_settings_are_checked() -> None:
     with pytest.raises(ValueError, match="confirm_hits"):
         Associator(radius_m=0.04, confirm_hits=0)
+
+
+def test_a_plant_detected_in_two_pieces_in_one_frame_is_one_track() -> None:
+    a = Associator(radius_m=0.04, same_frame_merge_m=0.03)
+    (first,) = a.update([s(0.5, 0.0, 0)], 0.0)
+    # Next frame: the plant again, plus a piece of it 2 cm off (not matched: one sighting per
+    # track and frame), and a real second plant 6 cm away.
+    upd = a.update([s(0.42, 0.0, 1), s(0.42, 0.02, 1, conf=0.6), s(0.42, -0.06, 1)], 0.1)
+    assert [u.sighting for u in upd] == [0, 2]
+    assert upd[0].track is first.track and upd[1].is_new
+    assert len(a.tracks) == 2
+
+
+def test_of_two_new_pieces_the_more_confident_one_starts_the_track() -> None:
+    a = Associator(radius_m=0.04, same_frame_merge_m=0.03)
+    (u,) = a.update([s(0.5, 0.0, 0, conf=0.6), s(0.5, 0.02, 0, conf=0.9)], 0.0)
+    assert u.sighting == 1 and u.track.y_m == pytest.approx(0.02)
+    off = Associator(radius_m=0.04)  # same_frame_merge_m = 0: every sighting is a plant
+    assert len(off.update([s(0.5, 0.0, 0, conf=0.6), s(0.5, 0.02, 0, conf=0.9)], 0.0)) == 2
+    with pytest.raises(ValueError, match="same_frame_merge_m"):
+        Associator(radius_m=0.04, same_frame_merge_m=-0.01)
