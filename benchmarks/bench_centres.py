@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_centres.py [--detectors model,oracle] [--speeds 1,2]
         [--fps 16] [--field edge/assets/demo_field/field.json] [--model edge/models/nutsedge_edge.onnx]
-        [--start-x-m 0.3] [--length-m 0]
+        [--start-x-m 0.3] [--length-m 0] [--same-frame-merge-m M]
 
 The edge chain without its clocks: the simulated camera (edge.capture.SimCamera, unpaced)
 renders frame k with the cart at x_k = start + v·k / fps, the detector infers, the skeleton

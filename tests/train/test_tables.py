@@ -4,6 +4,7 @@ the generated row configs and the template-study plan."""
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
@@ -44,13 +45,19 @@ def _in_unit_or_none(v: Any) -> bool:
 
 @pytest.fixture(scope="module")
 def smoke_out(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, dict[str, Any]]]:
-    """One smoke run for the module (train_run sets torch's thread count; it is restored after)."""
+    """One smoke run for the module (train_run sets torch's thread count; it is restored after),
+    given a relative --out as a user types it (the rows' configs once joined it to their own
+    folder and found no data)."""
     threads = torch.get_num_threads()
-    out = tmp_path_factory.mktemp("tables") / "smoke"
+    parent = tmp_path_factory.mktemp("tables")
+    cwd = Path.cwd()
+    os.chdir(parent)
     try:
-        yield out, run_tables(SMOKE, out, progress=False, log=lambda _: None)
+        doc = run_tables(SMOKE, Path("smoke"), progress=False, log=lambda _: None)
     finally:
+        os.chdir(cwd)
         torch.set_num_threads(threads)
+    yield parent / "smoke", doc
 
 
 def test_smoke_produces_both_tables_and_the_study(smoke_out: tuple[Path, dict[str, Any]]) -> None:

@@ -154,6 +154,7 @@ def run_tables(
     import cv2
 
     cv2.setNumThreads(1)
+    out = out.resolve()  # the rows' configs name their data by absolute path: a relative --out broke them
     out.mkdir(parents=True, exist_ok=True)
     stamp = out / "study.json"
     study_doc = {
