@@ -3,15 +3,25 @@
 # ../shared/data/carrot-weed (Lameski et al., ICT Innovations 2017; non-commercial use only):
 #   photos -> COCO (class 2 = weed) -> split by photo (12 held out, stratified by lighting)
 #   -> D_r (boxes of the 27 library photos) and a material library from the same 27 photos
-#   -> 500 synthetic 1200x900 images -> two-stage KL Mask R-CNN, EfficientNet-Lite0 from ImageNet
-#   -> ONNX with parity check, threshold chosen on the library photos -> evaluation on the 12 held-out photos beside the colour baseline.
-# BASELINES=1 also trains the MobileNetV3-from-scratch baseline and the no-D_r ablation.
+#   -> 500 synthetic 1200x900 images -> two-stage KL Mask R-CNN on the cart model's
+#      EfficientNet-Lite0-FPN (strides 16/32) body, started from the shipped nutsedge model's weights
+#   -> ONNX (fp16 weights) with parity check, threshold chosen on the library photos
+#   -> evaluation on the 12 held-out photos beside the colour baseline.
+# The default config (CONFIG=lite0_s16_v2init) starts from runs/edge-v2b/model_final.pt: run
+# scripts/train_edge_v2.sh first (about 2 h here). CONFIG=lite0_s16 starts from ImageNet alone.
+# BASELINES=1 also trains the comparison runs of CARROT_WEED_CARD.md (lite0_s16 beside
+# mbv3_scratch, one core each, then the no-D_r ablation lite0_synth_only).
 # Data go to data/cw and runs to runs/ (both ignored by git). Re-running resumes every step.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 SRC=${SRC:-../shared/data/carrot-weed}
 D=data/cw
+CONFIG=${CONFIG:-lite0_s16_v2init}
+if [ "$CONFIG" = lite0_s16_v2init ] && [ ! -f runs/edge-v2b/model_final.pt ]; then
+  echo "train_carrot_weed.sh: $CONFIG starts from runs/edge-v2b/model_final.pt; run scripts/train_edge_v2.sh first (or CONFIG=lite0_s16)" >&2
+  exit 2
+fi
 export OMP_WAIT_POLICY=PASSIVE
 mkdir -p "$D" runs
 [ -f $D/all.json ] || $BIN/nutsedge data import-masks --images $SRC/images --masks $SRC/masks --class 2 --label weed --out $D/all.json
@@ -20,7 +30,7 @@ mkdir -p "$D" runs
   --level box --split $D/split.json --part train --out $D/dr.json
 [ -f $D/lib/manifest.json ] || $BIN/nutsedge materials import-masks --images $SRC/images --masks $SRC/masks --class 2 \
   --background-class 0,1 --patch-px 192 --patches-per-image 3 --split $D/split.json --part train --out $D/lib
-$BIN/nutsedge synth images --library $D/lib --out $D/synth -n 500 --seed 0 --size 1200x900 --density 2,5
+[ -f $D/synth/coco_sb.json ] || $BIN/nutsedge synth images --library $D/lib --out $D/synth -n 500 --seed 0 --size 1200x900 --density 2,5
 
 train() {  # train CONFIG_NAME (resumes when the run has a checkpoint)
   local run=runs/cw-$1
@@ -32,25 +42,24 @@ train() {  # train CONFIG_NAME (resumes when the run has a checkpoint)
 }
 if [ "${BASELINES:-0}" = 1 ]; then
   # Side by side, one core each: the same CPU budget (as the model card measured them).
-  train lite0 & train mbv3_scratch & wait
+  train lite0_s16 & train mbv3_scratch & wait
   train lite0_synth_only
-else
-  train lite0
 fi
+train "$CONFIG"
+
 # The shipped threshold: the best F1 on the 27 library photos (never on the test photos).
-$BIN/nutsedge export runs/cw-lite0 --out runs/models/cw_lite0.onnx
-T=$($BIN/python scripts/score_sweep.py runs/models/cw_lite0.onnx $D/train.json | tail -n 1 | awk '{print $NF}')
-$BIN/nutsedge export runs/cw-lite0 --out runs/models/cw_lite0_t.onnx --score-threshold "$T"
-$BIN/nutsedge eval runs/models/cw_lite0_t.onnx --data $D/test.json --out runs/eval-cw-lite0.json
-$BIN/python - "$T" <<'PY'
+$BIN/nutsedge export runs/cw-$CONFIG --out runs/models/cw_$CONFIG.onnx
+T=$($BIN/python scripts/score_sweep.py runs/models/cw_$CONFIG.onnx $D/train.json | tail -n 1 | awk '{print $NF}')
+$BIN/nutsedge export runs/cw-$CONFIG --out runs/models/cw_${CONFIG}_t.onnx --score-threshold "$T"
+$BIN/nutsedge eval runs/models/cw_${CONFIG}_t.onnx --data $D/test.json --out runs/eval-cw-$CONFIG.json
+$BIN/python - "$T" "$CONFIG" <<'PY'
 import json, sys
-t = json.load(open("runs/eval-cw-lite0.json"))["table"]
+t = json.load(open(f"runs/eval-cw-{sys.argv[2]}.json"))["table"]
 card = {"test_set": "carrot-weed, 12 held-out photos (split seed 0); derived skeletons and centres",
         "score_threshold": float(sys.argv[1]), "threshold_chosen_on": "the library photos (best F1)",
         "precision": t["detection"]["precision"], "recall": t["detection"]["recall"],
         "mask_iou": t["mask_iou"]["mean"], **{k: t[k] for k in ("r_iou_mean", "c_s_mean", "r_a", "r_fn", "r_fp")}}
-json.dump(card, open("runs/eval-cw-lite0-card.json", "w"), indent=1)
+json.dump(card, open(f"runs/eval-cw-{sys.argv[2]}-card.json", "w"), indent=1)
 PY
-# fp32: the fp16-weight export of this model fails the parity check (CARROT_WEED_CARD.md).
-$BIN/nutsedge export runs/cw-lite0 --out edge/models/carrot_weed.onnx --score-threshold "$T" --eval-json runs/eval-cw-lite0-card.json
+$BIN/nutsedge export runs/cw-$CONFIG --out edge/models/carrot_weed.onnx --fp16-weights --score-threshold "$T" --eval-json runs/eval-cw-$CONFIG-card.json
 $BIN/nutsedge eval baseline:exg-otsu --data $D/test.json --out runs/eval-cw-exg.json

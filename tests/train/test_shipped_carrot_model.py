@@ -20,10 +20,10 @@ def test_the_contract_carries_its_backbone_threshold_and_test_figures() -> None:
     import onnx
 
     props = {p.key: p.value for p in onnx.load(str(MODEL), load_external_data=False).metadata_props}
-    assert props["nutsedge.backbone"] == "efficientnet_lite0_fpn"
-    assert json.loads(props["nutsedge.input_hw"]) == [480, 640]
+    assert props["nutsedge.backbone"] == "efficientnet_lite0_fpn_s16"
+    assert json.loads(props["nutsedge.input_hw"]) == [432, 576]
     contract = parse_metadata(props)
-    assert contract.score_threshold == pytest.approx(0.6)
+    assert contract.score_threshold == pytest.approx(0.9)  # the best F1 on the library photos
     ev = json.loads(props["nutsedge.evaluation"])
     assert {"precision", "recall", "mask_iou", "test_set"} <= set(ev)
 
