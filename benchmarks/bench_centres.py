@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_centres.py [--detectors model,oracle] [--speeds 1,2]
         [--fps 16] [--field edge/assets/demo_field/field.json] [--model edge/models/nutsedge_edge.onnx]
-        [--start-x-m 0.3] [--length-m 0] [--same-frame-merge-m M]
+        [--start-x-m 0.3] [--length-m 0] [--same-frame-merge-m 0,0.03]
 
 The edge chain without its clocks: the simulated camera (edge.capture.SimCamera, unpaced)
 renders frame k with the cart at x_k = start + v·k / fps, the detector infers, the skeleton
@@ -19,6 +19,8 @@ carries), and of other fusion rules, and whether it is a duplicate (a second tra
 that already has one) or false (no plant within 2 radii). Detectors: ``model`` (the ONNX file
 through onnxruntime, 2 threads), ``oracle`` (the field's true skeletons rendered as P_S through
 the same decoder: the chain's own error), ``green`` (the green-threshold baseline).
+Each detector drives once per speed; every ``--same-frame-merge-m`` value then replays the
+association over that recorded drive (one row each, no second inference).
 Writes benchmarks/results/centres.json.
 """
 
@@ -60,7 +62,17 @@ def _pct(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)) * 100, 2) if values else None
 
 
-def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str, Any]:
+@dataclass
+class Recorded:
+    """One detector's drive over the field: every frame's sightings with the cart's odometer at
+    capture, so association rules replay without inference."""
+
+    frames: list[tuple[list[Any], float]]
+    truth: np.ndarray
+    gate_m: float
+
+
+def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
     import warnings
 
     from calib.model import default_camera
@@ -71,7 +83,7 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
     from edge.sim.green import GreenThresholdDetector
     from edge.sim.oracle import OracleDetector
     from edge.skeleton import decode_instance
-    from edge.targets import Associator, Sighting, box_touches_edge, off_centre
+    from edge.targets import Sighting, box_touches_edge, off_centre
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -96,19 +108,9 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
         det = GreenThresholdDetector()
     else:
         raise SystemExit(f"unknown detector {detector!r}")
-    assoc = Associator(
-        radius_m=cfg.targets.association_radius_m,
-        confirm_hits=a.confirm_hits if a.confirm_hits is not None else cfg.targets.confirm_hits,
-        confirm_by_x_m=a.confirm_by_x_m if a.confirm_by_x_m is not None else cfg.targets.confirm_by_x_m,
-        central_off_centre=a.central if a.central is not None else cfg.targets.central_off_centre,
-        same_frame_merge_m=a.same_frame_merge_m
-        if a.same_frame_merge_m is not None
-        else cfg.targets.same_frame_merge_m,
-    )
     gate_m = 2 * cfg.targets.spray_radius_m
-    tracks: dict[int, Trk] = {}
+    recorded = Recorded(frames=[], truth=truth, gate_m=gate_m)
     end_x = a.start_x_m + a.length_m if a.length_m > 0 else fld.length_m
-    frames = 0
     while True:
         x_k = cam.cart_x_at(cam._index)
         if x_k > end_x:
@@ -117,10 +119,9 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
         if frame is None:
             break
         x_now["x"] = cam.cart_x_m_of_frame(frame.index)
-        frames += 1
         res = det.infer(frame.image_rgb)
         h, w = frame.image_rgb.shape[:2]
-        sightings, centres = [], []
+        sightings = []
         for inst in res.instances:
             plant = decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
             c = plant.centre_px
@@ -130,7 +131,6 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
             g = camera.pixel_to_ground(np.array([c], np.float64))[0]
             if not np.all(np.isfinite(g)):
                 continue
-            centres.append(c)
             sightings.append(
                 Sighting(
                     x_cart_m=float(g[0]),
@@ -143,21 +143,50 @@ def run_case(detector: str, speed_mps: float, a: argparse.Namespace) -> dict[str
                     off_centre=off_centre(c, (w, h)),
                 )
             )
-        for u in assoc.update(sightings, x_now["x"]):
-            s, c = sightings[u.sighting], centres[u.sighting]
-            xy = (s.x_cart_m + x_now["x"], s.y_cart_m)
+        recorded.frames.append((sightings, x_now["x"]))
+    return recorded
+
+
+def associate(
+    detector: str, speed_mps: float, rec: Recorded, same_frame_merge_m: float, a: argparse.Namespace
+) -> dict[str, Any]:
+    """The daemon's association (edge.targets.Associator) over a recorded drive; one table row."""
+    from edge.config import Config
+    from edge.targets import Associator
+
+    cfg = Config()
+    assoc = Associator(
+        radius_m=cfg.targets.association_radius_m,
+        confirm_hits=a.confirm_hits if a.confirm_hits is not None else cfg.targets.confirm_hits,
+        confirm_by_x_m=a.confirm_by_x_m if a.confirm_by_x_m is not None else cfg.targets.confirm_by_x_m,
+        central_off_centre=a.central if a.central is not None else cfg.targets.central_off_centre,
+        same_frame_merge_m=same_frame_merge_m,
+    )
+    truth, gate_m = rec.truth, rec.gate_m
+    tracks: dict[int, Trk] = {}
+    for sightings, x_m in rec.frames:
+        for u in assoc.update(sightings, x_m):
+            s = sightings[u.sighting]
+            xy = (s.x_cart_m + x_m, s.y_cart_m)
             d = np.hypot(truth[:, 0] - xy[0], truth[:, 1] - xy[1]) if len(truth) else np.zeros(0)
             k = int(np.argmin(d)) if len(d) else -1
             plant_id = k if k >= 0 and d[k] <= gate_m else -1
-            off = off_centre(c, (w, h))
             t = tracks.setdefault(u.track.target_id, Trk())
             t.views.append(
-                View(u.track.target_id, plant_id, float(d[k]) if k >= 0 else np.inf, s.truncated, off, xy)
+                View(
+                    u.track.target_id,
+                    plant_id,
+                    float(d[k]) if k >= 0 else np.inf,
+                    s.truncated,
+                    s.off_centre,
+                    xy,
+                )
             )
             if u.send and s.x_cart_m >= cfg.targets.min_x_m:
                 t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
                 u.track.sent_xy_odom_m = t.sent_xy_m
-    return summarise(detector, speed_mps, frames, tracks, truth, gate_m, a)
+    row = summarise(detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a)
+    return {**row, "same_frame_merge_m": same_frame_merge_m}
 
 
 def _err(xy: tuple[float, float] | np.ndarray, truth: np.ndarray) -> tuple[int, float]:
@@ -251,11 +280,25 @@ def main() -> int:
     p.add_argument("--confirm-by-x-m", type=float, default=None, help="default: targets.confirm_by_x_m")
     p.add_argument("--central", type=float, default=None, help="default: targets.central_off_centre")
     p.add_argument(
-        "--same-frame-merge-m", type=float, default=None, help="default: targets.same_frame_merge_m (0 = off)"
+        "--same-frame-merge-m",
+        default="",
+        help="comma list of targets.same_frame_merge_m values (0 = off), each a row over the same "
+        "recorded drive (default: the config's)",
     )
     a = p.parse_args()
     load = os.getloadavg()
-    rows = [run_case(d.strip(), float(s), a) for d in a.detectors.split(",") for s in a.speeds.split(",")]
+    from edge.config import Config
+
+    merges = (
+        [float(m) for m in a.same_frame_merge_m.split(",")]
+        if a.same_frame_merge_m
+        else [Config().targets.same_frame_merge_m]
+    )
+    rows = []
+    for d in a.detectors.split(","):
+        for sp in a.speeds.split(","):
+            rec = record(d.strip(), float(sp), a)
+            rows += [associate(d.strip(), float(sp), rec, m, a) for m in merges]
     report(a.name, rows, {"load_average": load, "field": a.field, "model": a.model})
     return 0
 
