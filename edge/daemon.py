@@ -288,6 +288,8 @@ class Daemon:
         for u in updates:
             if u.sighting >= 0:
                 track_ids[grounded[u.sighting]] = u.track.target_id
+        for i, target_id in self.associator.pieces.items():  # a piece of a plant: the plant's colour
+            track_ids[grounded[i]] = target_id
         if p.rig is not None:
             p.rig.on_frame(p.recorder, t_capture_ns=frame.t_mono_ns, s_capture_m=s_capture)
         sent = self.sender.send(

@@ -264,6 +264,9 @@ class Associator:
         self.central_off_centre = central_off_centre
         self.tracks: list[Track] = []
         self._next_id = 1
+        self.pieces: dict[int, int] = {}
+        """Of the last ``update``: each sighting that started no track as a piece of a stronger
+        one (index in its list) -> the target id of the plant it belongs to (its colour in Rerun)."""
 
     @property
     def plants_seen(self) -> int:
@@ -295,7 +298,8 @@ class Associator:
                 taken.add(i)
                 merged = self._merge(self.tracks[j], pts[i], sightings[i])
                 updates.append(dataclasses.replace(merged, sighting=i))
-        fresh = self._fresh(pts, sightings, taken)
+        fresh, absorbed_by = self._fresh(pts, sightings, taken)
+        track_of: dict[int, Track] = {u.sighting: u.track for u in updates}
         for i, s in enumerate(sightings):
             if i not in fresh:
                 continue
@@ -315,23 +319,32 @@ class Associator:
             self.tracks.append(t)
             send = self._confirm(t, s)
             updates.append(Update(track=t, is_new=True, moved=False, sighting=i, send=send))
+            track_of[i] = t
+        self.pieces = {i: track_of[k].target_id for i, k in absorbed_by.items()}
         return updates
 
-    def _fresh(self, pts: npt.NDArray[np.float64], sightings: list[Sighting], taken: set[int]) -> set[int]:
+    def _fresh(
+        self, pts: npt.NDArray[np.float64], sightings: list[Sighting], taken: set[int]
+    ) -> tuple[set[int], dict[int, int]]:
         """The unmatched sightings that start a track: each one unless a stronger sighting of the
         same frame (one that matched a track, or a more confident new one) lies within
-        ``same_frame_merge_m`` of it, which makes it a piece of that plant detected apart."""
+        ``same_frame_merge_m`` of it, which makes it a piece of that plant detected apart; and
+        each such piece -> the nearest stronger sighting."""
         unmatched = [i for i in range(len(sightings)) if i not in taken]
         if self.same_frame_merge_m <= 0:
-            return set(unmatched)
+            return set(unmatched), {}
         kept = sorted(taken)
         fresh: set[int] = set()
+        absorbed_by: dict[int, int] = {}
         for i in sorted(unmatched, key=lambda k: -sightings[k].confidence):
-            if kept and float(np.min(np.linalg.norm(pts[kept] - pts[i], axis=1))) <= self.same_frame_merge_m:
-                continue
+            if kept:
+                d = np.linalg.norm(pts[kept] - pts[i], axis=1)
+                if float(d.min()) <= self.same_frame_merge_m:
+                    absorbed_by[i] = kept[int(np.argmin(d))]
+                    continue
             kept.append(i)
             fresh.add(i)
-        return fresh
+        return fresh, absorbed_by
 
     def _tier(self, s: Sighting) -> int:
         if s.truncated:

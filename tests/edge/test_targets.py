@@ -189,12 +189,16 @@ def test_a_plant_detected_in_two_pieces_in_one_frame_is_one_track() -> None:
     assert [u.sighting for u in upd] == [0, 2]
     assert upd[0].track is first.track and upd[1].is_new
     assert len(a.tracks) == 2
+    assert a.pieces == {1: first.track.target_id}  # the piece is drawn as the plant it belongs to
+    a.update([s(0.34, 0.0, 2)], 0.2)
+    assert a.pieces == {}
 
 
 def test_of_two_new_pieces_the_more_confident_one_starts_the_track() -> None:
     a = Associator(radius_m=0.04, same_frame_merge_m=0.03)
     (u,) = a.update([s(0.5, 0.0, 0, conf=0.6), s(0.5, 0.02, 0, conf=0.9)], 0.0)
     assert u.sighting == 1 and u.track.y_m == pytest.approx(0.02)
+    assert a.pieces == {0: u.track.target_id}
     off = Associator(radius_m=0.04)  # same_frame_merge_m = 0: every sighting is a plant
     assert len(off.update([s(0.5, 0.0, 0, conf=0.6), s(0.5, 0.02, 0, conf=0.9)], 0.0)) == 2
     with pytest.raises(ValueError, match="same_frame_merge_m"):
