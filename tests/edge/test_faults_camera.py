@@ -117,8 +117,11 @@ def test_a_lost_camera_stops_the_heartbeat_and_targets_until_it_returns(
     assert during == [], f"the link heartbeated {len(during)}x while the camera was lost"
     j = journal(tmp_path)
     assert not j.torn and not j.unresolved
-    # The last frame read before the loss may still be in the loop then (well under a second).
-    settled_ns = lost_ns + 1_000_000_000
+    # The frames read before the loss may still be in the loop a while (the test's latency budget
+    # is 10 s; on this slow machine they once sent targets over a second after the loss,
+    # 2026-12-18), but once the grabber is unhealthy the loop has none left: from then on
+    # nothing may be journaled or sent.
+    settled_ns = max(lost_ns + 1_000_000_000, quiet_from_ns)
     assert not [e for e in j.entries if settled_ns < e["t_mono_ns"] < quiet_to_ns], "targets while lost"
     targets_at = heartbeat_times_ns(received, sim_minus_mono_ns)
     assert not [t for t in targets_at if settled_ns < t < quiet_to_ns], "targets while lost"
