@@ -61,5 +61,8 @@ card = {"test_set": "carrot-weed, 12 held-out photos (split seed 0); derived ske
         "mask_iou": t["mask_iou"]["mean"], **{k: t[k] for k in ("r_iou_mean", "c_s_mean", "r_a", "r_fn", "r_fp")}}
 json.dump(card, open(f"runs/eval-cw-{sys.argv[2]}-card.json", "w"), indent=1)
 PY
-$BIN/nutsedge export runs/cw-$CONFIG --out edge/models/carrot_weed.onnx --fp16-weights --score-threshold "$T" --eval-json runs/eval-cw-$CONFIG-card.json
+# fp16 weights where they hold parity (the shipped v2 does; v1 and the ImageNet-only lite0_s16 did
+# not, CARROT_WEED_CARD.md), else fp32: export exits 1 when parity fails.
+ship() { $BIN/nutsedge export runs/cw-$CONFIG --out edge/models/carrot_weed.onnx --score-threshold "$T" --eval-json runs/eval-cw-$CONFIG-card.json "$@"; }
+ship --fp16-weights || { echo "train_carrot_weed.sh: fp16 weights fail the parity check; shipping fp32" >&2; ship; }
 $BIN/nutsedge eval baseline:exg-otsu --data $D/test.json --out runs/eval-cw-exg.json
