@@ -58,6 +58,14 @@ def _parser() -> argparse.ArgumentParser:
         "config's model.box_score_thresh); keep it below the edge's score threshold",
     )
     p.add_argument(
+        "--input-size",
+        default=None,
+        metavar="WxH",
+        help="run the network at this input size instead of the training config's (e.g. 512x384 "
+        "for a model trained at 576x432: ~0.8x the pixels and the latency; plants look that much "
+        "smaller to it, so evaluate the file before shipping it)",
+    )
+    p.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -102,6 +110,31 @@ def with_inference_limits(loaded: Any, detections: int | None, score_thresh: flo
     return dataclasses.replace(loaded, config=config, config_dict=config_dict)
 
 
+def parse_input_size(text: str) -> tuple[int, int]:
+    """``"WxH"`` -> (width_px, height_px), each in [64, 4096] px."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise ValueError(f"--input-size: expected WxH such as 512x384, got {text!r}")
+    w, h = (int(p) for p in parts)
+    for name, v in (("width", w), ("height", h)):
+        if not 64 <= v <= 4096:
+            raise ValueError(f"--input-size: {name} {v} px must be in [64, 4096]")
+    return w, h
+
+
+def with_input_size(loaded: Any, size: tuple[int, int] | None) -> Any:
+    """``loaded`` with the network's input size changed, in its config and the recorded config
+    (the exported graph and its contract use it; the weights are size-free convolutions)."""
+    import dataclasses
+
+    if size is None:
+        return loaded
+    changes = {"input_width_px": size[0], "input_height_px": size[1]}
+    config = dataclasses.replace(loaded.config, model=dataclasses.replace(loaded.config.model, **changes))
+    config_dict = {**loaded.config_dict, "model": {**loaded.config_dict.get("model", {}), **changes}}
+    return dataclasses.replace(loaded, config=config, config_dict=config_dict)
+
+
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
     if not str(args.out).endswith(".onnx"):
@@ -126,8 +159,12 @@ def main(argv: list[str]) -> int:
 
     try:
         evaluation = _read_eval(args.eval_json)
-        loaded = with_inference_limits(
-            load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
+        size = parse_input_size(args.input_size) if args.input_size is not None else None
+        loaded = with_input_size(
+            with_inference_limits(
+                load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
+            ),
+            size,
         )
         result = export_model(
             model=loaded.model,

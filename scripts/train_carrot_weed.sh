@@ -16,16 +16,24 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 SRC=${SRC:-../shared/data/carrot-weed}
-D=data/cw
 CONFIG=${CONFIG:-lite0_s16_v2init}
-if [ "$CONFIG" = lite0_s16_v2init ] && [ ! -f runs/edge-v2b/model_final.pt ]; then
+# v3 holds 6 of the 27 library photos out as a validation part (data/cw-val): the shipped
+# threshold is chosen on them. Earlier configs use data/cw and choose it on the library photos.
+case "$CONFIG" in
+  *_v3) D=data/cw-val; VAL=6 ;;
+  *)    D=data/cw; VAL=0 ;;
+esac
+if [ "$VAL" -gt 0 ]; then THRESHOLD_SET=$D/val.json; THRESHOLD_ON="the $VAL validation photos (best F1)"
+else THRESHOLD_SET=$D/train.json; THRESHOLD_ON="the library photos (best F1)"; fi
+case "$CONFIG" in *v2init|*_v3) NEEDS_V2=1 ;; *) NEEDS_V2=0 ;; esac
+if [ "$NEEDS_V2" = 1 ] && [ ! -f runs/edge-v2b/model_final.pt ]; then
   echo "train_carrot_weed.sh: $CONFIG starts from runs/edge-v2b/model_final.pt; run scripts/train_edge_v2.sh first (or CONFIG=lite0_s16)" >&2
   exit 2
 fi
 export OMP_WAIT_POLICY=PASSIVE
 mkdir -p "$D" runs
 [ -f $D/all.json ] || $BIN/nutsedge data import-masks --images $SRC/images --masks $SRC/masks --class 2 --label weed --out $D/all.json
-[ -f $D/split.json ] || $BIN/nutsedge data split $D/all.json --test 12 --seed 0 --out $D
+[ -f $D/split.json ] || $BIN/nutsedge data split $D/all.json --test 12 --val $VAL --seed 0 --out $D
 [ -f $D/dr.json ] || $BIN/nutsedge data import-masks --images $SRC/images --masks $SRC/masks --class 2 --label weed \
   --level box --split $D/split.json --part train --out $D/dr.json
 [ -f $D/lib/manifest.json ] || $BIN/nutsedge materials import-masks --images $SRC/images --masks $SRC/masks --class 2 \
@@ -47,16 +55,17 @@ if [ "${BASELINES:-0}" = 1 ]; then
 fi
 train "$CONFIG"
 
-# The shipped threshold: the best F1 on the 27 library photos (never on the test photos).
+# The shipped threshold: the best F1 on the validation photos (v3) or the library photos (never
+# on the test photos).
 $BIN/nutsedge export runs/cw-$CONFIG --out runs/models/cw_$CONFIG.onnx
-T=$($BIN/python scripts/score_sweep.py runs/models/cw_$CONFIG.onnx $D/train.json | tail -n 1 | awk '{print $NF}')
+T=$($BIN/python scripts/score_sweep.py runs/models/cw_$CONFIG.onnx $THRESHOLD_SET | tail -n 1 | awk '{print $NF}')
 $BIN/nutsedge export runs/cw-$CONFIG --out runs/models/cw_${CONFIG}_t.onnx --score-threshold "$T"
 $BIN/nutsedge eval runs/models/cw_${CONFIG}_t.onnx --data $D/test.json --out runs/eval-cw-$CONFIG.json
-$BIN/python - "$T" "$CONFIG" <<'PY'
+$BIN/python - "$T" "$CONFIG" "$THRESHOLD_ON" <<'PY'
 import json, sys
 t = json.load(open(f"runs/eval-cw-{sys.argv[2]}.json"))["table"]
 card = {"test_set": "carrot-weed, 12 held-out photos (split seed 0); derived skeletons and centres",
-        "score_threshold": float(sys.argv[1]), "threshold_chosen_on": "the library photos (best F1)",
+        "score_threshold": float(sys.argv[1]), "threshold_chosen_on": sys.argv[3],
         "precision": t["detection"]["precision"], "recall": t["detection"]["recall"],
         "mask_iou": t["mask_iou"]["mean"], **{k: t[k] for k in ("r_iou_mean", "c_s_mean", "r_a", "r_fn", "r_fp")}}
 json.dump(card, open(f"runs/eval-cw-{sys.argv[2]}-card.json", "w"), indent=1)

@@ -3,6 +3,7 @@
 nutsedge data import-masks --images DIR --masks DIR --class 2 --label weed --out DS/all.json [--level mask|box]
 nutsedge data import-labelme DIR_OR_FILES... --label nutsedge --out DS/all.json [--level mask|box]
 nutsedge data split DS/all.json --test 12 --seed 0 --out DS      # DS/train.json, DS/test.json, DS/split.json
+nutsedge data split DS/all.json --test 12 --val 6 --seed 0 --out DS  # ... and DS/val.json (the threshold's photos)
 nutsedge data check DS/all.json                                 # counts, sizes, suspicious boxes
 
 Skeletons and centres of real photos are derived from their masks and marked so
@@ -120,21 +121,33 @@ def _split(a: argparse.Namespace) -> int:
         raise DatasetError(f"{src}: two images share a file name; a split by photo needs unique names")
     lighting = [float(img.get("lighting", 0.0)) for img in doc["images"]]
     train, test = stratified_split(names, lighting, n_test=a.test, seed=a.seed)
+    val: list[str] = []
+    if a.val:
+        # From the photos left after the test draw, so the test part is the one --val 0 gives.
+        light_of = dict(zip(names, lighting, strict=True))
+        if a.val < 0 or a.val >= len(train):
+            raise DatasetError(
+                f"split: --val must be between 0 and {len(train) - 1} photos ({len(train)} left after "
+                f"--test {a.test}), got {a.val}"
+            )
+        train, val = stratified_split(train, [light_of[n] for n in train], n_test=a.val, seed=a.seed + 1)
     out = Path(a.out)
-    for part, keep in (("train", train), ("test", test)):
+    parts = {"train": train, "test": test, **({"val": val} if val else {})}
+    for part, keep in parts.items():
         write_json(subset_document(doc, set(keep), src_dir=src.parent, dst_dir=out), out / f"{part}.json")
     write_json(
         {
             "dataset": str(src),
             "seed": a.seed,
-            "strategy": "by photo, one test photo per lighting stratum (III-A.1)",
-            "train": train,
-            "test": test,
+            "strategy": "by photo, one test (then one validation) photo per lighting stratum (III-A.1)",
+            **parts,
         },
         out / "split.json",
     )
     print(
-        f"split {len(names)} photos: {len(train)} train, {len(test)} test -> {out}/{{train,test,split}}.json"
+        f"split {len(names)} photos: "
+        + ", ".join(f"{len(v)} {k}" for k, v in parts.items())
+        + f" -> {out}/{{{','.join(parts)},split}}.json"
     )
     return 0
 
@@ -193,7 +206,14 @@ def main(argv: list[str]) -> int:
     s.add_argument("dataset")
     s.add_argument("--test", type=int, required=True, help="number of test photos")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", required=True, help="folder for train.json, test.json, split.json")
+    s.add_argument(
+        "--val",
+        type=int,
+        default=0,
+        help="also hold out this many of the remaining photos as a validation part (val.json), "
+        "stratified the same way: the photos a score threshold is chosen on (default 0: none)",
+    )
+    s.add_argument("--out", required=True, help="folder for train.json, test.json, split.json (and val.json)")
     s.set_defaults(fn=_split)
     c = sub.add_parser("check", help="counts, box sizes and suspicious boxes of a dataset")
     c.add_argument("dataset")

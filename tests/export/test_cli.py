@@ -93,3 +93,24 @@ def test_the_detection_cap_and_score_floor_can_be_set_for_inference(
     assert len(res.instances) == 3  # random weights fill any cap at score floor 0
     assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--detections-per-img", "0"]) == 1
     assert "--detections-per-img: in [1, 100]" in capsys.readouterr().err
+
+
+def test_the_input_size_can_be_changed_at_export(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--input-size exports the same weights at another size: the graph's input, the contract
+    (and so the edge's letterbox) and the recorded config follow it; bad sizes are refused."""
+    out = tmp_path / "small.onnx"
+    assert main([str(run_dir), "--out", str(out), "--input-size", "96x64"]) == 0, capsys.readouterr().err
+    engine = InferenceEngine(model_path=out, threads=1)
+    assert engine.contract.input_hw == (64, 96)
+    dims = [d.dim_value for d in onnx.load(str(out)).graph.input[0].type.tensor_type.shape.dim]
+    assert dims[-2:] == [64, 96]
+    default = tmp_path / "default.onnx"
+    assert main([str(run_dir), "--out", str(default)]) == 0
+    plain = InferenceEngine(model_path=default, threads=1).contract
+    assert plain.input_hw != (64, 96)
+    assert plain.config_digest != engine.contract.config_digest  # the recorded config changed too
+    for bad, message in (("96", "expected WxH"), ("96x32", "height 32 px must be in [64, 4096]")):
+        assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--input-size", bad]) == 1
+        assert message in capsys.readouterr().err

@@ -157,6 +157,39 @@ def test_the_split_is_by_photo_seeded_and_covers_every_lighting(mask_folder: Pat
     assert all(r.annotation_level == "box" and inst.mask is None for r in recs for inst in r.instances)
 
 
+def test_a_validation_part_leaves_the_test_part_as_it_was(
+    mask_folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--val holds out photos for choosing a threshold: disjoint from train and test, written as
+    val.json, and the test part is the one the same seed gives without --val."""
+    all_json = tmp_path / "all.json"
+    argv = ["import-masks", "--images", str(mask_folder / "images"), "--masks", str(mask_folder / "masks")]
+    assert data_main([*argv, "--class", "2", "--min-area-px", "50", "--out", str(all_json)]) == 0
+    assert (
+        data_main(["split", str(all_json), "--test", "2", "--seed", "3", "--out", str(tmp_path / "a")]) == 0
+    )
+    assert (
+        data_main(
+            ["split", str(all_json), "--test", "2", "--val", "2", "--seed", "3", "--out", str(tmp_path / "b")]
+        )
+        == 0
+    )
+    plain = json.loads((tmp_path / "a" / "split.json").read_text())
+    split = json.loads((tmp_path / "b" / "split.json").read_text())
+    assert split["test"] == plain["test"]
+    assert len(split["val"]) == 2 and len(split["train"]) == 2
+    assert sorted(split["train"] + split["val"]) == plain["train"]
+    val = load_coco(tmp_path / "b" / "val.json")
+    assert sorted(r.path.name for r in val) == split["val"] and all(r.path.exists() for r in val)
+    assert "val" not in plain and not (tmp_path / "a" / "val.json").exists()
+    capsys.readouterr()
+    rc = data_main(
+        ["split", str(all_json), "--test", "2", "--val", "4", "--seed", "3", "--out", str(tmp_path / "c")]
+    )
+    assert rc != 0 and "--val must be between 0 and 3 photos" in capsys.readouterr().err
+    assert not (tmp_path / "c" / "split.json").exists()
+
+
 def test_stratified_split_refuses_impossible_sizes() -> None:
     with pytest.raises(DatasetError, match="between 1 and 2"):
         stratified_split(["a", "b", "c"], [1.0, 2.0, 3.0], n_test=3, seed=0)
