@@ -11,7 +11,11 @@ mkdir -p data
 [ -f data/lib-train/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train --templates 60 --backgrounds 16 --seed 0
 [ -f data/lib-test/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-test --templates 20 --backgrounds 6 --seed 99
 [ -f data/lib-hard/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-hard --templates 24 --backgrounds 8 --seed 777
+# A second training library and set (stage 4, configs/edge_v2_stage4.toml): new plants and turf.
+[ -f data/lib-train2/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train2 --templates 60 --backgrounds 16 --seed 1
 $BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-train -n 1200 --seed 0 --background-pool 8 \
+    --appearance randomised --density 3,20
+$BIN/nutsedge synth images --library data/lib-train2 --out data/ds-v3-train -n 1200 --seed 1 --background-pool 8 \
     --appearance randomised --density 3,20
 $BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-val -n 60 --seed 5000 --background-pool 3 \
     --appearance randomised --density 3,20   # chooses the score threshold, never trained on
@@ -36,6 +40,10 @@ train() {  # CONFIG RUN_DIR: start, or resume from the newest checkpoint; a fini
 }
 train configs/edge_v2.toml runs/edge-v2                 # stage 1: 600 steps from ImageNet
 train configs/edge_v2_stage2.toml runs/edge-v2b         # stage 2: 640 more from runs/edge-v2/model_final.pt
+if [ "${STAGES:-2}" -ge 4 ]; then                       # STAGES=4: the experiments that followed
+  train configs/edge_v2_stage3.toml runs/edge-v2c       # stage 3: 480 more, same data, lower rate
+  train configs/edge_v2_stage4.toml runs/edge-v2d       # stage 4: 480 more on ds-v2-train + ds-v3-train
+fi
 # Export (up to 24 plants a frame; the mask head only for scores >= 0.3), the threshold with the
 # best F1 on the validation set, then every figure of edge/models/MODEL_CARD.md:
 #   RUN=runs/edge-v2b NAME=v2b scripts/eval_edge_v2.sh
