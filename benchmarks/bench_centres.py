@@ -155,13 +155,13 @@ def associate(
     from edge.targets import Associator
 
     cfg = Config()
-    assoc = Associator(
-        radius_m=cfg.targets.association_radius_m,
-        confirm_hits=a.confirm_hits if a.confirm_hits is not None else cfg.targets.confirm_hits,
-        confirm_by_x_m=a.confirm_by_x_m if a.confirm_by_x_m is not None else cfg.targets.confirm_by_x_m,
-        central_off_centre=a.central if a.central is not None else cfg.targets.central_off_centre,
-        same_frame_merge_m=same_frame_merge_m,
-    )
+    overrides = {
+        "confirm_hits": a.confirm_hits,
+        "confirm_by_x_m": a.confirm_by_x_m,
+        "central_off_centre": a.central,
+        "same_frame_merge_m": same_frame_merge_m,
+    }
+    assoc = Associator.from_config(cfg.targets, **{k: v for k, v in overrides.items() if v is not None})
     truth, gate_m = rec.truth, rec.gate_m
     tracks: dict[int, Trk] = {}
     for sightings, x_m in rec.frames:

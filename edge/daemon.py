@@ -84,13 +84,7 @@ class Daemon:
         self.odometer = Odometer()
         self.notifier = Notifier()
         self._camera_reported_ok = True  # READY=1 says "processing frames"
-        self.associator = Associator(
-            radius_m=config.targets.association_radius_m,
-            confirm_hits=config.targets.confirm_hits,
-            confirm_by_x_m=config.targets.confirm_by_x_m,
-            central_off_centre=config.targets.central_off_centre,
-            same_frame_merge_m=config.targets.same_frame_merge_m,
-        )
+        self.associator = Associator.from_config(config.targets)
         self.model_health = ModelHealth()
         self._rate_log = RateLimitedLog(LOG, interval_s=10.0)
         self.exit_code = 0

@@ -48,9 +48,13 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from edge.config_schema import TargetsConfig
 
 
 class Odometer:
@@ -267,6 +271,22 @@ class Associator:
         self.pieces: dict[int, int] = {}
         """Of the last ``update``: each sighting that started no track as a piece of a stronger
         one (index in its list) -> the target id of the plant it belongs to (its colour in Rerun)."""
+
+    @classmethod
+    def from_config(cls, targets: TargetsConfig, **overrides: Any) -> Associator:
+        """The association ``nutsedge run`` uses, from config ``[targets]``; ``overrides`` replace
+        single settings by their argument name (benchmarks replay a drive with other rules)."""
+        settings: dict[str, Any] = {
+            "radius_m": targets.association_radius_m,
+            "confirm_hits": targets.confirm_hits,
+            "confirm_by_x_m": targets.confirm_by_x_m,
+            "central_off_centre": targets.central_off_centre,
+            "same_frame_merge_m": targets.same_frame_merge_m,
+        }
+        unknown = set(overrides) - set(settings)
+        if unknown:
+            raise TypeError(f"Associator.from_config: unknown setting(s) {sorted(unknown)}")
+        return cls(**{**settings, **overrides})
 
     @property
     def plants_seen(self) -> int:

@@ -203,3 +203,22 @@ def test_of_two_new_pieces_the_more_confident_one_starts_the_track() -> None:
     assert len(off.update([s(0.5, 0.0, 0, conf=0.6), s(0.5, 0.02, 0, conf=0.9)], 0.0)) == 2
     with pytest.raises(ValueError, match="same_frame_merge_m"):
         Associator(radius_m=0.04, same_frame_merge_m=-0.01)
+
+
+def test_the_association_is_built_from_the_targets_config() -> None:
+    """``nutsedge run`` and the benchmarks build it from ``[targets]``; an override replaces one
+    setting, and a misspelt one is refused instead of ignored."""
+    import dataclasses
+
+    from edge.config_schema import TargetsConfig
+
+    cfg = dataclasses.replace(
+        TargetsConfig(), association_radius_m=0.05, confirm_hits=3, same_frame_merge_m=0.02
+    )
+    a = Associator.from_config(cfg)
+    assert (a.radius_m, a.confirm_hits, a.same_frame_merge_m) == (0.05, 3, 0.02)
+    assert (a.confirm_by_x_m, a.central_off_centre) == (cfg.confirm_by_x_m, cfg.central_off_centre)
+    b = Associator.from_config(cfg, same_frame_merge_m=0.0)
+    assert b.same_frame_merge_m == 0.0 and b.confirm_hits == 3
+    with pytest.raises(TypeError, match="same_frame_merge"):
+        Associator.from_config(cfg, same_frame_merge=0.0)
