@@ -11,6 +11,12 @@ decoder gives each plant's centre, calib puts it on the ground, and the same
 or busy machine gives the same figures as a fast one. ``--fps`` is the rate the daemon
 *processes* at (16.5 frames/s measured with Rerun on), not the camera's 30.
 
+A plant counts as reachable when the spray bar can reach it in the drive: not already past the
+bar when the cart starts (``--start-x-m``; the strip's first ~28 cm), within the strip's end and
+within ``targets.reach_y_m`` across it. ``plants_tracked`` / ``plants`` count every plant,
+``reachable_tracked`` / ``plants_reachable`` those only (the hit rate no detector can beat is 1
+there; the oracle's misses among all plants were plants behind the start).
+
 For every sighting (one plant in one frame), against the nearest true plant within 2 spray
 radii: the ground error, whether its box touches the image edge (``truncated``), its distance
 from the image centre. For every track: the error of the estimate the daemon would send (the
@@ -70,6 +76,9 @@ class Recorded:
     frames: list[tuple[list[Any], float]]
     truth: np.ndarray
     gate_m: float
+    reachable: np.ndarray
+    """Per true plant: the spray bar can reach it in this drive (it has not passed the bar when the
+    drive starts, and it lies within the bar's reach across the strip)."""
 
 
 def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
@@ -109,8 +118,17 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
     else:
         raise SystemExit(f"unknown detector {detector!r}")
     gate_m = 2 * cfg.targets.spray_radius_m
-    recorded = Recorded(frames=[], truth=truth, gate_m=gate_m)
     end_x = a.start_x_m + a.length_m if a.length_m > 0 else fld.length_m
+    reach_lo_m, reach_hi_m = cfg.targets.reach_y_m
+    # A plant at x_p is past the bar once the cart's x exceeds x_p - min_x_m: those behind the start
+    # (the strip's first few cm) and beyond the end cannot be sprayed by any detector.
+    reachable = (
+        (truth[:, 0] - cfg.targets.min_x_m >= a.start_x_m)
+        & (truth[:, 0] <= end_x)
+        & (truth[:, 1] >= reach_lo_m)
+        & (truth[:, 1] <= reach_hi_m)
+    )
+    recorded = Recorded(frames=[], truth=truth, gate_m=gate_m, reachable=reachable)
     while True:
         x_k = cam.cart_x_at(cam._index)
         if x_k > end_x:
@@ -185,7 +203,7 @@ def associate(
             if u.send and s.x_cart_m >= cfg.targets.min_x_m:
                 t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
                 u.track.sent_xy_odom_m = t.sent_xy_m
-    row = summarise(detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a)
+    row = summarise(detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable)
     return {**row, "same_frame_merge_m": same_frame_merge_m}
 
 
@@ -203,6 +221,7 @@ def summarise(
     truth: np.ndarray,
     gate_m: float,
     a: argparse.Namespace,
+    reachable: np.ndarray,
 ) -> dict[str, Any]:
     views = [v for t in tracks.values() for v in t.views if v.plant >= 0]
     whole = [v.err_m for v in views if not v.truncated]
@@ -254,6 +273,8 @@ def summarise(
         "held_tracks": held,
         "plants_tracked": plants_with_track,
         "plants": len(truth),
+        "reachable_tracked": sum(1 for k in owner if reachable[k]),
+        "plants_reachable": int(reachable.sum()),
         "duplicate_tracks": duplicates,
         "false_tracks": false_tracks,
         "targets_per_plant": round((len(tracks) - held - false_tracks) / max(plants_with_track, 1), 3),
