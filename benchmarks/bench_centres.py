@@ -12,8 +12,9 @@ or busy machine gives the same figures as a fast one. ``--fps`` is the rate the 
 *processes* at (16.5 frames/s measured with Rerun on), not the camera's 30.
 
 A plant counts as reachable when the spray bar can reach it in the drive: not already past the
-bar when the cart starts (``--start-x-m``; the strip's first ~28 cm), within the strip's end and
-within ``targets.reach_y_m`` across it. ``plants_tracked`` / ``plants`` count every plant,
+bar when the cart starts (``--start-x-m``; the strip's first ~28 cm), reached by the bar before
+the last frame (the camera stops a footprint short of the strip's end) and within
+``targets.reach_y_m`` across it. ``plants_tracked`` / ``plants`` count every plant,
 ``reachable_tracked`` / ``plants_reachable`` those only (the hit rate no detector can beat is 1
 there; the oracle's misses among all plants were plants behind the start).
 
@@ -77,8 +78,8 @@ class Recorded:
     truth: np.ndarray
     gate_m: float
     reachable: np.ndarray
-    """Per true plant: the spray bar can reach it in this drive (it has not passed the bar when the
-    drive starts, and it lies within the bar's reach across the strip)."""
+    """Per true plant: the spray bar can reach it in this drive (not past the bar at the first
+    frame, reached by the last one, within the bar's reach across the strip)."""
 
 
 def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
@@ -119,16 +120,7 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         raise SystemExit(f"unknown detector {detector!r}")
     gate_m = 2 * cfg.targets.spray_radius_m
     end_x = a.start_x_m + a.length_m if a.length_m > 0 else fld.length_m
-    reach_lo_m, reach_hi_m = cfg.targets.reach_y_m
-    # A plant at x_p is past the bar once the cart's x exceeds x_p - min_x_m: those behind the start
-    # (the strip's first few cm) and beyond the end cannot be sprayed by any detector.
-    reachable = (
-        (truth[:, 0] - cfg.targets.min_x_m >= a.start_x_m)
-        & (truth[:, 0] <= end_x)
-        & (truth[:, 1] >= reach_lo_m)
-        & (truth[:, 1] <= reach_hi_m)
-    )
-    recorded = Recorded(frames=[], truth=truth, gate_m=gate_m, reachable=reachable)
+    recorded = Recorded(frames=[], truth=truth, gate_m=gate_m, reachable=np.zeros(len(truth), bool))
     while True:
         x_k = cam.cart_x_at(cam._index)
         if x_k > end_x:
@@ -162,7 +154,36 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
                 )
             )
         recorded.frames.append((sightings, x_now["x"]))
+    # A plant at x_p is past the bar once the cart's x exceeds x_p - min_x_m, and the bar reaches it
+    # when the cart is at x_p: those already past at the first frame (the strip's first ~28 cm),
+    # those the bar has not reached by the last frame (the camera stops a footprint short of the
+    # strip's end) and those outside the bar's reach across the strip cannot be sprayed.
+    x_first_m = recorded.frames[0][1] if recorded.frames else a.start_x_m
+    x_last_m = recorded.frames[-1][1] if recorded.frames else a.start_x_m
+    recorded.reachable = reachable_plants(
+        truth,
+        x_first_m=x_first_m,
+        x_last_m=x_last_m,
+        min_x_m=cfg.targets.min_x_m,
+        reach_y_m=cfg.targets.reach_y_m,
+    )
     return recorded
+
+
+def reachable_plants(
+    truth_xy_m: np.ndarray,
+    *,
+    x_first_m: float,
+    x_last_m: float,
+    min_x_m: float,
+    reach_y_m: tuple[float, float],
+) -> np.ndarray:
+    """Per plant (field x, y in m): whether the bar can spray it in a drive whose cart x runs from
+    ``x_first_m`` to ``x_last_m`` (targets are sent while the plant's cart-frame x >= ``min_x_m``)."""
+    x, y = truth_xy_m[:, 0], truth_xy_m[:, 1]
+    return np.asarray(
+        (x - min_x_m >= x_first_m) & (x <= x_last_m) & (y >= reach_y_m[0]) & (y <= reach_y_m[1])
+    )
 
 
 def associate(

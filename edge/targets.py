@@ -275,7 +275,8 @@ class Associator:
     @classmethod
     def from_config(cls, targets: TargetsConfig, **overrides: Any) -> Associator:
         """The association ``nutsedge run`` uses, from config ``[targets]``; ``overrides`` replace
-        single settings by their argument name (benchmarks replay a drive with other rules)."""
+        those of its settings that the config holds, by argument name (benchmarks replay a drive
+        with other rules); the constructor's other arguments keep their defaults."""
         settings: dict[str, Any] = {
             "radius_m": targets.association_radius_m,
             "confirm_hits": targets.confirm_hits,

@@ -160,12 +160,21 @@ def main(argv: list[str]) -> int:
     try:
         evaluation = _read_eval(args.eval_json)
         size = parse_input_size(args.input_size) if args.input_size is not None else None
-        loaded = with_input_size(
-            with_inference_limits(
-                load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
-            ),
-            size,
+        trained = with_inference_limits(
+            load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
         )
+        loaded = with_input_size(trained, size)
+        extra = {}
+        if size is not None:
+            m = trained.config.model
+            extra["nutsedge.trained_input_hw"] = json.dumps([m.input_height_px, m.input_width_px])
+            if abs(size[0] / size[1] - m.input_width_px / m.input_height_px) > 0.02:
+                print(
+                    f"nutsedge export: --input-size {size[0]}x{size[1]} has another aspect ratio than the "
+                    f"trained {m.input_width_px}x{m.input_height_px}; frames are letterboxed, so part "
+                    "of the input stays padding",
+                    file=sys.stderr,
+                )
         result = export_model(
             model=loaded.model,
             config=loaded.config,
@@ -177,6 +186,7 @@ def main(argv: list[str]) -> int:
             code_version=loaded.code_version,
             parity_threads=max(args.threads, 1),
             fp16_weights=args.fp16_weights,
+            extra_metadata=extra,
         )
     except (CheckpointReadError, ConfigError, ExportError, ParityError, WrapError, ValueError) as exc:
         print(f"nutsedge export: {exc}", file=sys.stderr)

@@ -78,11 +78,13 @@ def export_model(
     opset: int = OPSET,
     parity_threads: int = 1,
     fp16_weights: bool = False,
+    extra_metadata: dict[str, str] | None = None,
 ) -> ExportResult:
     """Export ``model`` (trained with ``config``) to ``out`` and check it; see the module docstring.
 
     fp16_weights: store the large weights as fp16 (half the file, same fp32 compute,
     export.speedups.fp16_weights); the parity check then runs on that file.
+    extra_metadata: more ``metadata_props`` (e.g. ``nutsedge.trained_input_hw``).
     """
     import onnx
 
@@ -114,6 +116,7 @@ def export_model(
                 "nutsedge.code_version": code_version,
                 "nutsedge.torch_version": torch.__version__,
                 "nutsedge.weights_storage": "fp16" if fp16_weights else "fp32",
+                **(extra_metadata or {}),
             },
         )
         write_metadata(partial, contract.to_metadata())

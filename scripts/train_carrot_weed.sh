@@ -5,13 +5,16 @@
 #   -> D_r (boxes of the 27 library photos) and a material library from the same 27 photos
 #   -> 500 synthetic 1200x900 images -> two-stage KL Mask R-CNN on the cart model's
 #      EfficientNet-Lite0-FPN (strides 16/32) body, started from the shipped nutsedge model's weights
-#   -> ONNX (fp16 weights) with parity check, threshold chosen on the library photos
+#   -> ONNX (fp16 weights) with parity check, threshold chosen on the library photos (v3: on 6
+#      validation photos held out of the library)
 #   -> evaluation on the 12 held-out photos beside the colour baseline.
 # The default config (CONFIG=lite0_s16_v2init) starts from runs/edge-v2b/model_final.pt: run
 # scripts/train_edge_v2.sh first (about 2 h here). CONFIG=lite0_s16 starts from ImageNet alone.
 # BASELINES=1 also trains the comparison runs of CARROT_WEED_CARD.md (lite0_s16 beside
 # mbv3_scratch, one core each, then the no-D_r ablation lite0_synth_only).
-# Data go to data/cw and runs to runs/ (both ignored by git). Re-running resumes every step.
+# SHIP=0 evaluates without overwriting edge/models/carrot_weed.onnx.
+# Data go to data/cw (v3: data/cw-val) and runs to runs/ (both ignored by git). Re-running resumes
+# every step.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -49,6 +52,10 @@ train() {  # train CONFIG_NAME (resumes when the run has a checkpoint)
   fi
 }
 if [ "${BASELINES:-0}" = 1 ]; then
+  if [ "$D" != data/cw ]; then
+    echo "train_carrot_weed.sh: the baselines train on data/cw; run BASELINES=1 with an earlier CONFIG" >&2
+    exit 2
+  fi
   # Side by side, one core each: the same CPU budget (as the model card measured them).
   train lite0_s16 & train mbv3_scratch & wait
   train lite0_synth_only
@@ -73,5 +80,7 @@ PY
 # fp16 weights where they hold parity (the shipped v2 does; v1 and the ImageNet-only lite0_s16 did
 # not, CARROT_WEED_CARD.md), else fp32: export exits 1 when parity fails.
 ship() { $BIN/nutsedge export runs/cw-$CONFIG --out edge/models/carrot_weed.onnx --score-threshold "$T" --eval-json runs/eval-cw-$CONFIG-card.json "$@"; }
-ship --fp16-weights || { echo "train_carrot_weed.sh: fp16 weights fail the parity check; shipping fp32" >&2; ship; }
+if [ "${SHIP:-1}" = 1 ]; then
+  ship --fp16-weights || { echo "train_carrot_weed.sh: fp16 weights fail the parity check; shipping fp32" >&2; ship; }
+fi
 $BIN/nutsedge eval baseline:exg-otsu --data $D/test.json --out runs/eval-cw-exg.json

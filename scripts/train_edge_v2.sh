@@ -4,6 +4,8 @@
 # an own test set with a new seed, a hard test set past the training ranges) -> KL Mask R-CNN
 # from the ImageNet EfficientNet-Lite0 body (configs/edge_v2.toml, resumable) -> ONNX export.
 # Data go to data/, runs to runs/ (both ignored by git). Re-running resumes every step.
+# STAGES=2 (default) trains the shipped two stages; STAGES=3 or 4 continues with the later stages
+# (configs/edge_v2_stage3.toml, configs/edge_v2_stage4.toml; 4 also makes their second data set).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -11,11 +13,14 @@ mkdir -p data
 [ -f data/lib-train/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train --templates 60 --backgrounds 16 --seed 0
 [ -f data/lib-test/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-test --templates 20 --backgrounds 6 --seed 99
 [ -f data/lib-hard/manifest.json ]  || $BIN/nutsedge materials procedural --out data/lib-hard --templates 24 --backgrounds 8 --seed 777
+STAGES=${STAGES:-2}
 # A second training library and set (stage 4, configs/edge_v2_stage4.toml): new plants and turf.
-[ -f data/lib-train2/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train2 --templates 60 --backgrounds 16 --seed 1
+if [ "$STAGES" -ge 4 ]; then
+  [ -f data/lib-train2/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train2 --templates 60 --backgrounds 16 --seed 1
+  $BIN/nutsedge synth images --library data/lib-train2 --out data/ds-v3-train -n 1200 --seed 1 --background-pool 8 \
+      --appearance randomised --density 3,20
+fi
 $BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-train -n 1200 --seed 0 --background-pool 8 \
-    --appearance randomised --density 3,20
-$BIN/nutsedge synth images --library data/lib-train2 --out data/ds-v3-train -n 1200 --seed 1 --background-pool 8 \
     --appearance randomised --density 3,20
 $BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-val -n 60 --seed 5000 --background-pool 3 \
     --appearance randomised --density 3,20   # chooses the score threshold, never trained on
@@ -40,10 +45,9 @@ train() {  # CONFIG RUN_DIR: start, or resume from the newest checkpoint; a fini
 }
 train configs/edge_v2.toml runs/edge-v2                 # stage 1: 600 steps from ImageNet
 train configs/edge_v2_stage2.toml runs/edge-v2b         # stage 2: 640 more from runs/edge-v2/model_final.pt
-if [ "${STAGES:-2}" -ge 4 ]; then                       # STAGES=4: the experiments that followed
-  train configs/edge_v2_stage3.toml runs/edge-v2c       # stage 3: 480 more, same data, lower rate
-  train configs/edge_v2_stage4.toml runs/edge-v2d       # stage 4: 480 more on ds-v2-train + ds-v3-train
-fi
+# STAGES=3 / 4: the experiments that followed the shipped v2.1 (edge/models/MODEL_CARD.md).
+if [ "$STAGES" -ge 3 ]; then train configs/edge_v2_stage3.toml runs/edge-v2c; fi  # 480 more, same data, lower rate
+if [ "$STAGES" -ge 4 ]; then train configs/edge_v2_stage4.toml runs/edge-v2d; fi  # 480 more on ds-v2-train + ds-v3-train
 # Export (up to 24 plants a frame; the mask head only for scores >= 0.3), the threshold with the
 # best F1 on the validation set, then every figure of edge/models/MODEL_CARD.md:
 #   RUN=runs/edge-v2b NAME=v2b scripts/eval_edge_v2.sh

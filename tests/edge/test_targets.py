@@ -220,5 +220,5 @@ def test_the_association_is_built_from_the_targets_config() -> None:
     assert (a.confirm_by_x_m, a.central_off_centre) == (cfg.confirm_by_x_m, cfg.central_off_centre)
     b = Associator.from_config(cfg, same_frame_merge_m=0.0)
     assert b.same_frame_merge_m == 0.0 and b.confirm_hits == 3
-    with pytest.raises(TypeError, match="same_frame_merge"):
+    with pytest.raises(TypeError, match="unknown setting"):
         Associator.from_config(cfg, same_frame_merge=0.0)

@@ -111,6 +111,10 @@ def test_the_input_size_can_be_changed_at_export(
     plain = InferenceEngine(model_path=default, threads=1).contract
     assert plain.input_hw != (64, 96)
     assert plain.config_digest != engine.contract.config_digest  # the recorded config changed too
+    assert json.loads(engine.contract.extra["nutsedge.trained_input_hw"]) == list(plain.input_hw)
+    assert "nutsedge.trained_input_hw" not in plain.extra
+    # σ at the input follows the input's width (eq. (3)'s σ is given at the dataset's frame width)
+    assert engine.contract.sigma_px == pytest.approx(plain.sigma_px * 96 / plain.input_hw[1])
     for bad, message in (("96", "expected WxH"), ("96x32", "height 32 px must be in [64, 4096]")):
         assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--input-size", bad]) == 1
         assert message in capsys.readouterr().err
