@@ -16,7 +16,10 @@ bar when the cart starts (``--start-x-m``; the strip's first ~28 cm), reached by
 the last frame (the camera stops a footprint short of the strip's end) and within
 ``targets.reach_y_m`` across it. ``plants_tracked`` / ``plants`` count every plant,
 ``reachable_tracked`` / ``plants_reachable`` those only (the hit rate no detector can beat is 1
-there; the oracle's misses among all plants were plants behind the start).
+there; the oracle's misses among all plants were plants behind the start). A plant is *tracked*
+when it is the nearest plant of a sent target within the gate (2 spray radii), and *hit*
+(``plants_hit``, ``reachable_hit``) when a sent target lies within one spray radius of its
+centre, whichever plant the target was for: what the nozzle covers.
 
 For every sighting (one plant in one frame), against the nearest true plant within 2 spray
 radii: the ground error, whether its box touches the image edge (``truncated``), its distance
@@ -278,6 +281,18 @@ def summarise(
         offs = np.array([v.off_centre + (1.0 if v.truncated else 0.0) for v in t.views])
         rules["most_central"].append(_err(xy[int(np.argmin(offs))], truth)[1])
     plants_with_track = len(owner)
+    # Hit: a sent target within one spray radius (gate / 2) of the plant's centre, whichever track
+    # sent it (two plants 2 cm apart are both sprayed by one target).
+    sent_xy = np.array([t.sent_xy_m for t in tracks.values() if t.sent_xy_m is not None], np.float64).reshape(
+        -1, 2
+    )
+    if len(sent_xy) and len(truth):
+        near_m = np.hypot(
+            truth[:, None, 0] - sent_xy[None, :, 0], truth[:, None, 1] - sent_xy[None, :, 1]
+        ).min(1)
+        hit = near_m <= gate_m / 2
+    else:
+        hit = np.zeros(len(truth), bool)
     row: dict[str, Any] = {
         "detector": detector,
         "speed_mps": speed,
@@ -296,6 +311,8 @@ def summarise(
         "plants": len(truth),
         "reachable_tracked": sum(1 for k in owner if reachable[k]),
         "plants_reachable": int(reachable.sum()),
+        "plants_hit": int(hit.sum()),
+        "reachable_hit": int((hit & reachable).sum()),
         "duplicate_tracks": duplicates,
         "false_tracks": false_tracks,
         "targets_per_plant": round((len(tracks) - held - false_tracks) / max(plants_with_track, 1), 3),
