@@ -8,8 +8,10 @@
 #   -> ONNX (fp16 weights) with parity check, threshold chosen on the library photos (v3: on 6
 #      validation photos held out of the library)
 #   -> evaluation on the 12 held-out photos beside the colour baseline.
-# The default config (CONFIG=lite0_s16_v2init) starts from runs/edge-v2b/model_final.pt: run
-# scripts/train_edge_v2.sh first (about 2 h here). CONFIG=lite0_s16 starts from ImageNet alone.
+# The default config (CONFIG=lite0_s16_v3, the shipped v3: 512x384, 21 library photos, 6 for the
+# threshold) and CONFIG=lite0_s16_v2init (v2: 576x432, all 27 library photos) start from
+# runs/edge-v2b/model_final.pt: run scripts/train_edge_v2.sh first (about 2 h here).
+# CONFIG=lite0_s16 starts from ImageNet alone.
 # BASELINES=1 also trains the comparison runs of CARROT_WEED_CARD.md (lite0_s16 beside
 # mbv3_scratch, one core each, then the no-D_r ablation lite0_synth_only).
 # SHIP=0 evaluates without overwriting edge/models/carrot_weed.onnx.
@@ -19,7 +21,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 SRC=${SRC:-../shared/data/carrot-weed}
-CONFIG=${CONFIG:-lite0_s16_v2init}
+CONFIG=${CONFIG:-lite0_s16_v3}
 # v3 holds 6 of the 27 library photos out as a validation part (data/cw-val): the shipped
 # threshold is chosen on them. Earlier configs use data/cw and choose it on the library photos.
 case "$CONFIG" in

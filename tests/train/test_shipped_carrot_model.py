@@ -13,7 +13,7 @@ from edge.model_contract import parse_metadata
 REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "edge" / "models" / "carrot_weed.onnx"
 PHOTOS = REPO.parent / "shared" / "data" / "carrot-weed"
-HELD_OUT = "IMG_3438"  # in the test part of `nutsedge data split ... --test 12 --seed 0`
+HELD_OUT = "IMG_3438"  # in the test part of `nutsedge data split ... --test 12 [--val 6] --seed 0`
 
 
 def test_the_contract_carries_its_backbone_threshold_and_test_figures() -> None:
@@ -21,11 +21,12 @@ def test_the_contract_carries_its_backbone_threshold_and_test_figures() -> None:
 
     props = {p.key: p.value for p in onnx.load(str(MODEL), load_external_data=False).metadata_props}
     assert props["nutsedge.backbone"] == "efficientnet_lite0_fpn_s16"
-    assert json.loads(props["nutsedge.input_hw"]) == [432, 576]
+    assert json.loads(props["nutsedge.input_hw"]) == [384, 512]
     contract = parse_metadata(props)
-    assert contract.score_threshold == pytest.approx(0.9)  # the best F1 on the library photos
+    assert contract.score_threshold == pytest.approx(0.9)  # the best F1 on the validation photos
     ev = json.loads(props["nutsedge.evaluation"])
     assert {"precision", "recall", "mask_iou", "test_set"} <= set(ev)
+    assert "validation" in ev["threshold_chosen_on"]
 
 
 def test_it_finds_the_weeds_of_a_held_out_photo_and_nothing_on_bare_soil() -> None:
