@@ -114,4 +114,8 @@ def test_a_refused_target_is_logged_once_per_reason(caplog: pytest.LogCaptureFix
         link.close()
     assert len(reasons) > 1, "the reasons did not change: the test shows nothing"
     lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("spray target not sent")]
-    assert len(lines) == len({refusal_key(r) for r in reasons}) == 1, lines
+    # One line per reason without its numbers. On a loaded machine the loop can outlast the time
+    # fix, so a second reason ("no time fix") may join the first: it gets its one line too.
+    keys = {refusal_key(r) for r in reasons}
+    assert len(lines) == len(keys) < len(reasons), (lines, keys)
+    assert {refusal_key(m.removeprefix("spray target not sent: ")) for m in lines} == keys, lines
