@@ -6,7 +6,8 @@ What the cart pays per frame: ``edge.inference.InferenceEngine.infer`` (letterbo
 onnxruntime + mask paste) at 2 threads on 1200×800 frames, score threshold 0 so every model
 pastes all its detections (latency depends on the weights only through that count). Rows:
 
-- ``shipped``: edge/models/nutsedge_edge.onnx (MobileNetV3-Large-FPN, 640×427), the baseline;
+- ``shipped``: edge/models/nutsedge_edge.onnx (v2.1 since 2026-12-18: EfficientNet-Lite0-FPN s16,
+  576×384; before, MobileNetV3-Large-FPN at 640×427), the baseline;
 - each ``--variants BACKBONE:WxH`` (default: the EfficientNet-Lite0-FPN bodies with and without
   the stride-8 level at 640×427): configs/edge_shipped.toml with that body and input, random
   weights, exported here with fp32 weights (the same heads);
