@@ -90,8 +90,6 @@ def _read_eval(path: Path | None) -> dict[str, Any] | None:
 def with_inference_limits(loaded: Any, detections: int | None, score_thresh: float | None) -> Any:
     """``loaded`` (export.checkpoint_io.LoadedModel) with the detection cap and the mask head's
     score floor changed for inference, in the model, its config and the recorded config."""
-    import dataclasses
-
     changes: dict[str, Any] = {}
     if detections is not None:
         if not 1 <= detections <= 100:
@@ -103,6 +101,14 @@ def with_inference_limits(loaded: Any, detections: int | None, score_thresh: flo
             raise ValueError(f"--box-score-thresh: in [0, 1), got {score_thresh}")
         loaded.model.roi_heads.score_thresh = score_thresh
         changes["box_score_thresh"] = score_thresh
+    return with_model_settings(loaded, changes)
+
+
+def with_model_settings(loaded: Any, changes: dict[str, Any]) -> Any:
+    """``loaded`` with ``[model]`` settings changed in its config and its recorded config (the
+    contract's digest follows); the module itself is the caller's to change."""
+    import dataclasses
+
     if not changes:
         return loaded
     config = dataclasses.replace(loaded.config, model=dataclasses.replace(loaded.config.model, **changes))
@@ -125,14 +131,9 @@ def parse_input_size(text: str) -> tuple[int, int]:
 def with_input_size(loaded: Any, size: tuple[int, int] | None) -> Any:
     """``loaded`` with the network's input size changed, in its config and the recorded config
     (the exported graph and its contract use it; the weights are size-free convolutions)."""
-    import dataclasses
-
     if size is None:
         return loaded
-    changes = {"input_width_px": size[0], "input_height_px": size[1]}
-    config = dataclasses.replace(loaded.config, model=dataclasses.replace(loaded.config.model, **changes))
-    config_dict = {**loaded.config_dict, "model": {**loaded.config_dict.get("model", {}), **changes}}
-    return dataclasses.replace(loaded, config=config, config_dict=config_dict)
+    return with_model_settings(loaded, {"input_width_px": size[0], "input_height_px": size[1]})
 
 
 def main(argv: list[str]) -> int:
