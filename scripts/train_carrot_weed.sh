@@ -25,12 +25,12 @@ CONFIG=${CONFIG:-lite0_s16_v3}
 # v3 holds 6 of the 27 library photos out as a validation part (data/cw-val): the shipped
 # threshold is chosen on them. Earlier configs use data/cw and choose it on the library photos.
 case "$CONFIG" in
-  *_v3) D=data/cw-val; VAL=6 ;;
-  *)    D=data/cw; VAL=0 ;;
+  *_v3)    D=data/cw-val; VAL=6; NEEDS_V2=1 ;;
+  *v2init) D=data/cw;     VAL=0; NEEDS_V2=1 ;;
+  *)       D=data/cw;     VAL=0; NEEDS_V2=0 ;;
 esac
 if [ "$VAL" -gt 0 ]; then THRESHOLD_SET=$D/val.json; THRESHOLD_ON="the $VAL validation photos (best F1)"
 else THRESHOLD_SET=$D/train.json; THRESHOLD_ON="the library photos (best F1)"; fi
-case "$CONFIG" in *v2init|*_v3) NEEDS_V2=1 ;; *) NEEDS_V2=0 ;; esac
 if [ "$NEEDS_V2" = 1 ] && [ ! -f runs/edge-v2b/model_final.pt ]; then
   echo "train_carrot_weed.sh: $CONFIG starts from runs/edge-v2b/model_final.pt; run scripts/train_edge_v2.sh first (or CONFIG=lite0_s16)" >&2
   exit 2
