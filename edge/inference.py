@@ -204,30 +204,45 @@ def letterbox(
 def mask_nms(instances: list[Instance], *, iou_thresh: float, prob_thresh: float) -> list[Instance]:
     """Drop an instance whose mask (P_o > prob_thresh) overlaps a higher-scoring one's by more
     than ``iou_thresh`` IoU. Box NMS alone at 0.5 would also drop overlapping plants; masks of
-    two plants overlap far less than their boxes, duplicates of one plant almost entirely."""
+    two plants overlap far less than their boxes, duplicates of one plant almost entirely.
+
+    Each mask lives on its own box; a pair is compared only where the two boxes overlap
+    (|A ∩ B| there, |A ∪ B| = |A| + |B| - |A ∩ B|), and pairs whose boxes do not overlap are not
+    compared at all. (Drawing both masks on their union box cost 16 ms a frame for ten
+    detections here, 12 % of the carrot model's frame.)"""
+    on = [inst.prob_box > prob_thresh for inst in instances]
+    area = [int(np.count_nonzero(m)) for m in on]
     order = sorted(range(len(instances)), key=lambda k: -instances[k].score)
     kept: list[int] = []
     for k in order:
-        a = instances[k]
-        duplicate = False
-        for j in kept:
-            b = instances[j]
-            x0, y0 = min(a.offset_uv_px[0], b.offset_uv_px[0]), min(a.offset_uv_px[1], b.offset_uv_px[1])
-            x1 = max(a.offset_uv_px[0] + a.prob_box.shape[1], b.offset_uv_px[0] + b.prob_box.shape[1])
-            y1 = max(a.offset_uv_px[1] + a.prob_box.shape[0], b.offset_uv_px[1] + b.prob_box.shape[0])
-            ma = np.zeros((y1 - y0, x1 - x0), bool)
-            mb = np.zeros_like(ma)
-            ua, va = a.offset_uv_px[0] - x0, a.offset_uv_px[1] - y0
-            ub, vb = b.offset_uv_px[0] - x0, b.offset_uv_px[1] - y0
-            ma[va : va + a.prob_box.shape[0], ua : ua + a.prob_box.shape[1]] = a.prob_box > prob_thresh
-            mb[vb : vb + b.prob_box.shape[0], ub : ub + b.prob_box.shape[1]] = b.prob_box > prob_thresh
-            union = np.count_nonzero(ma | mb)
-            if union and np.count_nonzero(ma & mb) / union > iou_thresh:
-                duplicate = True
-                break
-        if not duplicate:
+        if not any(
+            _mask_iou(instances[k], on[k], area[k], instances[j], on[j], area[j]) > iou_thresh for j in kept
+        ):
             kept.append(k)
     return [instances[k] for k in sorted(kept)]
+
+
+def _mask_iou(
+    a: Instance,
+    on_a: npt.NDArray[np.bool_],
+    area_a: int,
+    b: Instance,
+    on_b: npt.NDArray[np.bool_],
+    area_b: int,
+) -> float:
+    """IoU of two masks given on their own boxes (offset_uv_px, frame px); 0 when both are empty."""
+    (ua, va), (ub, vb) = a.offset_uv_px, b.offset_uv_px
+    x0, y0 = max(ua, ub), max(va, vb)
+    x1, y1 = min(ua + on_a.shape[1], ub + on_b.shape[1]), min(va + on_a.shape[0], vb + on_b.shape[0])
+    inter = 0
+    if x1 > x0 and y1 > y0:
+        inter = int(
+            np.count_nonzero(
+                on_a[y0 - va : y1 - va, x0 - ua : x1 - ua] & on_b[y0 - vb : y1 - vb, x0 - ub : x1 - ub]
+            )
+        )
+    union = area_a + area_b - inter
+    return inter / union if union else 0.0
 
 
 class Detector:
