@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_centres.py [--detectors model,oracle] [--speeds 1,2]
         [--fps 16] [--field edge/assets/demo_field/field.json] [--model edge/models/nutsedge_edge.onnx]
-        [--start-x-m 0.3] [--length-m 0] [--same-frame-merge-m 0,0.03]
+        [--start-x-m 0.3] [--length-m 0] [--same-frame-merge-m 0,0.03] [--min-confidence 0.5,0.8]
 
 The edge chain without its clocks: the simulated camera (edge.capture.SimCamera, unpaced)
 renders frame k with the cart at x_k = start + v·k / fps, the detector infers, the skeleton
@@ -29,8 +29,9 @@ carries), and of other fusion rules, and whether it is a duplicate (a second tra
 that already has one) or false (no plant within 2 radii). Detectors: ``model`` (the ONNX file
 through onnxruntime, 2 threads), ``oracle`` (the field's true skeletons rendered as P_S through
 the same decoder: the chain's own error), ``green`` (the green-threshold baseline).
-Each detector drives once per speed; every ``--same-frame-merge-m`` value then replays the
-association over that recorded drive (one row each, no second inference).
+Each detector drives once per speed; every ``--same-frame-merge-m`` and ``--min-confidence``
+value then replays the association and the send rules over that recorded drive (one row each,
+no second inference).
 Writes benchmarks/results/centres.json.
 """
 
@@ -190,13 +191,22 @@ def reachable_plants(
 
 
 def associate(
-    detector: str, speed_mps: float, rec: Recorded, same_frame_merge_m: float, a: argparse.Namespace
+    detector: str,
+    speed_mps: float,
+    rec: Recorded,
+    same_frame_merge_m: float,
+    a: argparse.Namespace,
+    min_confidence: float | None = None,
 ) -> dict[str, Any]:
-    """The daemon's association (edge.targets.Associator) over a recorded drive; one table row."""
+    """The daemon's association (edge.targets.Associator) over a recorded drive, and its send
+    rules (edge.targets.drop_reason: confidence, reach, the bar; a healthy model and no frame
+    age in lockstep); one table row. ``min_confidence`` defaults to ``targets.min_confidence``."""
     from edge.config import Config
-    from edge.targets import Associator
+    from edge.targets import Associator, drop_reason
 
     cfg = Config()
+    tc = cfg.targets
+    min_conf = tc.min_confidence if min_confidence is None else min_confidence
     overrides = {
         "confirm_hits": a.confirm_hits,
         "confirm_by_x_m": a.confirm_by_x_m,
@@ -224,11 +234,23 @@ def associate(
                     xy,
                 )
             )
-            if u.send and s.x_cart_m >= cfg.targets.min_x_m:
+            x_c, y_c = u.track.cart_xy_m(x_m)
+            dropped = drop_reason(
+                x_cart_m=x_c,
+                y_cart_m=y_c,
+                confidence=u.track.confidence,
+                age_ms=0.0,
+                model_healthy=True,
+                min_confidence=min_conf,
+                reach_y_m=tc.reach_y_m,
+                min_x_m=tc.min_x_m,
+                latency_budget_ms=tc.latency_budget_ms,
+            )
+            if u.send and not dropped:
                 t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
                 u.track.sent_xy_odom_m = t.sent_xy_m
     row = summarise(detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable)
-    return {**row, "same_frame_merge_m": same_frame_merge_m}
+    return {**row, "same_frame_merge_m": same_frame_merge_m, "min_confidence": min_conf}
 
 
 def _err(xy: tuple[float, float] | np.ndarray, truth: np.ndarray) -> tuple[int, float]:
@@ -344,6 +366,12 @@ def main() -> int:
         help="comma list of targets.same_frame_merge_m values (0 = off), each a row over the same "
         "recorded drive (default: the config's)",
     )
+    p.add_argument(
+        "--min-confidence",
+        default="",
+        help="comma list of targets.min_confidence values (a track is sent once one of its "
+        "sightings scored this much), each a row over the same recorded drive (default: the config's)",
+    )
     a = p.parse_args()
     load = os.getloadavg()
     from edge.config import Config
@@ -353,11 +381,16 @@ def main() -> int:
         if a.same_frame_merge_m
         else [Config().targets.same_frame_merge_m]
     )
+    confidences = (
+        [float(c) for c in a.min_confidence.split(",")]
+        if a.min_confidence
+        else [Config().targets.min_confidence]
+    )
     rows = []
     for d in a.detectors.split(","):
         for sp in a.speeds.split(","):
             rec = record(d.strip(), float(sp), a)
-            rows += [associate(d.strip(), float(sp), rec, m, a) for m in merges]
+            rows += [associate(d.strip(), float(sp), rec, m, a, c) for m in merges for c in confidences]
     report(a.name, rows, {"load_average": load, "field": a.field, "model": a.model})
     return 0
 

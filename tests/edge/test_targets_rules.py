@@ -55,3 +55,45 @@ def test_drop_rules_apply_in_order() -> None:
     assert drop_reason(**{**ok, "y_cart_m": 0.31}, **RULES) == "out_of_reach"
     assert drop_reason(**{**ok, "x_cart_m": -0.2}, **RULES) == "out_of_reach"
     assert drop_reason(**{**ok, "age_ms": 250.0}, **RULES) == "stale_frame (250 ms > 200 ms)"
+
+
+def test_a_plant_seen_at_a_low_score_is_sent_once_one_view_reaches_min_confidence() -> None:
+    """Detections between the model's threshold and targets.min_confidence track a plant but send
+    nothing; the first view at min_confidence sends it (the hysteresis the daemon's default sets)."""
+    from edge.config import Config
+    from edge.targets import Associator, Sighting
+
+    t = Config().targets
+    assert t.min_confidence > 0.5  # above the shipped model's score threshold: the band exists
+    assoc = Associator.from_config(t, confirm_hits=1)
+
+    def sent(x_m: float, conf: float, frame: int) -> bool:
+        s = Sighting(
+            x_cart_m=x_m, y_cart_m=0.0, confidence=conf, radius_m=0.03, frame_index=frame, t_capture_ns=0
+        )
+        (u,) = assoc.update([s], odometer_at_capture_m=0.1 * frame)
+        reason = drop_reason(
+            x_cart_m=u.track.x_odom_m - 0.1 * frame,
+            y_cart_m=u.track.y_m,
+            confidence=u.track.confidence,
+            age_ms=0.0,
+            model_healthy=True,
+            min_confidence=t.min_confidence,
+            reach_y_m=t.reach_y_m,
+            min_x_m=t.min_x_m,
+            latency_budget_ms=t.latency_budget_ms,
+        )
+        if u.send and not reason:
+            u.track.mark_sent()
+            return True
+        assert not u.send or reason == "low_confidence"
+        return False
+
+    low = t.min_confidence - 0.1
+    assert [sent(0.5, low, 0), sent(0.4, low, 1), sent(0.3, t.min_confidence, 2), sent(0.2, low, 3)] == [
+        False,
+        False,
+        True,
+        False,  # sent already, and it has not moved
+    ]
+    assert assoc.plants_seen == 1
