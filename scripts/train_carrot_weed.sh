@@ -5,27 +5,27 @@
 #   -> D_r (boxes of the 27 library photos) and a material library from the same 27 photos
 #   -> 500 synthetic 1200x900 images -> two-stage KL Mask R-CNN on the cart model's
 #      EfficientNet-Lite0-FPN (strides 16/32) body, started from the shipped nutsedge model's weights
-#   -> ONNX (fp16 weights) with parity check, threshold chosen on the library photos (v3: on 6
+#   -> ONNX (fp16 weights) with parity check, threshold chosen on the library photos (v3, v4: on 6
 #      validation photos held out of the library)
 #   -> evaluation on the 12 held-out photos beside the colour baseline.
-# The default config (CONFIG=lite0_s16_v3, the shipped v3: 512x384, 21 library photos, 6 for the
-# threshold) and CONFIG=lite0_s16_v2init (v2: 576x432, all 27 library photos) start from
-# runs/edge-v2b/model_final.pt: run scripts/train_edge_v2.sh first (about 2 h here).
+# The default config (CONFIG=lite0_s16_v4, the shipped v4: v3 trained longer), CONFIG=lite0_s16_v3
+# (v3: 512x384, 21 library photos, 6 for the threshold) and CONFIG=lite0_s16_v2init (v2: 576x432,
+# all 27 library photos) start from runs/edge-v2b/model_final.pt: run scripts/train_edge_v2.sh first (about 2 h here).
 # CONFIG=lite0_s16 starts from ImageNet alone.
 # BASELINES=1 also trains the comparison runs of CARROT_WEED_CARD.md (lite0_s16 beside
 # mbv3_scratch, one core each, then the no-D_r ablation lite0_synth_only).
 # SHIP=0 evaluates without overwriting edge/models/carrot_weed.onnx.
-# Data go to data/cw (v3: data/cw-val) and runs to runs/ (both ignored by git). Re-running resumes
+# Data go to data/cw (v3, v4: data/cw-val) and runs to runs/ (both ignored by git). Re-running resumes
 # every step.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 SRC=${SRC:-../shared/data/carrot-weed}
-CONFIG=${CONFIG:-lite0_s16_v3}
-# v3 holds 6 of the 27 library photos out as a validation part (data/cw-val): the shipped
+CONFIG=${CONFIG:-lite0_s16_v4}
+# v3 and v4 hold 6 of the 27 library photos out as a validation part (data/cw-val): the shipped
 # threshold is chosen on them. Earlier configs use data/cw and choose it on the library photos.
 case "$CONFIG" in
-  *_v3)    D=data/cw-val; VAL=6; NEEDS_V2=1 ;;
+  *_v3|*_v4) D=data/cw-val; VAL=6; NEEDS_V2=1 ;;
   *v2init) D=data/cw;     VAL=0; NEEDS_V2=1 ;;
   *)       D=data/cw;     VAL=0; NEEDS_V2=0 ;;
 esac
@@ -64,7 +64,7 @@ if [ "${BASELINES:-0}" = 1 ]; then
 fi
 train "$CONFIG"
 
-# The shipped threshold: the best F1 on the validation photos (v3) or the library photos (never
+# The shipped threshold: the best F1 on the validation photos (v3, v4) or the library photos (never
 # on the test photos).
 $BIN/nutsedge export runs/cw-$CONFIG --out runs/models/cw_$CONFIG.onnx
 T=$($BIN/python scripts/score_sweep.py runs/models/cw_$CONFIG.onnx $THRESHOLD_SET | tail -n 1 | awk '{print $NF}')
