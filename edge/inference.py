@@ -208,8 +208,8 @@ def mask_nms(instances: list[Instance], *, iou_thresh: float, prob_thresh: float
 
     Each mask lives on its own box; a pair is compared only where the two boxes overlap
     (|A ∩ B| there, |A ∪ B| = |A| + |B| - |A ∩ B|), and pairs whose boxes do not overlap are not
-    compared at all. (Drawing both masks on their union box cost 16 ms a frame for ten
-    detections here, 12 % of the carrot model's frame.)"""
+    compared at all (benchmarks/bench_mask_nms.py: drawing both masks on their union box cost 19 ms
+    a frame for the carrot model's ten detections, this 1.7 ms)."""
     on = [inst.prob_box > prob_thresh for inst in instances]
     area = [int(np.count_nonzero(m)) for m in on]
     order = sorted(range(len(instances)), key=lambda k: -instances[k].score)
