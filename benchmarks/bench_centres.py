@@ -38,6 +38,7 @@ Writes benchmarks/results/centres.json.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from dataclasses import dataclass, field
@@ -199,14 +200,17 @@ def associate(
     min_confidence: float | None = None,
 ) -> dict[str, Any]:
     """The daemon's association (edge.targets.Associator) over a recorded drive, and its send
-    rules (edge.targets.drop_reason: confidence, reach, the bar; a healthy model and no frame
+    rules (edge.targets.drop_reason_for: confidence, reach, the bar; a healthy model and no frame
     age in lockstep); one table row. ``min_confidence`` defaults to ``targets.min_confidence``."""
     from edge.config import Config
-    from edge.targets import Associator, drop_reason
+    from edge.targets import Associator, drop_reason_for
 
     cfg = Config()
-    tc = cfg.targets
-    min_conf = tc.min_confidence if min_confidence is None else min_confidence
+    rules = (
+        cfg.targets
+        if min_confidence is None
+        else dataclasses.replace(cfg.targets, min_confidence=min_confidence)
+    )
     overrides = {
         "confirm_hits": a.confirm_hits,
         "confirm_by_x_m": a.confirm_by_x_m,
@@ -235,22 +239,19 @@ def associate(
                 )
             )
             x_c, y_c = u.track.cart_xy_m(x_m)
-            dropped = drop_reason(
+            dropped = drop_reason_for(
+                rules,
                 x_cart_m=x_c,
                 y_cart_m=y_c,
                 confidence=u.track.confidence,
                 age_ms=0.0,
                 model_healthy=True,
-                min_confidence=min_conf,
-                reach_y_m=tc.reach_y_m,
-                min_x_m=tc.min_x_m,
-                latency_budget_ms=tc.latency_budget_ms,
             )
             if u.send and not dropped:
                 t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
                 u.track.sent_xy_odom_m = t.sent_xy_m
     row = summarise(detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable)
-    return {**row, "same_frame_merge_m": same_frame_merge_m, "min_confidence": min_conf}
+    return {**row, "same_frame_merge_m": same_frame_merge_m, "min_confidence": rules.min_confidence}
 
 
 def _err(xy: tuple[float, float] | np.ndarray, truth: np.ndarray) -> tuple[int, float]:

@@ -18,7 +18,7 @@ from edge.config import TargetsConfig
 from edge.journal import JournalEntry, TargetJournal
 from edge.mavlink.link import TARGET_FLAG_NEW, TARGET_FLAG_UPDATE, MavLink, SendResult, SprayTarget
 from edge.mavlink.relay import RelaySprayer
-from edge.targets import Update, drop_reason
+from edge.targets import Update, drop_reason_for
 
 
 @dataclass
@@ -54,9 +54,8 @@ class TargetSender:
         s_capture_m: float,
         model_healthy: bool,
     ) -> SentTargets:
-        """Filter (``edge.targets.drop_reason``), journal and send the tracks ``updates`` marks
+        """Filter (``edge.targets.drop_reason_for``), journal and send the tracks ``updates`` marks
         to send; raises JournalError when the journal cannot be written."""
-        rules = self.rules
         out = SentTargets()
         outcomes: list[JournalEntry] = []
         to_send: list[tuple[Update, SprayTarget, JournalEntry]] = []
@@ -75,16 +74,13 @@ class TargetSender:
                 frame_index=frame_index,
                 extra={"update": t.sent_xy_odom_m is not None},
             )
-            reason = drop_reason(
+            reason = drop_reason_for(
+                self.rules,
                 x_cart_m=x,
                 y_cart_m=y,
                 confidence=t.confidence,
                 age_ms=(time.monotonic_ns() - t_capture_ns) / 1e6,
                 model_healthy=model_healthy,
-                min_confidence=rules.min_confidence,
-                reach_y_m=rules.reach_y_m,
-                min_x_m=rules.min_x_m,
-                latency_budget_ms=rules.latency_budget_ms,
             )
             if reason:
                 outcomes.append(self._dropped(entry, reason, out))

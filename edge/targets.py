@@ -196,6 +196,29 @@ def drop_reason(
     return ""
 
 
+def drop_reason_for(
+    rules: TargetsConfig,
+    *,
+    x_cart_m: float,
+    y_cart_m: float,
+    confidence: float,
+    age_ms: float,
+    model_healthy: bool,
+) -> str:
+    """:func:`drop_reason` under config ``[targets]`` (``rules``): what the daemon applies."""
+    return drop_reason(
+        x_cart_m=x_cart_m,
+        y_cart_m=y_cart_m,
+        confidence=confidence,
+        age_ms=age_ms,
+        model_healthy=model_healthy,
+        min_confidence=rules.min_confidence,
+        reach_y_m=rules.reach_y_m,
+        min_x_m=rules.min_x_m,
+        latency_budget_ms=rules.latency_budget_ms,
+    )
+
+
 @dataclass
 class Track:
     target_id: int

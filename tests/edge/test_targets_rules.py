@@ -61,7 +61,7 @@ def test_a_plant_seen_at_a_low_score_is_sent_once_one_view_reaches_min_confidenc
     """Detections between the model's threshold and targets.min_confidence track a plant but send
     nothing; the first view at min_confidence sends it (the hysteresis the daemon's default sets)."""
     from edge.config import Config
-    from edge.targets import Associator, Sighting
+    from edge.targets import Associator, Sighting, drop_reason_for
 
     t = Config().targets
     assert t.min_confidence > 0.5  # above the shipped model's score threshold: the band exists
@@ -72,16 +72,14 @@ def test_a_plant_seen_at_a_low_score_is_sent_once_one_view_reaches_min_confidenc
             x_cart_m=x_m, y_cart_m=0.0, confidence=conf, radius_m=0.03, frame_index=frame, t_capture_ns=0
         )
         (u,) = assoc.update([s], odometer_at_capture_m=0.1 * frame)
-        reason = drop_reason(
-            x_cart_m=u.track.x_odom_m - 0.1 * frame,
-            y_cart_m=u.track.y_m,
+        x_cart_m, y_cart_m = u.track.cart_xy_m(0.1 * frame)
+        reason = drop_reason_for(
+            t,
+            x_cart_m=x_cart_m,
+            y_cart_m=y_cart_m,
             confidence=u.track.confidence,
             age_ms=0.0,
             model_healthy=True,
-            min_confidence=t.min_confidence,
-            reach_y_m=t.reach_y_m,
-            min_x_m=t.min_x_m,
-            latency_budget_ms=t.latency_budget_ms,
         )
         if u.send and not reason:
             u.track.mark_sent()
