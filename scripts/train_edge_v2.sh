@@ -4,8 +4,9 @@
 # an own test set with a new seed, a hard test set past the training ranges) -> KL Mask R-CNN
 # from the ImageNet EfficientNet-Lite0 body (configs/edge_v2.toml, resumable) -> ONNX export.
 # Data go to data/, runs to runs/ (both ignored by git). Re-running resumes every step.
-# STAGES=2 (default) trains the shipped two stages; STAGES=3 or 4 continues with the later stages
-# (configs/edge_v2_stage3.toml, configs/edge_v2_stage4.toml; 4 also makes their second data set).
+# STAGES=2 (default) trains the shipped two stages; STAGES=3, 4 or 5 continues with the later stages
+# (configs/edge_v2_stage{3,4,5}.toml; 4 also makes a second data set, 5 a third with the wider
+# appearance ranges of configs/appearance/wide.toml).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -19,6 +20,12 @@ if [ "$STAGES" -ge 4 ]; then
   [ -f data/lib-train2/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train2 --templates 60 --backgrounds 16 --seed 1
   $BIN/nutsedge synth images --library data/lib-train2 --out data/ds-v3-train -n 1200 --seed 1 --background-pool 8 \
       --appearance randomised --density 3,20
+fi
+# A third library and set (stage 5, configs/edge_v2_stage5.toml): wider appearance ranges.
+if [ "$STAGES" -ge 5 ]; then
+  [ -f data/lib-train3/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train3 --templates 60 --backgrounds 16 --seed 2
+  $BIN/nutsedge synth images --library data/lib-train3 --out data/ds-v4-train -n 1000 --seed 2 --background-pool 8 \
+      --appearance configs/appearance/wide.toml --density 3,22
 fi
 $BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-train -n 1200 --seed 0 --background-pool 8 \
     --appearance randomised --density 3,20
@@ -48,6 +55,7 @@ train configs/edge_v2_stage2.toml runs/edge-v2b         # stage 2: 640 more from
 # STAGES=3 / 4: the experiments that followed the shipped v2.1 (edge/models/MODEL_CARD.md).
 if [ "$STAGES" -ge 3 ]; then train configs/edge_v2_stage3.toml runs/edge-v2c; fi  # 480 more, same data, lower rate
 if [ "$STAGES" -ge 4 ]; then train configs/edge_v2_stage4.toml runs/edge-v2d; fi  # 480 more on ds-v2-train + ds-v3-train
+if [ "$STAGES" -ge 5 ]; then train configs/edge_v2_stage5.toml runs/edge-v2e; fi  # 660 more, + ds-v4-train (wide)
 # Export (up to 24 plants a frame; the mask head only for scores >= 0.3), the threshold with the
 # best F1 on the validation set, then every figure of edge/models/MODEL_CARD.md:
 #   RUN=runs/edge-v2b NAME=v2b scripts/eval_edge_v2.sh
