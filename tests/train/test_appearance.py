@@ -158,6 +158,21 @@ def test_hard_preset_sits_past_the_training_ranges() -> None:
     assert hard.scale[1] > train.scale[1]
 
 
+def test_stage5_wide_ranges_stay_inside_the_hard_preset() -> None:
+    """configs/appearance/wide.toml (stage 5's third set) widens the training ranges, yet every
+    range stays within the hard preset's and every share below it: the hard set is still held out."""
+    wide = load_appearance(str(Path(__file__).parents[2] / "configs/appearance/wide.toml"))
+    train, hard = PRESETS["randomised"], PRESETS["hard"]
+    assert wide is not None and wide != train
+    for key in ("turf_like_share", "specular_share", "cast_shadow_share", "cluster_share"):
+        assert getattr(train, key) <= getattr(wide, key) < getattr(hard, key), key
+    for key in ("leaf_hue_shift", "leaf_saturation_scale", "gain", "white_balance", "scale"):
+        lo, hi = getattr(wide, key)
+        assert getattr(hard, key)[0] < lo and hi < getattr(hard, key)[1], key
+    assert wide.blades_per_plant[1] < hard.blades_per_plant[1]
+    assert wide.speed_mps[1] < hard.speed_mps[1] and wide.jpeg_quality[0] > hard.jpeg_quality[0]
+
+
 def test_dataset_records_the_appearance(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     templates, bgs = procedural_materials(n_templates=3, n_backgrounds=2, seed=1, patch_px=160)
     lib = tmp_path / "lib"
