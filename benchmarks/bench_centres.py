@@ -28,7 +28,9 @@ median of whole views, else of all views), of its first sighting (what the first
 carries), and of other fusion rules, and whether it is a duplicate (a second track on a plant
 that already has one) or false (no plant within 2 radii). Detectors: ``model`` (the ONNX file
 through onnxruntime, 2 threads), ``oracle`` (the field's true skeletons rendered as P_S through
-the same decoder: the chain's own error), ``green`` (the green-threshold baseline).
+the same decoder: the chain's own error), ``green`` (the green-threshold baseline), and
+``model-decoder``: the same model with the decoder's centre where the model has a centre head
+(train/model/centre_head.py), so the two centres compare over the same drive.
 Each detector drives once per speed; every ``--same-frame-merge-m`` and ``--min-confidence``
 value then replays the association and the send rules over that recorded drive (one row each,
 no second inference).
@@ -110,7 +112,7 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         field_map=fld, camera=camera, fps=a.fps, speed_mps=speed_mps, start_x_m=a.start_x_m, realtime=False
     )
     x_now = {"x": a.start_x_m}
-    if detector == "model":
+    if detector in ("model", "model-decoder"):
         det: Any = InferenceEngine(model_path=Path(a.model), threads=2)
     elif detector == "oracle":
 
@@ -138,7 +140,10 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         h, w = frame.image_rgb.shape[:2]
         sightings = []
         for inst in res.instances:
-            plant = decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
+            head_px = None if detector == "model-decoder" else inst.centre_px
+            plant = decode_instance(
+                inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score, centre_px=head_px
+            )
             c = plant.centre_px
             if c is None:
                 b = inst.box_xyxy_px

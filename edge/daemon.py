@@ -258,7 +258,9 @@ class Daemon:
             )
         t1 = time.perf_counter()
         plants = [
-            decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
+            decode_instance(
+                inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score, centre_px=inst.centre_px
+            )
             for inst in result.instances
         ]
         t2 = time.perf_counter()

@@ -118,6 +118,23 @@ def check_outputs(
     return boxes_px, scores, masks
 
 
+def check_centres(
+    out: dict[str, npt.NDArray[np.floating]], *, n: int, scale: float
+) -> npt.NDArray[np.float32] | None:
+    """The optional ``centres`` output [N, 2] (input px) in frame px, or None when the model has
+    none; raises ModelOutputError when its shape disagrees with the boxes or a value is NaN/inf."""
+    if "centres" not in out:
+        return None
+    raw = np.asarray(out["centres"])
+    if raw.shape != (n, 2):
+        raise ModelOutputError(
+            "wrong_shape", f"centres must be [{n}, 2] like the boxes, got {list(raw.shape)}"
+        )
+    if not np.all(np.isfinite(raw)):
+        raise ModelOutputError("non_finite", f"centres hold {np.count_nonzero(~np.isfinite(raw))} NaN/inf")
+    return raw.astype(np.float32) / np.float32(scale)
+
+
 def clip_box_px(
     box: tuple[float, float, float, float], frame_wh: tuple[int, int]
 ) -> tuple[float, float, float, float]:
@@ -141,6 +158,8 @@ class Instance:
     """P_o over the box (clipped to the frame), float32 [h, w] in [0, 1]."""
     offset_uv_px: tuple[int, int]
     """Frame pixel of ``prob_box[0, 0]``."""
+    centre_px: tuple[float, float] | None = None
+    """The plant centre (u, v frame px) from the model's centre head; None without one."""
 
 
 @dataclass
@@ -280,6 +299,7 @@ class Detector:
         t2 = time.perf_counter()
         fh, fw = frame_rgb.shape[:2]
         boxes, scores, masks = check_outputs(out, frame_wh=(fw, fh), scale=s)
+        centres = check_centres(out, n=len(scores), scale=s)
         instances = []
         for i in np.flatnonzero(scores >= self.score_threshold):
             raw = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))
@@ -293,8 +313,15 @@ class Detector:
                     continue
             else:
                 prob, offset = np.zeros((0, 0), np.float32), (int(box[0]), int(box[1]))
+            centre = None if centres is None else (float(centres[i, 0]), float(centres[i, 1]))
             instances.append(
-                Instance(box_xyxy_px=box, score=float(scores[i]), prob_box=prob, offset_uv_px=offset)
+                Instance(
+                    box_xyxy_px=box,
+                    score=float(scores[i]),
+                    prob_box=prob,
+                    offset_uv_px=offset,
+                    centre_px=centre,
+                )
             )
         if masks is not None and self.mask_nms_iou is not None:
             instances = mask_nms(instances, iou_thresh=self.mask_nms_iou, prob_thresh=self.mask_threshold)
@@ -349,7 +376,7 @@ class InferenceEngine(Detector):
         for name in ("boxes", "scores"):
             if name not in outputs:
                 raise ModelError(f"{path}: the graph has no output {name!r} (has {outputs})")
-        self.output_names = [n for n in ("boxes", "scores", "mask_probs") if n in outputs]
+        self.output_names = [n for n in ("boxes", "scores", "mask_probs", "centres") if n in outputs]
         self.path = path
         self.input_hw = self.contract.input_hw
         self.mask_threshold = self.contract.mask_threshold

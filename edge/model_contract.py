@@ -11,6 +11,8 @@ Graph:
     output ``labels``      int64 [N]
     output ``mask_probs``  float32 [N, 1, M, M] per-RoI probabilities (absent for a box-only
                            model); pasting into the frame happens outside the graph.
+    output ``centres``     float32 [N, 2], optional: each box's plant centre (u, v input px)
+                           from the centre head; without it the decoder's centre is used.
 
 ``metadata_props`` keys (all strings; JSON where noted): see :data:`REQUIRED_KEYS`.
 """
@@ -24,6 +26,8 @@ from typing import Any
 CONTRACT_VERSION = 1
 INPUT_NAME = "image"
 OUTPUT_NAMES = ("boxes", "scores", "labels", "mask_probs")
+CENTRES_OUTPUT = "centres"
+"""The optional fifth output (a model trained with the centre head)."""
 
 REQUIRED_KEYS = {
     "nutsedge.contract": "contract version this file follows (int)",

@@ -171,6 +171,10 @@ def compare_outputs(
         mask_d = float(np.abs(np.asarray(ref["mask_probs"])[ii] - np.asarray(got["mask_probs"])[jj]).max())
     if box_d > tol.box_px:
         failures.append(f"box differs by {box_d:.3g} px > {tol.box_px}")
+    if "centres" in ref and len(pairs):
+        centre_d = float(np.abs(np.asarray(ref["centres"])[ii] - np.asarray(got["centres"])[jj]).max())
+        if centre_d > tol.box_px:
+            failures.append(f"plant centre differs by {centre_d:.3g} px > {tol.box_px}")
     if score_d > tol.score:
         failures.append(f"score differs by {score_d:.3g} > {tol.score}")
     if mask_d > tol.mask:

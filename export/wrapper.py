@@ -9,6 +9,8 @@ trained model's own inference runs, minus three things:
   images of this fixed size, so the resize was the identity anyway;
 - no mask paste: ``mask_probs`` leave per RoI, FloatTensor[N, 1, M, M] (the sigmoid of the mask
   logits of the predicted class, eq. (6)'s P_o before pasting); edge/inference.py pastes them;
+- with the centre head (train/model/centre_head.py), a fifth output ``centres`` FloatTensor[N, 2]
+  (u, v input px): each box's plant centre;
 - no mask-IoU suppression (train/model/suppression.py): it is data dependent; box NMS stays in
   the graph (NonMaxSuppression) and the mask-aware step is left to the edge, named in the
   metadata key ``nutsedge.postprocess``.
@@ -34,7 +36,7 @@ class WrapError(ValueError):
 
 
 class EdgeExportModule(nn.Module):
-    """``module(image) -> (boxes, scores, labels[, mask_probs])`` for a torchvision-style detector.
+    """``module(image) -> (boxes, scores, labels[, mask_probs[, centres]])`` for a torchvision-style detector.
 
     image: FloatTensor[1, 3, H, W] RGB in [0, 1], H×W = ``input_hw``.
     Returns boxes FloatTensor[N, 4] (x0 y0 x1 y1, input px), scores FloatTensor[N],
@@ -59,6 +61,7 @@ class EdgeExportModule(nn.Module):
         self.rpn = inner.rpn
         self.roi_heads = inner.roi_heads
         self.has_mask = bool(inner.roi_heads.has_mask())
+        self.has_centres = self.has_mask and getattr(inner.roi_heads, "centre_predictor", None) is not None
         self.input_hw = (int(input_hw[0]), int(input_hw[1]))
         mean = torch.tensor(inner.transform.image_mean, dtype=torch.float32).view(1, 3, 1, 1)
         std = torch.tensor(inner.transform.image_std, dtype=torch.float32).view(1, 3, 1, 1)
@@ -71,6 +74,8 @@ class EdgeExportModule(nn.Module):
 
     @property
     def output_names(self) -> tuple[str, ...]:
+        if self.has_centres:
+            return ("boxes", "scores", "labels", "mask_probs", "centres")
         return ("boxes", "scores", "labels", "mask_probs") if self.has_mask else ("boxes", "scores", "labels")
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -82,6 +87,8 @@ class EdgeExportModule(nn.Module):
         proposals, _ = self.rpn(images, features)
         detections, _ = self.roi_heads(features, proposals, [self.input_hw])
         d = detections[0]
+        if self.has_centres:
+            return d["boxes"], d["scores"], d["labels"], d["masks"], d["centres"]
         if self.has_mask:
             return d["boxes"], d["scores"], d["labels"], d["masks"]
         return d["boxes"], d["scores"], d["labels"]

@@ -5,7 +5,8 @@
 # the demo field, a 16 m strip in its style and the two hard fields at 1 and 2 m/s. Outputs under runs/evals/ and
 # benchmarks/results/. MODEL=... evaluates another file instead of exporting; RUN=runs/edge-v2b
 # NAME=v2b evaluates the second stage (configs/edge_v2_stage2.toml) under its own names;
-# NEW_ONLY=1 skips the old model and the green threshold (their figures do not change).
+# NEW_ONLY=1 skips the old model and the green threshold (their figures do not change); DETS=...
+# picks the centre benchmark's detectors (e.g. DETS=model,model-decoder for a centre-head model).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -34,6 +35,7 @@ done
 for f in edge/assets/demo_field/field.json data/field-own/field.json data/field-hard/field.json data/field-hard2/field.json; do
   n=$(basename "$(dirname "$f")")
   dets=model,oracle,green; [ "$NEW_ONLY" = 1 ] && dets=model
+  dets=${DETS:-$dets}
   $BIN/python benchmarks/bench_centres.py --detectors "$dets" --speeds 1,2 --field "$f" \
     --model "$MODEL" --name "centres_${n}_$NAME"
   [ "$NEW_ONLY" = 1 ] || $BIN/python benchmarks/bench_centres.py --detectors model --speeds 1,2 --field "$f" \

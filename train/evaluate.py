@@ -103,7 +103,11 @@ def evaluate(
         model = []
         for inst in res.instances:
             dec = decode_instance(
-                inst.prob_box, params=params.decoder, offset_uv_px=inst.offset_uv_px, score=inst.score
+                inst.prob_box,
+                params=params.decoder,
+                offset_uv_px=inst.offset_uv_px,
+                score=inst.score,
+                centre_px=inst.centre_px,
             )
             model.append(
                 ModelPlant(

@@ -248,10 +248,13 @@ def decode_instance(
     params: DecoderParams = DecoderParams(),
     offset_uv_px: tuple[int, int] = (0, 0),
     score: float | None = None,
+    centre_px: tuple[float, float] | None = None,
 ) -> DecodedPlant:
     """Decode one plant's probability map P_o (float [h, w] in [0, 1], box resolution), III-B.4.
 
     offset_uv_px: the frame pixel of the map's top-left pixel (the pasted box's integer origin).
+    centre_px: the plant centre from the model's centre head (frame px), if it has one: it is
+    the plant's centre (``centre_method`` "head"); the skeleton is decoded as without it.
     A map longer than ``params.max_map_side_px`` is reduced with cv2.INTER_AREA to
     ``reduced_map_shape`` and decoded with ``params_at_scale``; its segments and centre map
     back exactly (x / s_x, y / s_y in continuous px, then the offset) and its skeleton is redrawn
@@ -285,6 +288,9 @@ def decode_instance(
     to_frame = np.array([1 / scale_xy[0], 1 / scale_xy[1], 1 / scale_xy[0], 1 / scale_xy[1]])
     seg = found.segments_xy * to_frame + np.array([offset[0], offset[1], offset[0], offset[1]])
     centre = (found.centre_xy[0] / scale_xy[0] + offset[0], found.centre_xy[1] / scale_xy[1] + offset[1])
+    method = found.method
+    if centre_px is not None and all(math.isfinite(c) for c in centre_px):
+        centre, method = (float(centre_px[0]), float(centre_px[1])), "head"
     mean_prob = (
         float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
     )
@@ -292,7 +298,7 @@ def decode_instance(
         skeleton_mask=skel,
         segments_px=seg.astype(np.float32).reshape(-1, 4),
         centre_px=centre,
-        centre_method=found.method,
+        centre_method=method,
         offset_uv_px=offset,
         mean_prob=mean_prob,
         score=score,

@@ -68,3 +68,17 @@ def test_mask_level_without_rle_is_a_dataset_error(tmp_path: Path) -> None:
     path.write_text(path.read_text().replace('"annotation_level": "box"', '"annotation_level": "mask"'))
     with pytest.raises(DatasetError, match="has no RLE segmentation"):
         make_sample(load_coco(path)[0], SampleSpec(width_px=64, height_px=64))
+
+
+def test_centres_follow_the_letterbox_and_the_flips(tmp_path: Path) -> None:
+    path = write_toy_coco(tmp_path, n_images=1, width_px=192, height_px=128, level="skeleton", seed=5)
+    rec = load_coco(path)[0]
+    spec = SampleSpec(width_px=96, height_px=64)
+    want = torch.tensor([inst.center_px for inst in rec.instances]) * 0.5
+    _, t = make_sample(rec, spec)
+    assert torch.allclose(t["centres"], want.float())
+    _, th = make_sample(rec, spec, flip_h=True, flip_v=True)
+    assert torch.allclose(th["centres"], torch.tensor([96.0, 64.0]) - want.float(), atol=1e-4)
+    # each flipped centre stays where its flipped plant is: inside its flipped box
+    b, c = th["boxes"], th["centres"]
+    assert bool(((c >= b[:, :2] - 1) & (c <= b[:, 2:] + 1)).all())

@@ -26,6 +26,7 @@ from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
 from train.model.backbones import build_backbone, default_anchor_sizes_px
+from train.model.centre_head import CentrePredictor
 from train.model.config import LITE0_BACKBONES, ConfigError, ModelConfig
 from train.model.efficientnet_lite import LITE_MEAN, LITE_STD
 from train.model.roi_heads import NutsedgeRoIHeads
@@ -162,6 +163,12 @@ def _swap_roi_heads(old: Any, cfg: ModelConfig) -> NutsedgeRoIHeads:
         mask_predictor=getattr(old, "mask_predictor", None),
         mask_loss=cfg.mask_loss,
         mask_nms_thresh=cfg.mask_nms_thresh,
+        centre_predictor=(
+            CentrePredictor(cfg.mask_head_channels[-1], cfg.mask_predictor_channels)
+            if cfg.centre_head
+            else None
+        ),
+        centre_loss_weight=cfg.centre_loss_weight,
     )
     return heads
 
@@ -186,14 +193,14 @@ def build_faster_rcnn(cfg: ModelConfig) -> FasterRCNN:
 
 
 def parameter_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
-    """Trainable parameters by part: backbone (incl. FPN), rpn, box_head, mask_head."""
+    """Trainable parameters by part: backbone (incl. FPN), rpn, box_head, mask_head (with the centre head)."""
     groups: dict[str, list[nn.Parameter]] = {"backbone": [], "rpn": [], "box_head": [], "mask_head": []}
     for name, p in model.named_parameters():
         if name.startswith("backbone."):
             groups["backbone"].append(p)
         elif name.startswith("rpn."):
             groups["rpn"].append(p)
-        elif name.startswith("roi_heads.mask_"):
+        elif name.startswith(("roi_heads.mask_", "roi_heads.centre_")):
             groups["mask_head"].append(p)
         else:
             groups["box_head"].append(p)

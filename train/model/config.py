@@ -121,6 +121,10 @@ class ModelConfig:
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)
     """3×3 conv widths of the mask head (torchvision: four of 256; lighter for the cart)."""
     mask_predictor_channels: int = 256
+    centre_head: bool = False
+    """Add the plant-centre head (train/model/centre_head.py) on the mask head's features."""
+    centre_loss_weight: float = 0.2
+    """Weight of its loss (a spatial cross entropy, ~2-7 nats) against the mask loss (~0.2)."""
 
     def __post_init__(self) -> None:
         w = "model"
@@ -151,6 +155,10 @@ class ModelConfig:
             raise ConfigError(
                 f"{w}.fpn_channels: must be a multiple of 32 with norm='group', got {self.fpn_channels}"
             )
+        if self.centre_head and not self.has_mask:
+            raise ConfigError(f"{w}.centre_head: needs architecture 'mask_rcnn' (it sits on the mask head)")
+        if not 0.0 < self.centre_loss_weight <= 100.0:
+            raise ConfigError(f"{w}.centre_loss_weight: must be in (0, 100], got {self.centre_loss_weight}")
         if self.mask_resolution < 4 or self.mask_resolution % 2:
             raise ConfigError(f"{w}.mask_resolution: must be an even number >= 4, got {self.mask_resolution}")
         for name in ("box_score_thresh", "box_nms_thresh"):

@@ -7,7 +7,10 @@ The override copies torchvision 0.29's ``RoIHeads.forward`` minus keypoints and 
 things: (1) only images whose target says ``has_mask`` send their positive RoIs to the mask loss,
 so box-only images (D_r) give box and RPN losses only; (2) the mask target is ``nspm`` (P_S) when
 the image has one, else the binary ``masks``; (3) at inference an optional mask-IoU suppression
-runs after box NMS (train/model/suppression.py).
+runs after box NMS (train/model/suppression.py). With a ``centre_predictor``
+(train/model/centre_head.py) the mask head's features also give each RoI a plant centre: a
+``loss_centre`` in training (images whose target has ``centres``), ``centres`` [N, 2] image px
+at inference.
 """
 
 from __future__ import annotations
@@ -15,8 +18,10 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from torch import nn
 from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss, maskrcnn_inference
 
+from train.model.centre_head import centre_loss, centres_from_logits
 from train.model.losses import ce_mask_loss, kl_mask_loss
 from train.model.suppression import mask_nms
 
@@ -34,16 +39,25 @@ def image_has_mask(target: dict[str, torch.Tensor]) -> bool:
 
 
 class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any to mypy
-    """torchvision RoIHeads plus ``mask_loss`` ("kl" | "ce") and ``mask_nms_thresh`` (or None)."""
+    """torchvision RoIHeads plus ``mask_loss`` ("kl" | "ce"), ``mask_nms_thresh`` (or None) and
+    an optional ``centre_predictor`` whose loss is weighted by ``centre_loss_weight``."""
 
     def __init__(
-        self, *args: Any, mask_loss: str = "kl", mask_nms_thresh: float | None = None, **kwargs: Any
+        self,
+        *args: Any,
+        mask_loss: str = "kl",
+        mask_nms_thresh: float | None = None,
+        centre_predictor: nn.Module | None = None,
+        centre_loss_weight: float = 0.2,
+        **kwargs: Any,
     ):
         super().__init__(*args, **kwargs)
         if mask_loss not in ("kl", "ce"):
             raise ValueError(f"mask_loss must be 'kl' or 'ce', got {mask_loss!r}")
         self.mask_loss = mask_loss
         self.mask_nms_thresh = mask_nms_thresh
+        self.centre_predictor = centre_predictor
+        self.centre_loss_weight = centre_loss_weight
 
     def check_targets(self, targets: list[dict[str, torch.Tensor]] | None) -> None:
         if targets is None:
@@ -126,23 +140,43 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
                 mask_proposals.append(proposals[img_id][pos])
                 pos_matched_idxs.append(matched_idxs[img_id][pos])
             # The mask head runs even on zero RoIs, so its parameters stay in the graph (DDP).
-            mask_logits = self.mask_predictor(
-                self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
-            )
+            mask_features = self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
+            mask_logits = self.mask_predictor(mask_features)
             gt_labels = [t["labels"] for t in targets]
             loss_fn = kl_mask_loss if self.mask_loss == "kl" else ce_mask_loss
             losses["loss_mask"] = loss_fn(mask_logits, mask_proposals, gt_maps, gt_labels, pos_matched_idxs)
+            if self.centre_predictor is not None:
+                gt_centres = [_centres_or_nan(t) for t in targets]
+                losses["loss_centre"] = self.centre_loss_weight * centre_loss(
+                    self.centre_predictor(mask_features), mask_proposals, gt_centres, pos_matched_idxs
+                )
             return result, losses
 
         mask_proposals = [r["boxes"] for r in result]
-        mask_logits = self.mask_predictor(
-            self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
-        )
+        mask_features = self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
+        mask_logits = self.mask_predictor(mask_features)
         masks_probs = maskrcnn_inference(mask_logits, [r["labels"] for r in result])
+        keys = ["boxes", "labels", "scores", "masks"]
+        if self.centre_predictor is not None:
+            centres = centres_from_logits(self.centre_predictor(mask_features), torch.cat(mask_proposals))
+            if len(result) == 1:  # the export's one image: no split, whose sizes tracing would fix
+                result[0]["centres"] = centres
+            else:
+                for r, c in zip(result, centres.split([len(b) for b in mask_proposals]), strict=True):
+                    r["centres"] = c
+            keys.append("centres")
         for mask_prob, r, hw in zip(masks_probs, result, image_shapes, strict=True):
             r["masks"] = mask_prob
             if self.mask_nms_thresh is not None and r["boxes"].shape[0] > 1:
                 keep = mask_nms(r["boxes"], r["scores"], mask_prob, hw, self.mask_nms_thresh)
-                for k in ("boxes", "labels", "scores", "masks"):
+                for k in keys:
                     r[k] = r[k][keep]
         return result, losses
+
+
+def _centres_or_nan(t: dict[str, torch.Tensor]) -> torch.Tensor:
+    """A target's ``centres`` [N, 2] (image px), or NaN rows when it carries none."""
+    c = t.get("centres")
+    if c is not None:
+        return c.float()
+    return t["boxes"].new_full((t["boxes"].shape[0], 2), float("nan"))

@@ -196,6 +196,8 @@ class TorchDetector(Detector):
         out = {k: d[k].float().cpu().numpy() for k in ("boxes", "scores", "labels") if k in d}
         if "masks" in d:
             out["mask_probs"] = d["masks"].float().cpu().numpy()
+        if "centres" in d:
+            out["centres"] = d["centres"].float().cpu().numpy()
         return out
 
 

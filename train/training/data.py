@@ -6,7 +6,10 @@ Per image: a float32 RGB tensor [3, H, W] in [0, 1] at the model's input size, a
 - ``"mask"``: ``masks`` uint8 [N, H, W] from the RLE (D_sb);
 - ``"skeleton"``: ``nspm`` float32 [N, H, W], each plant's P_S of eq. (3) computed in its own box
   (0 outside it) from ``skeleton_px`` (D_sp);
-- ``"box"``: boxes only (D_r), no mask loss.
+- ``"box"``: boxes only (D_r), no mask loss;
+
+and always ``centres`` float32 [N, 2], each plant's ``center_px`` (NaN where none is annotated),
+which only a model with the centre head reads.
 
 Resizing: *letterbox*, top-left. scale = min(W / w, H / h); the image is resized by ``scale``
 (cv2 INTER_AREA when shrinking, INTER_LINEAR when growing), placed at (0, 0) and the rest padded
@@ -121,7 +124,15 @@ def make_sample(
                     f"image {record.image_id} is annotation_level 'mask' but annotation {inst.annotation_id} "
                     "has no RLE segmentation"
                 )
+    centres = np.array(
+        [inst.center_px if inst.center_px is not None else (np.nan, np.nan) for inst in record.instances],
+        dtype=np.float64,
+    ).reshape(-1, 2)
     bgr, boxes, masks, skels = _flip_record_arrays(bgr, boxes, masks, skels, flip_h, flip_v)
+    if flip_h:
+        centres[:, 0] = record.width - centres[:, 0]
+    if flip_v:
+        centres[:, 1] = record.height - centres[:, 1]
     canvas, s = letterbox(bgr, spec.width_px, spec.height_px)
     rgb = cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB)
     image = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)
@@ -138,6 +149,8 @@ def make_sample(
         "labels": torch.ones(len(keep), dtype=torch.int64),
         "has_mask": torch.tensor(level in ("mask", "skeleton")),
         "image_id": torch.tensor(record.image_id),
+        # Plant centres (input px; NaN where the annotation has none) for the centre head.
+        "centres": torch.from_numpy(centres[keep] * s).float().reshape(-1, 2),
     }
     hw = (spec.height_px, spec.width_px)
     if level == "mask":

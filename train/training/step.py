@@ -24,6 +24,7 @@ LOSS_PART = {
     "loss_classifier": "box_head",
     "loss_box_reg": "box_head",
     "loss_mask": "mask_head",
+    "loss_centre": "mask_head",
 }
 
 
