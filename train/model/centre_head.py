@@ -109,8 +109,9 @@ def centres_from_logits(centre_logits: torch.Tensor, boxes_xyxy_px: torch.Tensor
     The mean (not the arg-max) is what :func:`centre_loss` makes unbiased, and it is two
     reductions, so it exports to ONNX as it is.
     """
-    r, m = centre_logits.shape[0], centre_logits.shape[-1]
-    prob = F.softmax(centre_logits.float().reshape(r, m * m), dim=1).reshape(r, m, m)
+    m = centre_logits.shape[-1]
+    # flatten, not reshape(R, M²): ONNX's Reshape cannot infer -1 when R = 0 (a frame with no box).
+    prob = F.softmax(torch.flatten(centre_logits.float(), 1), dim=1).reshape(-1, m, m)
     grid = (torch.arange(m, device=prob.device, dtype=prob.dtype) + 0.5) / m
     u = (prob.sum(dim=1) * grid).sum(dim=1)
     v = (prob.sum(dim=2) * grid).sum(dim=1)
