@@ -65,6 +65,8 @@ class FrameParity:
     max_score_diff: float
     max_mask_diff: float
     failures: tuple[str, ...]
+    max_centre_diff_px: float | None = None
+    """Of the centre head's output, None for a model without one."""
 
     @property
     def ok(self) -> bool:
@@ -84,6 +86,7 @@ class ParityReport:
             f"{f.name}: torch {f.n_torch} / onnx {f.n_onnx} detections, {f.matched} matched, "
             f"{f.boundary_swaps} boundary swaps, max |Δbox| {f.max_box_diff_px:.2e} px, "
             f"|Δscore| {f.max_score_diff:.2e}, |Δmask| {f.max_mask_diff:.2e}"
+            + ("" if f.max_centre_diff_px is None else f", |Δcentre| {f.max_centre_diff_px:.2e} px")
             + ("" if f.ok else " FAIL: " + "; ".join(f.failures))
             for f in self.frames
         ]
@@ -107,6 +110,7 @@ class ParityReport:
                     "max_box_diff_px": f.max_box_diff_px,
                     "max_score_diff": f.max_score_diff,
                     "max_mask_diff": f.max_mask_diff,
+                    "max_centre_diff_px": f.max_centre_diff_px,
                 }
                 for f in self.frames
             ],
@@ -171,8 +175,11 @@ def compare_outputs(
         mask_d = float(np.abs(np.asarray(ref["mask_probs"])[ii] - np.asarray(got["mask_probs"])[jj]).max())
     if box_d > tol.box_px:
         failures.append(f"box differs by {box_d:.3g} px > {tol.box_px}")
-    if "centres" in ref and len(pairs):
-        centre_d = float(np.abs(np.asarray(ref["centres"])[ii] - np.asarray(got["centres"])[jj]).max())
+    centre_d: float | None = None
+    if "centres" in ref:
+        centre_d = 0.0
+        if len(pairs):
+            centre_d = float(np.abs(np.asarray(ref["centres"])[ii] - np.asarray(got["centres"])[jj]).max())
         if centre_d > tol.box_px:
             failures.append(f"plant centre differs by {centre_d:.3g} px > {tol.box_px}")
     if score_d > tol.score:
@@ -203,6 +210,7 @@ def compare_outputs(
         max_score_diff=score_d,
         max_mask_diff=mask_d,
         failures=tuple(failures),
+        max_centre_diff_px=centre_d,
     )
 
 

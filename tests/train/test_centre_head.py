@@ -158,6 +158,10 @@ def test_the_export_carries_centres_to_the_edge(tmp_path: Path) -> None:
     out = tmp_path / "centre.onnx"
     res = export_model(model=model, config=cfg, config_dict=cfg.to_dict(), out=out, code_version="test")
     assert res.parity.ok, res.parity.summary()
+    assert (
+        all(f.max_centre_diff_px is not None for f in res.parity.frames)
+        and "|Δcentre|" in res.parity.summary()
+    )
     engine = InferenceEngine(model_path=out, threads=1, score_threshold=0.0)
     assert "centres" in engine.output_names
     frame = (np.random.default_rng(0).random((200, 300, 3)) * 255).astype(np.uint8)
