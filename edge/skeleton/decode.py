@@ -34,12 +34,14 @@ from edge.skeleton.ridges import ridge_of_map
 from edge.skeleton.thinning import remove_staircases
 
 
-def _empty(shape: tuple[int, ...], offset: tuple[int, int], score: float | None) -> DecodedPlant:
+def _empty(
+    shape: tuple[int, ...], offset: tuple[int, int], score: float | None, head_px: tuple[float, float] | None
+) -> DecodedPlant:
     return DecodedPlant(
         skeleton_mask=np.zeros(shape[:2], dtype=bool),
         segments_px=np.zeros((0, 4), dtype=np.float32),
-        centre_px=None,
-        centre_method="none",
+        centre_px=head_px,
+        centre_method="none" if head_px is None else "head",
         offset_uv_px=offset,
         score=score,
     )
@@ -254,21 +256,26 @@ def decode_instance(
 
     offset_uv_px: the frame pixel of the map's top-left pixel (the pasted box's integer origin).
     centre_px: the plant centre from the model's centre head (frame px), if it has one: it is
-    the plant's centre (``centre_method`` "head"); the skeleton is decoded as without it.
+    the plant's centre (``centre_method`` "head"), even where the map is empty; the skeleton is
+    decoded as without it.
     A map longer than ``params.max_map_side_px`` is reduced with cv2.INTER_AREA to
     ``reduced_map_shape`` and decoded with ``params_at_scale``; its segments and centre map
     back exactly (x / s_x, y / s_y in continuous px, then the offset) and its skeleton is redrawn
     at the input's resolution (_draw_skeleton_scaled), so the result has the input's shape and
     frame coordinates either way.
-    An empty or all-below-threshold map gives an empty skeleton, no segments and centre None.
+    An empty or all-below-threshold map gives an empty skeleton, no segments and centre None
+    (the head's centre, if given).
     NaN probabilities count as 0.
     """
     arr = np.asarray(prob)
     if arr.ndim != 2:
         raise ValueError(f"decode_instance: prob must be a 2-D [h, w] map, got shape {arr.shape}")
     offset = (int(offset_uv_px[0]), int(offset_uv_px[1]))
+    head = None
+    if centre_px is not None and all(math.isfinite(c) for c in centre_px):
+        head = (float(centre_px[0]), float(centre_px[1]))
     if arr.size == 0:
-        return _empty(arr.shape, offset, score)
+        return _empty(arr.shape, offset, score, head)
     h, w = arr.shape
     hs, ws = reduced_map_shape((h, w), params.max_map_side_px)
     native = (hs, ws) == (h, w)
@@ -282,15 +289,15 @@ def decode_instance(
         s = max(hs, ws) / max(h, w)
         found = _decode_map(small, params_at_scale(params, s), s)
     if found is None:
-        return _empty(arr.shape, offset, score)
+        return _empty(arr.shape, offset, score, head)
     scale_xy = (ws / w, hs / h)
     skel = _draw_skeleton(found, (h, w)) if native else _draw_skeleton_scaled(found, (h, w), scale_xy)
     to_frame = np.array([1 / scale_xy[0], 1 / scale_xy[1], 1 / scale_xy[0], 1 / scale_xy[1]])
     seg = found.segments_xy * to_frame + np.array([offset[0], offset[1], offset[0], offset[1]])
     centre = (found.centre_xy[0] / scale_xy[0] + offset[0], found.centre_xy[1] / scale_xy[1] + offset[1])
     method = found.method
-    if centre_px is not None and all(math.isfinite(c) for c in centre_px):
-        centre, method = (float(centre_px[0]), float(centre_px[1])), "head"
+    if head is not None:
+        centre, method = head, "head"
     mean_prob = (
         float(np.clip(np.nan_to_num(arr[skel].astype(np.float64)), 0, 1).mean()) if skel.any() else 0.0
     )

@@ -133,3 +133,17 @@ def test_the_centre_check_cuts_the_tail_of_the_centre_error_on_model_like_maps()
     with_check, without = np.array(errors[True]), np.array(errors[False])
     assert np.percentile(with_check, 95) < 0.95 * np.percentile(without, 95)
     assert np.percentile(with_check, 50) <= np.percentile(without, 50)
+
+
+def test_a_centre_head_centre_replaces_the_decoders_and_keeps_the_skeleton() -> None:
+    prob, off = plant_map(KNOWN), KNOWN.box_xyxy_px[:2]
+    plain = decode_instance(prob, offset_uv_px=off)
+    head = decode_instance(prob, offset_uv_px=off, centre_px=(210.0, 175.0))
+    assert head.centre_px == (210.0, 175.0) and head.centre_method == "head"
+    assert np.array_equal(head.skeleton_mask, plain.skeleton_mask)
+    assert np.array_equal(head.segments_px, plain.segments_px)
+    # An empty map still has the head's centre; a non-finite one is ignored.
+    empty = decode_instance(np.zeros((40, 40), np.float32), centre_px=(5.0, 6.0))
+    assert empty.centre_px == (5.0, 6.0) and empty.centre_method == "head" and not empty.skeleton_mask.any()
+    nan = decode_instance(prob, offset_uv_px=off, centre_px=(float("nan"), 1.0))
+    assert nan.centre_px == plain.centre_px and nan.centre_method == plain.centre_method
