@@ -40,7 +40,8 @@ class EdgeExportModule(nn.Module):
 
     image: FloatTensor[1, 3, H, W] RGB in [0, 1], H×W = ``input_hw``.
     Returns boxes FloatTensor[N, 4] (x0 y0 x1 y1, input px), scores FloatTensor[N],
-    labels LongTensor[N] and, for a Mask R-CNN, mask_probs FloatTensor[N, 1, M, M].
+    labels LongTensor[N] and, for a Mask R-CNN, mask_probs FloatTensor[N, 1, M, M]; with the
+    centre head also centres FloatTensor[N, 2] (u, v input px).
     """
 
     mean: torch.Tensor

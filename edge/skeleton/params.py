@@ -143,7 +143,8 @@ class DecodedPlant:
 
     skeleton_mask: bool [h, w] S_o over the input map (map coordinates; see ``offset_uv_px``).
     segments_px: float32 [K, 4] leaf segments (u1, v1, u2, v2) in frame px, inner end first.
-    centre_px: (u, v) frame px, or None when nothing was decoded (centre_method "none").
+    centre_px: (u, v) frame px, or None when nothing was decoded (centre_method "none"); the
+        model's centre-head centre where it has one (centre_method "head").
     mean_prob: mean input probability over the skeleton pixels (0 for an empty skeleton).
     score: the detector's score for the instance, when the caller gave one.
     """

@@ -201,3 +201,13 @@ def test_initial_weights_without_the_head_load_with_its_prefix_ignored(tmp_path:
         load_initial_weights(model, path)
     report = load_initial_weights(model, path, ignore_prefixes=["roi_heads.centre_predictor"])
     assert report.missing_allowed and all("centre_predictor" in k for k in report.missing_allowed)
+
+
+def test_centre_targets_stay_float32_on_bf16_boxes() -> None:
+    """Under bf16 autocast the proposals are bf16; the centre must not be rounded to them."""
+    boxes = torch.tensor([[500.0, 100.0, 560.0, 160.0]], dtype=torch.bfloat16)
+    cells = centre_cells_on_boxes(torch.tensor([[531.3, 130.6]]), boxes, torch.tensor([0]), 28)
+    assert cells.dtype == torch.float32
+    assert torch.allclose(
+        cells, torch.tensor([[(531.3 - 500.0) / 60 * 28, (130.6 - 100.0) / 60 * 28]]), atol=1e-4
+    )

@@ -45,9 +45,12 @@ def centre_cells_on_boxes(
     centres_px: [N, 2] per instance (u, v image px; NaN = unknown); boxes_xyxy_px: [R, 4];
     matched_idxs: [R] instance of each RoI.
     """
-    c = centres_px[matched_idxs].to(boxes_xyxy_px)
-    wh = (boxes_xyxy_px[:, 2:] - boxes_xyxy_px[:, :2]).clamp(min=1e-6)
-    cells = (c - boxes_xyxy_px[:, :2]) / wh * resolution
+    # float32 throughout: under bf16 autocast the proposals are bf16, and a centre cast to them
+    # would be rounded to 2-4 px on a 576 px input (up to a cell of a small box).
+    c = centres_px[matched_idxs.to(centres_px.device)].float()
+    b = boxes_xyxy_px.float()
+    wh = (b[:, 2:] - b[:, :2]).clamp(min=1e-6)
+    cells = (c - b[:, :2]) / wh * resolution
     inside = ((cells >= 0) & (cells < resolution)).all(dim=1)
     return torch.where(inside[:, None], cells, torch.full_like(cells, float("nan")))
 
