@@ -195,7 +195,14 @@ def doctor_main(argv: list[str]) -> int:
     try:
         model = model_path(cfg)
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
-        results.append(("model", OK, f"{model} v{eng.contract.version}, input {eng.contract.input_hw}"))
+        centres = "the centre head" if "centres" in eng.output_names else "the skeleton decoder"
+        results.append(
+            (
+                "model",
+                OK,
+                f"{model} v{eng.contract.version}, input {eng.contract.input_hw}, centres from {centres}",
+            )
+        )
         results.append(("model outputs", *_model_self_test(eng, cfg)))
     except ModelError as exc:
         results.append(("model", FAIL, str(exc)))

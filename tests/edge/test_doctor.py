@@ -18,6 +18,13 @@ def test_an_uncalibrated_camera_is_a_warning_and_doctor_exits_0(
     assert "WARN calibration" in lines, out
     assert not any(line.startswith("FAIL") for line in out.splitlines()), out
     assert {"ok   config", "ok   model", "ok   camera", "ok   link"} <= lines, out
+    # It says where the spray point comes from: the shipped model's centre head, or the decoder.
+    from edge.config import Config
+    from edge.inference import InferenceEngine
+    from edge.parts import model_path
+
+    has_head = "centres" in InferenceEngine(model_path=model_path(Config()), threads=1).output_names
+    assert ("centres from the centre head" if has_head else "centres from the skeleton decoder") in out, out
     assert rc == 0
 
 
