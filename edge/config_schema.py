@@ -2,7 +2,7 @@
 
 :data:`DEFAULT_TOML` is what ``nutsedge config --default`` prints; every key it sets is a field
 here with the same default. Keys that take one of a fixed set of values are ``Literal`` types
-(``link.mode``, ``model.score_threshold``'s ``"model"``). Reading, type checks and range checks
+(``link.mode``, ``model.centre_source``, ``model.score_threshold``'s ``"model"``). Reading, type checks and range checks
 (every error naming its key path) are in :mod:`edge.config`, which re-exports these names.
 """
 
@@ -14,6 +14,10 @@ from typing import Literal, get_args
 LinkMode = Literal["targets", "relay"]
 """``link.mode``: NUTSEDGE_SPRAY_TARGET messages, or one COMMAND_LONG relay per nozzle (ArduPilot)."""
 LINK_MODES: tuple[LinkMode, ...] = get_args(LinkMode)
+
+CentreSource = Literal["model", "decoder"]
+"""``model.centre_source``: the model's centre head where it has one, else (or always) the decoder."""
+CENTRE_SOURCES: tuple[CentreSource, ...] = get_args(CentreSource)
 
 ScoreThreshold = Literal["model"] | float
 """``model.score_threshold``: a number in [0, 1], or "model" for the one the model file carries."""
@@ -63,6 +67,9 @@ path = ""
 threads = 2
 # Detection score threshold; "model" = the threshold stored in the model's metadata.
 score_threshold = "model"
+# Where a plant's spray point comes from: "model" = the model's centre head when the file has one
+# (a `centres` output), else the skeleton decoder; "decoder" = always the decoder.
+centre_source = "model"
 
 [targets]
 # A track is sent once one of its sightings scored at least this; detections between the
@@ -167,6 +174,7 @@ class ModelConfig:
     path: str = ""
     threads: int = 2
     score_threshold: ScoreThreshold = "model"
+    centre_source: CentreSource = "model"
 
 
 @dataclass(frozen=True)

@@ -257,9 +257,13 @@ class Daemon:
                 extra={"event": "model_healthy"},
             )
         t1 = time.perf_counter()
+        use_head = self.cfg.model.centre_source == "model"
         plants = [
             decode_instance(
-                inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score, centre_px=inst.centre_px
+                inst.prob_box,
+                offset_uv_px=inst.offset_uv_px,
+                score=inst.score,
+                centre_px=inst.centre_px if use_head else None,
             )
             for inst in result.instances
         ]

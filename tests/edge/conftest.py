@@ -112,3 +112,33 @@ def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
         score_threshold=0.0,
     )
     return out
+
+
+@pytest.fixture(scope="session")
+def edge_model_centres(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``edge_model`` with the centre head (a fifth output ``centres``), its logits layer random
+    so its centres are not the boxes' centres."""
+    import torch
+    from helpers.tiny_model import tiny_config
+
+    from export.pipeline import export_model
+    from train.model.builders import build_model
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    cfg = tiny_config(
+        detections_per_img=5, box_score_thresh=0.0, input_width_px=192, input_height_px=128, centre_head=True
+    )
+    model = build_model(cfg.model).eval()
+    torch.nn.init.normal_(model.roi_heads.centre_predictor.logits.weight, std=0.5)
+    out = tmp_path_factory.mktemp("edge-model-centres") / "tiny_centres.onnx"
+    export_model(
+        model=model,
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=out,
+        evaluation={"note": "random weights, for tests"},
+        code_version="test",
+        score_threshold=0.0,
+    )
+    return out
