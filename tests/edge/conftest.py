@@ -83,10 +83,10 @@ def mavlink_mavproxy() -> Path:
     return mavproxy
 
 
-@pytest.fixture(scope="session")
-def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def _tiny_edge_model(out: Path, *, centre_head: bool) -> Path:
     """A tiny randomly initialised Mask R-CNN exported with the nutsedge contract (192x128 input,
-    always 5 detections): it checks the daemon's plumbing and fail-closed rules, not detection quality."""
+    always 5 detections); with ``centre_head`` its centre logits layer is random, so its centres
+    are not the boxes' centres."""
     import torch
     from helpers.tiny_model import tiny_config
 
@@ -100,10 +100,13 @@ def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
         box_score_thresh=0.0,  # always emit detections_per_img, whatever the random weights say
         input_width_px=192,
         input_height_px=128,
+        centre_head=centre_head,
     )
-    out = tmp_path_factory.mktemp("edge-model") / "tiny.onnx"
+    model = build_model(cfg.model).eval()
+    if centre_head:
+        torch.nn.init.normal_(model.roi_heads.centre_predictor.logits.weight, std=0.5)
     export_model(
-        model=build_model(cfg.model).eval(),
+        model=model,
         config=cfg,
         config_dict=cfg.to_dict(),
         out=out,
@@ -115,30 +118,15 @@ def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def edge_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny model of the daemon tests: it checks the daemon's plumbing and fail-closed rules,
+    not detection quality."""
+    return _tiny_edge_model(tmp_path_factory.mktemp("edge-model") / "tiny.onnx", centre_head=False)
+
+
+@pytest.fixture(scope="session")
 def edge_model_centres(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``edge_model`` with the centre head (a fifth output ``centres``), its logits layer random
-    so its centres are not the boxes' centres."""
-    import torch
-    from helpers.tiny_model import tiny_config
-
-    from export.pipeline import export_model
-    from train.model.builders import build_model
-
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    cfg = tiny_config(
-        detections_per_img=5, box_score_thresh=0.0, input_width_px=192, input_height_px=128, centre_head=True
+    """``edge_model`` with the centre head (a fifth output ``centres``)."""
+    return _tiny_edge_model(
+        tmp_path_factory.mktemp("edge-model-centres") / "tiny_centres.onnx", centre_head=True
     )
-    model = build_model(cfg.model).eval()
-    torch.nn.init.normal_(model.roi_heads.centre_predictor.logits.weight, std=0.5)
-    out = tmp_path_factory.mktemp("edge-model-centres") / "tiny_centres.onnx"
-    export_model(
-        model=model,
-        config=cfg,
-        config_dict=cfg.to_dict(),
-        out=out,
-        evaluation={"note": "random weights, for tests"},
-        code_version="test",
-        score_threshold=0.0,
-    )
-    return out
