@@ -75,9 +75,17 @@ class EdgeExportModule(nn.Module):
 
     @property
     def output_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self._outputs)
+
+    @property
+    def _outputs(self) -> tuple[tuple[str, str], ...]:
+        """(graph output name, key of the detection dict) in the contract's order."""
+        outs = [("boxes", "boxes"), ("scores", "scores"), ("labels", "labels")]
+        if self.has_mask:
+            outs.append(("mask_probs", "masks"))
         if self.has_centres:
-            return ("boxes", "scores", "labels", "mask_probs", "centres")
-        return ("boxes", "scores", "labels", "mask_probs") if self.has_mask else ("boxes", "scores", "labels")
+            outs.append(("centres", "centres"))
+        return tuple(outs)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
         x = (image - self.mean) / self.std
@@ -88,8 +96,4 @@ class EdgeExportModule(nn.Module):
         proposals, _ = self.rpn(images, features)
         detections, _ = self.roi_heads(features, proposals, [self.input_hw])
         d = detections[0]
-        if self.has_centres:
-            return d["boxes"], d["scores"], d["labels"], d["masks"], d["centres"]
-        if self.has_mask:
-            return d["boxes"], d["scores"], d["labels"], d["masks"]
-        return d["boxes"], d["scores"], d["labels"]
+        return tuple(d[key] for _, key in self._outputs)

@@ -64,7 +64,7 @@ def bilinear_cell_target(cells: torch.Tensor, resolution: int) -> torch.Tensor:
     """
     m = resolution
     p = (cells - 0.5).clamp(0.0, m - 1.0)
-    i0 = p.floor().clamp(max=m - 2).long() if m > 1 else p.floor().long()
+    i0 = p.floor().clamp(max=m - 2).long()  # M >= 4 (ModelConfig.mask_resolution)
     f = p - i0.to(p)
     r = torch.arange(cells.shape[0], device=cells.device)
     out = cells.new_zeros((cells.shape[0], m, m))
@@ -93,7 +93,7 @@ def centre_loss(
         return centre_logits.sum() * 0
     cells = torch.cat(
         [
-            centre_cells_on_boxes(c, p, i, m) if len(p) else p.new_zeros((0, 2))
+            centre_cells_on_boxes(c, p, i, m)
             for c, p, i in zip(gt_centres, proposals, matched_idxs, strict=True)
         ]
     )
