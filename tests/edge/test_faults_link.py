@@ -102,6 +102,7 @@ def test_an_autopilot_restart_resyncs_time_before_targets_flow_again(
         sim2 = second
         assert step_until(d, lambda: len(sim2.received("NUTSEDGE_SPRAY_TARGET")) >= 3, timeout_s=10)
         step_for(d, 1.0)
+        time.sleep(0.3)  # as for the old one: let the new autopilot read what is still in flight
         new_targets = second.received("NUTSEDGE_SPRAY_TARGET")
         first_contact_ns = int(second.received()[0]["received_boot_ns"])
         assert d.parts.link is not None
