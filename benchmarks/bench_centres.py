@@ -4,16 +4,18 @@
         [--fps 16] [--field edge/assets/demo_field/field.json] [--model edge/models/nutsedge_edge.onnx]
         [--start-x-m 0.3] [--length-m 0] [--same-frame-merge-m 0,0.03] [--min-confidence 0.5,0.8]
 
-The edge chain without its clocks: the simulated camera (edge.capture.SimCamera, unpaced)
-renders frame k with the cart at x_k = start + v·k / fps, the detector infers, the skeleton
+The edge chain without its clocks: the simulated camera (edge.capture.SimCamera, unpaced; the
+daemon's camera model, ``edge.parts.build_camera``: nominal, ``camera.default_x_m`` = 0.3 m ahead
+of the nozzle bar) renders frame k with the cart at x_k = start + v·k / fps, the detector infers, the skeleton
 decoder gives each plant's centre, calib puts it on the ground, and the same
 ``edge.targets.Associator`` as the daemon fuses the sightings into tracks. Lockstep, so a slow
 or busy machine gives the same figures as a fast one. ``--fps`` is the rate the daemon
 *processes* at (16.5 frames/s measured with Rerun on), not the camera's 30.
 
-A plant counts as reachable when the spray bar can reach it in the drive: not already past the
-bar when the cart starts (``--start-x-m``; the strip's first ~28 cm), reached by the bar before
-the last frame (the camera stops a footprint short of the strip's end) and within
+A plant counts as reachable when the spray bar can reach it in the drive: not between the bar
+and the camera's footprint (or past the bar) when the cart starts (``--start-x-m``; the strip's
+first ~38 cm), reached by the bar before the last frame (the camera stops a footprint short of
+the strip's end) and within
 ``targets.reach_y_m`` across it. ``plants_tracked`` / ``plants`` count every plant,
 ``reachable_tracked`` / ``plants_reachable`` those only (the hit rate no detector can beat is 1
 there; the oracle's misses among all plants were plants behind the start). A plant is *tracked*
@@ -92,20 +94,24 @@ class Recorded:
 def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
     import warnings
 
-    from calib.model import default_camera
     from edge.config import Config
     from edge.field import load_field
     from edge.inference import InferenceEngine
+    from edge.parts import build_camera
     from edge.sim.camera import SimCamera
     from edge.sim.green import GreenThresholdDetector
     from edge.sim.oracle import OracleDetector
     from edge.skeleton import decode_instance
     from edge.targets import Sighting, box_touches_edge, off_centre
 
+    cfg = Config()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        camera = default_camera()
-    cfg = Config()
+        # The daemon's camera (edge.parts.build_camera): the nominal one, camera.default_x_m
+        # ahead of the nozzle bar. (Until 2026-12-20 this was a camera over the bar, which saw
+        # a plant only ~13 cm before the bar and so missed plants at 2 m/s that the daemon sees
+        # three times as long.)
+        camera = build_camera(cfg)
     fld = load_field(a.field)
     truth = np.array([p.center_m for p in fld.plants], np.float64).reshape(-1, 2)
     cam = SimCamera(
@@ -176,8 +182,18 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         x_last_m=x_last_m,
         min_x_m=cfg.targets.min_x_m,
         reach_y_m=cfg.targets.reach_y_m,
+        view_near_x_m=view_near_x_m(camera),
     )
     return recorded
+
+
+def view_near_x_m(camera: Any) -> float:
+    """The nearest cart x (m) the camera sees on the ground: the footprint's edge towards the bar."""
+    w, h = camera.image_size_wh
+    border = [(u, v) for u in np.linspace(0, w - 1, 25) for v in (0, h - 1)]
+    border += [(u, v) for u in (0, w - 1) for v in np.linspace(0, h - 1, 17)]
+    ground = camera.pixel_to_ground(np.array(border, np.float64))
+    return float(np.nanmin(ground[:, 0]))
 
 
 def reachable_plants(
@@ -187,12 +203,18 @@ def reachable_plants(
     x_last_m: float,
     min_x_m: float,
     reach_y_m: tuple[float, float],
+    view_near_x_m: float = -np.inf,
 ) -> np.ndarray:
     """Per plant (field x, y in m): whether the bar can spray it in a drive whose cart x runs from
-    ``x_first_m`` to ``x_last_m`` (targets are sent while the plant's cart-frame x >= ``min_x_m``)."""
+    ``x_first_m`` to ``x_last_m`` (targets are sent while the plant's cart-frame x >= ``min_x_m``)
+    and the camera, whose footprint starts ``view_near_x_m`` ahead of the bar, can see it first
+    (a plant between the bar and the footprint at the start is never seen)."""
     x, y = truth_xy_m[:, 0], truth_xy_m[:, 1]
     return np.asarray(
-        (x - min_x_m >= x_first_m) & (x <= x_last_m) & (y >= reach_y_m[0]) & (y <= reach_y_m[1])
+        (x - max(min_x_m, view_near_x_m) >= x_first_m)
+        & (x <= x_last_m)
+        & (y >= reach_y_m[0])
+        & (y <= reach_y_m[1])
     )
 
 

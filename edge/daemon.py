@@ -29,7 +29,7 @@ import numpy as np
 
 from edge.capture import Frame
 from edge.config import Config
-from edge.inference import InferenceEngine, ModelHealth, ModelOutputError
+from edge.inference import InferenceEngine, InferenceResult, ModelHealth, ModelOutputError
 from edge.journal import JournalError
 from edge.logs import RateLimitedLog
 from edge.parts import (
@@ -46,7 +46,7 @@ from edge.run_dir import write_json_atomic
 from edge.run_stats import RunStats
 from edge.sdnotify import Notifier
 from edge.send import TargetSender
-from edge.skeleton import decode_instance
+from edge.skeleton import DecodedPlant, decode_instance
 from edge.targets import Associator, Odometer, grounded_sightings, plant_centres_px
 
 LOG = logging.getLogger("nutsedge.daemon")
@@ -258,18 +258,15 @@ class Daemon:
             )
         t1 = time.perf_counter()
         use_head = self.cfg.model.centre_source == "model"
-        plants = [
-            decode_instance(
-                inst.prob_box,
-                offset_uv_px=inst.offset_uv_px,
-                score=inst.score,
-                centre_px=inst.centre_px if use_head else None,
-            )
-            for inst in result.instances
-        ]
+        head_px = [inst.centre_px if use_head else None for inst in result.instances]
+        # With the centre head's point for every plant, the spray point needs no skeleton: the
+        # decoder then runs after the send, for the recording, off the capture-to-target path.
+        plants = None if all(c is not None for c in head_px) else self._decode(result, head_px)
         t2 = time.perf_counter()
         boxes = [i.box_xyxy_px for i in result.instances]
-        centres_px = plant_centres_px([plant.centre_px for plant in plants], boxes)
+        centres_px = plant_centres_px(
+            head_px if plants is None else [plant.centre_px for plant in plants], boxes
+        )
         self.odometer.advance(time.monotonic_ns(), self._speed_mps())
         s_capture = self.odometer.at(frame.t_mono_ns)
         grounded, sightings = grounded_sightings(
@@ -303,9 +300,13 @@ class Daemon:
         self.stats.dropped.update(sent.dropped)
         t3 = time.perf_counter()
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
+        decode_ms = (t2 - t1) * 1e3
+        if plants is None:
+            plants = self._decode(result, head_px)
+            decode_ms = (time.perf_counter() - t3) * 1e3
         timings = {
             **result.timings_ms,
-            "decode": (t2 - t1) * 1e3,
+            "decode": decode_ms,
             "targets": (t3 - t2) * 1e3,
             "capture_to_targets": latency_ms,
         }
@@ -341,6 +342,14 @@ class Daemon:
             ),
             cart_odom_m=s_capture,
         )
+
+    @staticmethod
+    def _decode(result: InferenceResult, head_px: list[tuple[float, float] | None]) -> list[DecodedPlant]:
+        """Each detection's skeleton (the paper's III-B.4), its centre the head's where given."""
+        return [
+            decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score, centre_px=c)
+            for inst, c in zip(result.instances, head_px, strict=True)
+        ]
 
     def _drop_counts(self) -> dict[str, int]:
         """Everything dropped so far, for the recording: camera frames, model outputs, link frames."""

@@ -103,9 +103,9 @@ def _drop_small_components(mask: BoolArray, min_px: int) -> BoolArray:
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 1:
         return mask
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_px
+    keep: BoolArray = np.asarray(stats[:, cv2.CC_STAT_AREA] >= min_px, dtype=np.bool_)
     keep[0] = False
-    return np.asarray(keep[labels], dtype=bool)
+    return np.asarray(keep[np.asarray(labels, np.intp)], dtype=np.bool_)
 
 
 def ridge_of_map(prob: FloatArray, params: DecoderParams) -> tuple[BoolArray, FloatArray, FloatArray]:

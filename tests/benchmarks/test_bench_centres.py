@@ -25,3 +25,25 @@ def test_plants_behind_the_start_past_the_end_or_out_of_reach_are_not_counted() 
     )
     got = reachable_plants(truth, x_first_m=0.3, x_last_m=9.7, min_x_m=-0.02, reach_y_m=(-0.35, 0.35))
     assert got.tolist() == [False, True, False, True, False, True, False]
+
+
+def test_plants_between_the_bar_and_the_cameras_footprint_at_the_start_are_not_counted() -> None:
+    # The nominal camera sees the ground from 0.083 m ahead of the bar: with the cart at 0.3, a
+    # plant at 0.37 is already behind the footprint and reaches the bar unseen.
+    truth = np.array([[0.30, 0.0], [0.37, 0.0], [0.39, 0.0], [5.0, 0.0]])
+    got = reachable_plants(
+        truth, x_first_m=0.3, x_last_m=9.7, min_x_m=-0.02, reach_y_m=(-0.35, 0.35), view_near_x_m=0.083
+    )
+    assert got.tolist() == [False, False, True, True]
+
+
+def test_the_footprints_near_edge_is_where_the_daemons_camera_starts_seeing() -> None:
+    from bench_centres import view_near_x_m
+
+    from calib.model import default_camera
+
+    at_bar = default_camera(camera_xy_cart_m=(0.0, 0.0), warn=False)
+    ahead = default_camera(camera_xy_cart_m=(0.3, 0.0), warn=False)
+    # The footprint is symmetric about the camera: its near edge moves with the camera.
+    assert view_near_x_m(at_bar) < 0
+    assert abs(view_near_x_m(ahead) - view_near_x_m(at_bar) - 0.3) < 1e-9

@@ -19,7 +19,7 @@ from rerun.chunk import RrdReader
 from edge.config import load_config
 from edge.daemon import Daemon
 
-FRAMES = 12
+FRAMES = 24  # the demo field's first plant is detected from about frame 12 (1 m/s, 30 fps)
 PER_FRAME = (
     "/camera/image",
     "/camera/detections",
@@ -115,6 +115,9 @@ def test_a_run_reads_back_with_its_entities_and_log_lines(
     if summary.get("spray_score", {}).get("hit"):
         assert rows["/field/sprays"] == 1
     assert rows["/world/footprint"] == 1
+    # The shipped model sprays at its centre head's points and decodes the skeletons after the
+    # send: they are still drawn.
+    assert any(values["/camera/skeletons"]["LineStrips2D:strips"]), "no skeleton drawn"
     texts = [t for batch in values["/log"]["TextLog:text"] for t in batch]
     assert "nutsedge.daemon: started" in texts, texts
     assert any(t.startswith("edge.mavlink.link: autopilot found") for t in texts), texts

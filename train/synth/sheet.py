@@ -117,6 +117,6 @@ def contact_sheet(
         gap_v = np.full((size[1], 6, 3), 255, np.uint8)
         rows.append(np.concatenate([raw, gap_v, mid, gap_v, right], axis=1))
     gap = np.full((6, rows[0].shape[1], 3), 255, np.uint8)
-    sheet = np.concatenate([x for r in rows for x in (r, gap)][:-1], axis=0)
+    sheet = np.asarray(np.concatenate([x for r in rows for x in (r, gap)][:-1], axis=0), np.uint8)
     write_image(out_png, sheet)
     return Path(out_png)
