@@ -30,9 +30,11 @@ median of whole views, else of all views), of its first sighting (what the first
 carries), and of other fusion rules, and whether it is a duplicate (a second track on a plant
 that already has one) or false (no plant within 2 radii). Detectors: ``model`` (the ONNX file
 through onnxruntime, 2 threads), ``oracle`` (the field's true skeletons rendered as P_S through
-the same decoder: the chain's own error), ``green`` (the green-threshold baseline), and
-``model-decoder``: the same model with the decoder's centre where the model has a centre head
-(train/model/centre_head.py), so the two centres compare over the same drive.
+the same decoder: the chain's own error), ``green`` (the green-threshold baseline), and, for a
+model with a centre head (train/model/centre_head.py), ``model-head`` and ``model-decoder``: the
+same model with the head's or the decoder's centre alone (``model`` uses the daemon's default
+``model.centre_source``, "mean": halfway between the two), so the centres compare over the same
+drive.
 Each detector drives once per speed; every ``--same-frame-merge-m`` and ``--min-confidence``
 value then replays the association and the send rules over that recorded drive (one row each,
 no second inference).
@@ -102,7 +104,7 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
     from edge.sim.green import GreenThresholdDetector
     from edge.sim.oracle import OracleDetector
     from edge.skeleton import decode_instance
-    from edge.targets import Sighting, box_touches_edge, off_centre
+    from edge.targets import Sighting, box_touches_edge, off_centre, spray_point_px
 
     cfg = Config()
     with warnings.catch_warnings():
@@ -118,7 +120,8 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         field_map=fld, camera=camera, fps=a.fps, speed_mps=speed_mps, start_x_m=a.start_x_m, realtime=False
     )
     x_now = {"x": a.start_x_m}
-    if detector in ("model", "model-decoder"):
+    sources = {"model": cfg.model.centre_source, "model-head": "model", "model-decoder": "decoder"}
+    if detector in sources:
         det: Any = InferenceEngine(model_path=Path(a.model), threads=2)
     elif detector == "oracle":
 
@@ -146,11 +149,8 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         h, w = frame.image_rgb.shape[:2]
         sightings = []
         for inst in res.instances:
-            head_px = None if detector == "model-decoder" else inst.centre_px
-            plant = decode_instance(
-                inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score, centre_px=head_px
-            )
-            c = plant.centre_px
+            plant = decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
+            c = spray_point_px(inst.centre_px, plant.centre_px, sources.get(detector, "decoder"))
             if c is None:
                 b = inst.box_xyxy_px
                 c = ((b[0] + b[2]) / 2, (b[1] + b[3]) / 2)

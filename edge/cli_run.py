@@ -176,6 +176,7 @@ def doctor_main(argv: list[str]) -> int:
     from edge.capture import CameraError
     from edge.inference import InferenceEngine, ModelError
     from edge.parts import build_camera, build_rig, model_path, open_frame_source
+    from edge.targets import describe_centre_source
 
     try:
         cam = build_camera(cfg)
@@ -195,7 +196,7 @@ def doctor_main(argv: list[str]) -> int:
     try:
         model = model_path(cfg)
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
-        centres = "the centre head" if "centres" in eng.output_names else "the skeleton decoder"
+        centres = describe_centre_source(cfg.model.centre_source, has_head="centres" in eng.output_names)
         results.append(
             (
                 "model",

@@ -152,7 +152,12 @@ def _validate(cfg: Config) -> Config:
             m.score_threshold,
             '"model" or a number in [0, 1]',
         )
-    _check(m.centre_source in CENTRE_SOURCES, "model.centre_source", m.centre_source, '"model" or "decoder"')
+    _check(
+        m.centre_source in CENTRE_SOURCES,
+        "model.centre_source",
+        m.centre_source,
+        '"mean", "model" or "decoder"',
+    )
     _check(0 <= t.min_confidence <= 1, "targets.min_confidence", t.min_confidence, "in [0, 1]")
     _check(
         0 < t.latency_budget_ms <= MAX_LATENCY_BUDGET_MS,

@@ -15,8 +15,9 @@ LinkMode = Literal["targets", "relay"]
 """``link.mode``: NUTSEDGE_SPRAY_TARGET messages, or one COMMAND_LONG relay per nozzle (ArduPilot)."""
 LINK_MODES: tuple[LinkMode, ...] = get_args(LinkMode)
 
-CentreSource = Literal["model", "decoder"]
-"""``model.centre_source``: the model's centre head where it has one, else (or always) the decoder."""
+CentreSource = Literal["mean", "model", "decoder"]
+"""``model.centre_source``: the mean of the model's centre head and the decoder (each alone where
+the other has none), the head alone, or the decoder alone (edge.targets.spray_point_px)."""
 CENTRE_SOURCES: tuple[CentreSource, ...] = get_args(CentreSource)
 
 ScoreThreshold = Literal["model"] | float
@@ -67,9 +68,11 @@ path = ""
 threads = 2
 # Detection score threshold; "model" = the threshold stored in the model's metadata.
 score_threshold = "model"
-# Where a plant's spray point comes from: "model" = the model's centre head when the file has one
-# (a `centres` output), else the skeleton decoder; "decoder" = always the decoder.
-centre_source = "model"
+# Where a plant's spray point comes from: "mean" = halfway between the model's centre head (when
+# the file has one: a `centres` output) and the skeleton decoder's centre, either alone where the
+# other has none (their errors partly cancel: edge/models/MODEL_CARD.md); "model" = the centre
+# head alone (else the decoder); "decoder" = always the decoder.
+centre_source = "mean"
 
 [targets]
 # A track is sent once one of its sightings scored at least this; detections between the
@@ -174,7 +177,7 @@ class ModelConfig:
     path: str = ""
     threads: int = 2
     score_threshold: ScoreThreshold = "model"
-    centre_source: CentreSource = "model"
+    centre_source: CentreSource = "mean"
 
 
 @dataclass(frozen=True)

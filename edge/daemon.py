@@ -47,7 +47,7 @@ from edge.run_stats import RunStats
 from edge.sdnotify import Notifier
 from edge.send import TargetSender
 from edge.skeleton import DecodedPlant, decode_instance
-from edge.targets import Associator, Odometer, grounded_sightings, plant_centres_px
+from edge.targets import Associator, Odometer, grounded_sightings, plant_centres_px, spray_point_px
 
 LOG = logging.getLogger("nutsedge.daemon")
 
@@ -257,15 +257,17 @@ class Daemon:
                 extra={"event": "model_healthy"},
             )
         t1 = time.perf_counter()
-        use_head = self.cfg.model.centre_source == "model"
-        head_px = [inst.centre_px if use_head else None for inst in result.instances]
-        # With the centre head's point for every plant, the spray point needs no skeleton: the
-        # decoder then runs after the send, for the recording, off the capture-to-target path.
-        plants = None if all(c is not None for c in head_px) else self._decode(result, head_px)
+        source = self.cfg.model.centre_source
+        head_px = [inst.centre_px for inst in result.instances]
+        # Where the centre head alone gives every spray point, none needs a skeleton: the decoder
+        # then runs after the send, for the recording, off the capture-to-target path.
+        head_only = source == "model" and all(c is not None for c in head_px)
+        plants = None if head_only else self._decode(result)
         t2 = time.perf_counter()
         boxes = [i.box_xyxy_px for i in result.instances]
+        decoded_px = [None] * len(head_px) if plants is None else [plant.centre_px for plant in plants]
         centres_px = plant_centres_px(
-            head_px if plants is None else [plant.centre_px for plant in plants], boxes
+            [spray_point_px(h, d, source) for h, d in zip(head_px, decoded_px, strict=True)], boxes
         )
         self.odometer.advance(time.monotonic_ns(), self._speed_mps())
         s_capture = self.odometer.at(frame.t_mono_ns)
@@ -302,7 +304,7 @@ class Daemon:
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
         decode_ms = (t2 - t1) * 1e3
         if plants is None:
-            plants = self._decode(result, head_px)
+            plants = self._decode(result)
             decode_ms = (time.perf_counter() - t3) * 1e3
         timings = {
             **result.timings_ms,
@@ -344,11 +346,11 @@ class Daemon:
         )
 
     @staticmethod
-    def _decode(result: InferenceResult, head_px: list[tuple[float, float] | None]) -> list[DecodedPlant]:
-        """Each detection's skeleton (the paper's III-B.4), its centre the head's where given."""
+    def _decode(result: InferenceResult) -> list[DecodedPlant]:
+        """Each detection's skeleton and the decoder's centre (the paper's III-B.4)."""
         return [
-            decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score, centre_px=c)
-            for inst, c in zip(result.instances, head_px, strict=True)
+            decode_instance(inst.prob_box, offset_uv_px=inst.offset_uv_px, score=inst.score)
+            for inst in result.instances
         ]
 
     def _drop_counts(self) -> dict[str, int]:

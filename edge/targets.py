@@ -54,7 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
-    from edge.config_schema import TargetsConfig
+    from edge.config_schema import CentreSource, TargetsConfig
 
 
 class Odometer:
@@ -139,6 +139,28 @@ def plant_centres_px(
         ],
         np.float64,
     ).reshape(-1, 2)
+
+
+def spray_point_px(
+    head_px: tuple[float, float] | None, decoded_px: tuple[float, float] | None, source: CentreSource
+) -> tuple[float, float] | None:
+    """A plant's spray point (frame px) under ``model.centre_source``: "mean" halfway between the
+    centre head's point and the skeleton decoder's, "model" the head's, "decoder" the decoder's;
+    whichever exists where the chosen one is missing (a file without the head, a mask with no
+    skeleton). The two err apart: on the validation fields, lockstep at 1 m/s, the mean hit 81 of
+    81 reachable plants where either alone hit 80 (edge/models/MODEL_CARD.md)."""
+    if source == "decoder" or head_px is None:
+        return decoded_px if decoded_px is not None else head_px
+    if source == "model" or decoded_px is None:
+        return head_px
+    return ((head_px[0] + decoded_px[0]) / 2, (head_px[1] + decoded_px[1]) / 2)
+
+
+def describe_centre_source(source: CentreSource, *, has_head: bool) -> str:
+    """Where the spray points of a file with (``has_head``) or without a centre head come from."""
+    if not has_head or source == "decoder":
+        return "the skeleton decoder"
+    return "the centre head" if source == "model" else "the mean of the centre head and the skeleton decoder"
 
 
 def grounded_sightings(

@@ -6,7 +6,7 @@
 # benchmarks/results/. MODEL=... evaluates another file instead of exporting; RUN=runs/edge-v2b
 # NAME=v2b evaluates the second stage (configs/edge_v2_stage2.toml) under its own names;
 # NEW_ONLY=1 skips the old model and the green threshold (their figures do not change); DETS=...
-# picks the centre benchmark's detectors (e.g. DETS=model,model-decoder for a centre-head model).
+# picks the centre benchmark's detectors (e.g. DETS=model,model-head,model-decoder for a centre-head model).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin

@@ -24,7 +24,10 @@ def test_commented_default_is_the_default() -> None:
         ({"link": {"mode": "laser"}}, r"link.mode: must be \"targets\" or \"relay\""),
         ({"link": {"system_id": 0}}, r"link.system_id: must be in \[1, 255\]"),
         ({"model": {"score_threshold": "high"}}, r"model.score_threshold"),
-        ({"model": {"centre_source": "box"}}, r"model.centre_source: must be \"model\" or \"decoder\""),
+        (
+            {"model": {"centre_source": "box"}},
+            r"model.centre_source: must be \"mean\", \"model\" or \"decoder\"",
+        ),
         ({"model": {"threads": True}}, r"model.threads: must be an integer"),
         ({"rerun": {"image_scale": 0}}, r"rerun.image_scale"),
         ({"run": {"max_frames": -1}}, r"run.max_frames"),

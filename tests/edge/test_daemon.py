@@ -79,17 +79,21 @@ def test_bounded_run_sends_targets_the_autopilot_receives(edge_model: Path, tmp_
         rrd_verify(Path(path))
 
 
-def test_centre_source_picks_the_centre_head_or_the_decoder(edge_model_centres: Path, tmp_path: Path) -> None:
-    """A model with a centre head sprays at the head's centres; ``model.centre_source = "decoder"``
-    sprays at the decoder's on the same frames."""
+def test_centre_source_picks_the_centre_head_the_decoder_or_their_mean(
+    edge_model_centres: Path, tmp_path: Path
+) -> None:
+    """A model with a centre head sprays at the head's centres with ``model.centre_source =
+    "model"``, at the decoder's with "decoder", and at neither with "mean" (halfway between), on
+    the same frames."""
     sent = {}
-    for source in ("model", "decoder"):
+    for source in ("model", "decoder", "mean"):
         run_dir = tmp_path / source
         _, s = run_daemon(edge_model_centres, run_dir, "run.max_frames=4", f'model.centre_source="{source}"')
         assert s["frames"] == 4 and s["targets_sent"] > 0
         entries = read_journal(run_dir / "targets.jsonl").entries
         sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries if e["event"] == "sent")
     assert sent["model"] != sent["decoder"]
+    assert sent["mean"] != sent["model"] and sent["mean"] != sent["decoder"]
 
 
 def test_stale_frames_send_nothing(edge_model: Path, tmp_path: Path) -> None:

@@ -18,13 +18,24 @@ def test_an_uncalibrated_camera_is_a_warning_and_doctor_exits_0(
     assert "WARN calibration" in lines, out
     assert not any(line.startswith("FAIL") for line in out.splitlines()), out
     assert {"ok   config", "ok   model", "ok   camera", "ok   link"} <= lines, out
-    # It says where the spray point comes from: the shipped model's centre head, or the decoder.
+    # It says where the spray point comes from: with the default centre_source ("mean"), the
+    # shipped model's centre head and the decoder together, or the decoder for a file without one.
     from edge.config import Config
     from edge.inference import InferenceEngine
     from edge.parts import model_path
 
     has_head = "centres" in InferenceEngine(model_path=model_path(Config()), threads=1).output_names
-    assert ("centres from the centre head" if has_head else "centres from the skeleton decoder") in out, out
+    expected = "the mean of the centre head and the skeleton decoder" if has_head else "the skeleton decoder"
+    assert f"centres from {expected}" in out, out
+    assert rc == 0
+
+
+def test_doctor_names_the_configured_centre_source(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    rc = nutsedge(["doctor", "--set", f'run.runs_dir="{tmp_path}"', "--set", 'model.centre_source="decoder"'])
+    out = capsys.readouterr().out
+    assert "centres from the skeleton decoder" in out, out
     assert rc == 0
 
 

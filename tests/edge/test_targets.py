@@ -1,6 +1,13 @@
 import pytest
 
-from edge.targets import Associator, Odometer, Sighting, box_touches_edge
+from edge.targets import (
+    Associator,
+    Odometer,
+    Sighting,
+    box_touches_edge,
+    describe_centre_source,
+    spray_point_px,
+)
 
 
 def s(x: float, y: float, frame: int, conf: float = 0.9, truncated: bool = False) -> Sighting:
@@ -222,3 +229,26 @@ def test_the_association_is_built_from_the_targets_config() -> None:
     assert b.same_frame_merge_m == 0.0 and b.confirm_hits == 3
     with pytest.raises(TypeError, match="unknown setting"):
         Associator.from_config(cfg, same_frame_merge=0.0)
+
+
+def test_the_spray_point_is_halfway_between_head_and_decoder_or_whichever_exists() -> None:
+    head, dec = (100.0, 40.0), (110.0, 60.0)
+    assert spray_point_px(head, dec, "mean") == (105.0, 50.0)
+    assert spray_point_px(head, dec, "model") == head
+    assert spray_point_px(head, dec, "decoder") == dec
+    # A mask with no skeleton: the head alone, whatever the source; a file without the head: the decoder.
+    assert spray_point_px(head, None, "mean") == head
+    assert spray_point_px(head, None, "decoder") == head
+    assert spray_point_px(None, dec, "mean") == dec
+    assert spray_point_px(None, dec, "model") == dec
+    assert spray_point_px(None, None, "mean") is None
+
+
+def test_the_centre_source_is_described_as_it_is_used() -> None:
+    assert (
+        describe_centre_source("mean", has_head=True)
+        == "the mean of the centre head and the skeleton decoder"
+    )
+    assert describe_centre_source("model", has_head=True) == "the centre head"
+    assert describe_centre_source("decoder", has_head=True) == "the skeleton decoder"
+    assert describe_centre_source("mean", has_head=False) == "the skeleton decoder"
