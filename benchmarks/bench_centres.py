@@ -89,8 +89,9 @@ class Recorded:
     truth: np.ndarray
     gate_m: float
     reachable: np.ndarray
-    """Per true plant: the spray bar can reach it in this drive (not past the bar at the first
-    frame, reached by the last one, within the bar's reach across the strip)."""
+    """Per true plant: the spray bar can reach it in this drive (seen by the camera before the
+    bar reaches it: not behind the footprint at the first frame; reached by the last one; within
+    the bar's reach across the strip)."""
 
 
 def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
@@ -170,10 +171,12 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
                 )
             )
         recorded.frames.append((sightings, x_now["x"]))
-    # A plant at x_p is past the bar once the cart's x exceeds x_p - min_x_m, and the bar reaches it
-    # when the cart is at x_p: those already past at the first frame (the strip's first ~28 cm),
-    # those the bar has not reached by the last frame (the camera stops a footprint short of the
-    # strip's end) and those outside the bar's reach across the strip cannot be sprayed.
+    # A plant at x_p is past the bar once the cart's x exceeds x_p - min_x_m, the bar reaches it
+    # when the cart is at x_p, and the camera's footprint starts view_near_x_m ahead of the bar:
+    # those behind the footprint at the first frame (the strip's first ~38 cm with the nominal
+    # camera, 8 cm ahead of the bar), those the bar has not reached by the last frame (the camera
+    # stops a footprint short of the strip's end) and those outside the bar's reach across the
+    # strip cannot be sprayed.
     x_first_m = recorded.frames[0][1] if recorded.frames else a.start_x_m
     x_last_m = recorded.frames[-1][1] if recorded.frames else a.start_x_m
     recorded.reachable = reachable_plants(

@@ -5,6 +5,12 @@ sprayer, scored against the field's ground truth.
     .venv/bin/python benchmarks/bench_closed_loop.py [--speeds 0.5,1,2]
         [--detectors shipped,green,oracle] [--start-x-m 1.0] [--length-m 3.0]
         [--r50-length-m 1.0] [--model edge/models/nutsedge_edge.onnx]
+        [--field data/field-hard/field.json ...] [--repeats 2]
+
+``--field`` (repeatable) drives other fields than the bundled demo field (``camera.source =
+"sim:FIELD"``), ``--length-m 0`` each to its strip's end, ``--repeats N`` every case N times
+(real time: repeats differ), and the table ends with each detector's sums over the fields per
+speed.
 
 Detectors: ``shipped`` (the ONNX model, onnxruntime), ``green`` (the green-pixel threshold
 baseline, edge.sim.green), ``oracle`` (the field's true skeletons through the decoder: the cost
@@ -27,6 +33,8 @@ import time
 from pathlib import Path
 from typing import Any, cast
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import RESULTS, report
 
@@ -43,6 +51,7 @@ def run_case(
     model: str,
     sets: list[str],
     name: str,
+    field: str = "",
 ) -> dict[str, Any]:
     from edge.config import load_config
     from edge.daemon import Daemon
@@ -59,8 +68,10 @@ def run_case(
     base = ["sim.realtime=true", 'rerun.spec="off"', "run.log_json=true"]
     if model:
         base.append(f"model.path={json.dumps(model)}")
+    if field:
+        base.append(f"camera.source={json.dumps('sim:' + field)}")
     cfg = load_config(None, [*base, *sets])
-    field_map = load_field(DEFAULT_FIELD)
+    field_map = load_field(Path(field) if field else DEFAULT_FIELD)
     motion = CartMotion(profile=SpeedProfile.constant(speed_mps), start_x_m=start_x_m)
     camera = build_camera(cfg)
     engine: Any = None
@@ -72,6 +83,12 @@ def run_case(
         from bench_edge import torch_detector
 
         engine = torch_detector("r50", None)
+    if length_m <= 0:  # to the strip's end: the camera stops once its footprint reaches it
+        w_px, h_px = camera.image_size_wh
+        corners = np.array([[0, 0], [w_px - 1, 0], [0, h_px - 1], [w_px - 1, h_px - 1]], np.float64)
+        length_m = (
+            field_map.length_m - float(np.nanmax(camera.pixel_to_ground(corners)[:, 0])) - start_x_m - 0.05
+        )
     end_x_m = start_x_m + length_m
     rig = SimRig(cfg=cfg, realtime=cfg.sim.realtime, motion=motion)
     daemon = Daemon(
@@ -89,12 +106,13 @@ def run_case(
         targets=sprayer.targets(),
         field_map=field_map,
         extra={"detector": detector, "speed_mps": speed_mps, "summary": summary, "overrides": sets},
-        name=f"{detector}_{speed_mps:g}mps",
+        name=f"{detector}_{speed_mps:g}mps" + (f"_{field_map.path.parent.name}" if field else ""),
     )
     h = score.headline()
     return {
         "detector": detector,
         "speed_mps": speed_mps,
+        "field": field_map.path.parent.name,
         "camera_fps": cfg.camera.fps,
         "strip_m": round(region.length_m, 2),
         "frames": summary["frames"],
@@ -116,6 +134,34 @@ def run_case(
         "dropped": summary["targets_dropped"],
         "picture": str(paths["png"].relative_to(REPO)),
     }
+
+
+def sums_per_detector(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (detector, speed): plants, hits, false sprays and targets summed over every
+    field and repeat, the hit rate and targets per plant hit of those sums."""
+    out: dict[tuple[str, float], dict[str, Any]] = {}
+    for r in rows:
+        s = out.setdefault(
+            (r["detector"], r["speed_mps"]),
+            {
+                "detector": r["detector"],
+                "speed_mps": r["speed_mps"],
+                "field": "all (sum)",
+                "runs": 0,
+                "plants": 0,
+                "hit": 0,
+                "false_sprays": 0,
+                "targets": 0,
+                "false_targets": 0,
+            },
+        )
+        s["runs"] += 1
+        for k in ("plants", "hit", "false_sprays", "targets", "false_targets"):
+            s[k] += r[k] or 0
+    for s in out.values():
+        s["hit_rate"] = round(s["hit"] / s["plants"], 4) if s["plants"] else None
+        s["targets_per_plant_hit"] = round(s["targets"] / s["hit"], 3) if s["hit"] else None
+    return list(out.values())
 
 
 def _model_info(model: str) -> dict[str, Any]:
@@ -143,6 +189,13 @@ def main() -> int:
     ap.add_argument(
         "--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="daemon config override"
     )
+    ap.add_argument(
+        "--field",
+        action="append",
+        default=[],
+        help="field.json to drive (repeatable; default the demo field)",
+    )
+    ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--name", default="closed_loop", help="results: benchmarks/results/NAME.json and NAME/")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -156,20 +209,23 @@ def main() -> int:
             model=args.model,
             sets=args.set,
             name=args.name,
+            field=args.field[0] if args.field else "",
         )
         print(json.dumps(row))
         return 0
     speeds = [float(s) for s in args.speeds.split(",")]
     cases = []
-    for det in args.detectors.split(","):
-        if det == "r50":
-            cases.append((det, 0.5, args.r50_length_m))
-        else:
-            cases += [(det, s, args.length_m) for s in speeds]
+    for _repeat in range(args.repeats):
+        for fld in args.field or [""]:
+            for det in args.detectors.split(","):
+                if det == "r50":
+                    cases.append((det, 0.5, args.r50_length_m, fld))
+                else:
+                    cases += [(det, s, args.length_m, fld) for s in speeds]
     rows = []
     load_start = os.getloadavg()
     t0 = time.monotonic()
-    for det, speed, length in cases:
+    for det, speed, length, fld in cases:
         cmd = [
             sys.executable,
             __file__,
@@ -183,6 +239,7 @@ def main() -> int:
             args.model,
             "--name",
             args.name,
+            *(["--field", fld] if fld else []),
         ]
         for o in args.set:
             cmd += ["--set", o]
@@ -191,7 +248,7 @@ def main() -> int:
             print(proc.stderr[-3000:], file=sys.stderr)
             raise SystemExit(f"case {det} at {speed} m/s failed")
         rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-        print(f"  {det} {speed} m/s done ({time.monotonic() - t0:.0f} s)", file=sys.stderr)
+        print(f"  {det} {speed} m/s {fld} done ({time.monotonic() - t0:.0f} s)", file=sys.stderr)
     shipped_1 = next((r for r in rows if r["detector"] == "shipped" and r["speed_mps"] == 1.0), None)
     goals: dict[str, Any] = {"targets_shipped_1mps": GOALS_1MPS}
     if shipped_1 is not None:
@@ -202,6 +259,8 @@ def main() -> int:
             and shipped_1["pos_err_cm_p95"] <= GOALS_1MPS["pos_err_cm_p95_max"],
         }
     flat = [{k: v for k, v in r.items() if k not in ("dropped", "picture")} for r in rows]
+    if len(args.field) > 1 or args.repeats > 1:
+        flat += sums_per_detector(rows)
     report(
         args.name,
         flat,

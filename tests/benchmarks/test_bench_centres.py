@@ -44,6 +44,7 @@ def test_the_footprints_near_edge_is_where_the_daemons_camera_starts_seeing() ->
 
     at_bar = default_camera(camera_xy_cart_m=(0.0, 0.0), warn=False)
     ahead = default_camera(camera_xy_cart_m=(0.3, 0.0), warn=False)
-    # The footprint is symmetric about the camera: its near edge moves with the camera.
-    assert view_near_x_m(at_bar) < 0
-    assert abs(view_near_x_m(ahead) - view_near_x_m(at_bar) - 0.3) < 1e-9
+    # The nominal footprint reaches 0.217 m either side of the camera along the cart: its near
+    # edge (not its centre) moves with the camera.
+    assert abs(view_near_x_m(at_bar) + 0.2173) < 1e-3
+    assert abs(view_near_x_m(ahead) - 0.0827) < 1e-3

@@ -90,8 +90,8 @@ def test_centre_source_picks_the_centre_head_the_decoder_or_their_mean(
         run_dir = tmp_path / source
         _, s = run_daemon(edge_model_centres, run_dir, "run.max_frames=4", f'model.centre_source="{source}"')
         assert s["frames"] == 4 and s["targets_sent"] > 0
-        entries = read_journal(run_dir / "targets.jsonl").entries
-        sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries if e["event"] == "sent")
+        entries = [e for e in read_journal(run_dir / "targets.jsonl").entries if e["event"] == "sent"]
+        sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries)
     assert sent["model"] != sent["decoder"]
     assert sent["mean"] != sent["model"] and sent["mean"] != sent["decoder"]
 

@@ -47,9 +47,12 @@ def read_back(path: Path) -> tuple[Counter[str], dict[str, dict[str, list[Any]]]
     return rows, values
 
 
+@pytest.mark.parametrize("centre_source", ["mean", "model"])
 def test_a_run_reads_back_with_its_entities_and_log_lines(
-    tmp_path: Path, caplog: pytest.LogCaptureFixture
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, centre_source: str
 ) -> None:
+    """With the default centre_source ("mean") the skeletons are decoded before the send; with
+    "model" (the centre head alone) after it: the recording is the same either way."""
     caplog.set_level(logging.INFO)  # what `nutsedge run` sets up (edge.logs.setup_logging)
     rrd = tmp_path / "rec.rrd"
     cfg = load_config(
@@ -59,6 +62,7 @@ def test_a_run_reads_back_with_its_entities_and_log_lines(
             "sim.realtime=false",
             f'rerun.spec="save:{rrd}"',
             "run.log_json=false",
+            f'model.centre_source="{centre_source}"',
         ],
     )
     summary = Daemon(config=cfg, run_dir=tmp_path / "run").run()
@@ -115,8 +119,7 @@ def test_a_run_reads_back_with_its_entities_and_log_lines(
     if summary.get("spray_score", {}).get("hit"):
         assert rows["/field/sprays"] == 1
     assert rows["/world/footprint"] == 1
-    # The shipped model sprays at its centre head's points and decodes the skeletons after the
-    # send: they are still drawn.
+    # Decoded before or after the send, the skeletons are drawn.
     assert any(values["/camera/skeletons"]["LineStrips2D:strips"]), "no skeleton drawn"
     texts = [t for batch in values["/log"]["TextLog:text"] for t in batch]
     assert "nutsedge.daemon: started" in texts, texts
