@@ -193,6 +193,8 @@ def doctor_main(argv: list[str]) -> int:
     except (ValueError, OSError, cv2.error) as exc:  # CalibrationError is a ValueError
         results.append(("calibration", FAIL, str(exc)))
         cam = None
+    if cam is not None:
+        results.append(_doctor_reach(cfg, cam))
     try:
         model = model_path(cfg)
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
@@ -234,6 +236,39 @@ def doctor_main(argv: list[str]) -> int:
     for name, status, msg in results:
         print(f"{status:<4} {name}: {msg}")
     return 1 if any(status == FAIL for _, status, _ in results) else 0
+
+
+def _doctor_reach(cfg: Config, cam: Any) -> tuple[str, str, str]:
+    """Whether the camera sees the whole of the bar's reach: a plant in a band it never sees is
+    never sprayed. A WARN where a band is wider than the spray radius (the spray aimed at a plant
+    just inside the view still covers a band narrower than that)."""
+    from edge.targets import unseen_reach_m
+
+    foot = cam.footprint_cart_m()
+    lo, hi = unseen_reach_m(foot, cfg.targets.reach_y_m)
+    r0, r1 = cfg.targets.reach_y_m
+    ys = sorted(float(v) for v in foot[:, 1])
+    msg = (
+        f"the camera sees y {ys[1]:+.3f}..{ys[-2]:+.3f} m across the cart, the bar reaches "
+        f"{r0:+.3f}..{r1:+.3f} m (targets.reach_y_m)"
+    )
+    if max(lo, hi) <= cfg.targets.spray_radius_m:
+        return (
+            "reach",
+            OK,
+            msg
+            + (
+                f"; {100 * max(lo, hi):.1f} cm unseen at most, within the spray radius"
+                if max(lo, hi) > 0
+                else ""
+            ),
+        )
+    return (
+        "reach",
+        WARN,
+        msg + f": {100 * lo:.1f} cm on the low side and {100 * hi:.1f} cm on the high side are never "
+        "seen, so plants there are never sprayed; mount the camera higher or narrow targets.reach_y_m",
+    )
 
 
 def _doctor_link(cfg: Config, timeout_s: float) -> tuple[str, str, str]:

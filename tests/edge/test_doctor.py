@@ -48,3 +48,19 @@ def test_a_broken_part_is_a_fail_and_doctor_exits_1(
     out = capsys.readouterr().out
     assert "FAIL link: /dev/nutsedge-no-such-tty at 57600 baud: cannot open" in out, out
     assert rc == 1
+
+
+def test_a_reach_wider_than_the_view_is_a_warning(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    rc = nutsedge(
+        ["doctor", "--set", f'run.runs_dir="{tmp_path}"', "--set", "targets.reach_y_m=[-0.45, 0.45]"]
+    )
+    out = capsys.readouterr().out
+    (line,) = [ln for ln in out.splitlines() if ln.startswith(("ok   reach", "WARN reach"))]
+    # The nominal camera at 0.5 m sees +-0.326 m: 12.4 cm each side of a +-0.45 m bar is never seen.
+    assert line.startswith("WARN reach") and "12.4 cm on the low side and 12.4 cm on the high side" in line, (
+        out
+    )
+    assert rc == 0
+    capsys.readouterr()
+    nutsedge(["doctor", "--set", f'run.runs_dir="{tmp_path}"'])
+    assert "ok   reach" in capsys.readouterr().out

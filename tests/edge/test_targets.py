@@ -7,6 +7,7 @@ from edge.targets import (
     box_touches_edge,
     describe_centre_source,
     spray_point_px,
+    unseen_reach_m,
 )
 
 
@@ -252,3 +253,15 @@ def test_the_centre_source_is_described_as_it_is_used() -> None:
     assert describe_centre_source("model", has_head=True) == "the centre head"
     assert describe_centre_source("decoder", has_head=True) == "the skeleton decoder"
     assert describe_centre_source("mean", has_head=False) == "the skeleton decoder"
+
+
+def test_the_unseen_part_of_the_reach_is_what_the_footprint_leaves_on_each_side() -> None:
+    import numpy as np
+
+    rect = np.array([[0.5, -0.3], [0.5, 0.3], [0.1, 0.3], [0.1, -0.3]])
+    assert unseen_reach_m(rect, (-0.35, 0.35)) == pytest.approx((0.05, 0.05))
+    assert unseen_reach_m(rect, (-0.25, 0.3)) == (0.0, 0.0)
+    # A yawed camera: the span seen at every x is between the second-lowest and second-highest y.
+    trapezoid = np.array([[0.5, -0.32], [0.5, 0.28], [0.1, 0.31], [0.1, -0.29]])
+    assert unseen_reach_m(trapezoid, (-0.35, 0.35)) == pytest.approx((0.06, 0.07))
+    assert unseen_reach_m(np.full((4, 2), np.nan), (-0.35, 0.35)) == (float("inf"), float("inf"))
