@@ -8,8 +8,9 @@ on the same detections (issue 16, item 3).
 For every model and set: each image is inferred once (onnxruntime, 2 threads); every true plant
 whose best box (IoU ≥ 0.5, as ``nutsedge eval``) was found gets the distance from its true
 centre to (a) the decoder's centre (edge/skeleton: where the decoded leaves meet, the model's
-centre head ignored) and (b) the head's centre (the ``centres`` output; absent for a model
-without the head), and, for scale, (c) the box centre. Rows give p50 / p90 / p95 in frame px,
+centre head ignored), (b) the head's centre (the ``centres`` output; absent for a model
+without the head), (c) their mean (the edge's default spray point, ``model.centre_source =
+"mean"``; the head's alone where the decoder finds none), and, for scale, (d) the box centre. Rows give p50 / p90 / p95 in frame px,
 for all plants and for plants whose box touches the image edge (cut plants) and those that do
 not. Writes benchmarks/results/NAME.json.
 """
@@ -40,6 +41,7 @@ def _pcts(errs: list[float]) -> dict[str, float | None]:
 def measure(model: str, data: str, limit: int = 0) -> list[dict[str, Any]]:
     from edge.inference import InferenceEngine
     from edge.skeleton import decode_instance
+    from edge.targets import spray_point_px
     from train.coco import load_coco
     from train.materials.library import read_rgb
     from train.metrics.matching import box_iou_matrix
@@ -71,6 +73,8 @@ def measure(model: str, data: str, limit: int = 0) -> list[dict[str, Any]]:
             found = {
                 "decoder": dec,
                 "head": m.centre_px,
+                # The edge's default spray point (model.centre_source = "mean").
+                "mean": spray_point_px(m.centre_px, dec, "mean") if m.centre_px is not None else None,
                 "box centre": ((bb[0] + bb[2]) / 2, (bb[1] + bb[3]) / 2),
             }
             for source, c in found.items():
