@@ -21,6 +21,7 @@ if TYPE_CHECKING:
 
     import numpy as np
 
+    from edge.config_schema import CentreSource
     from train.evaluate import EvalResult
 
 
@@ -40,6 +41,13 @@ def main(argv: list[str]) -> int:
     p.add_argument("--limit", type=int, default=0, help="only the first N images")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    p.add_argument(
+        "--centre-source",
+        choices=["mean", "model", "decoder"],
+        default="mean",
+        help="the centre a model with a centre head is scored by (as the edge's model.centre_source): "
+        "mean (the edge's default spray point), model (the head alone) or decoder",
+    )
     a = p.parse_args(argv)
     from train.evaluate import format_table, write_result
 
@@ -55,7 +63,13 @@ def main(argv: list[str]) -> int:
         return 2
     try:
         result = _evaluate_with_progress(
-            a.model, a.data, threads=a.threads, limit=a.limit, category=a.category, show=not a.no_progress
+            a.model,
+            a.data,
+            threads=a.threads,
+            limit=a.limit,
+            category=a.category,
+            show=not a.no_progress,
+            centre_source=a.centre_source,
         )
     except (ModelError, DatasetError, ValueError, OSError) as exc:
         print(f"nutsedge eval: {exc}", file=sys.stderr)
@@ -74,13 +88,21 @@ def main(argv: list[str]) -> int:
 
 
 def _evaluate_with_progress(
-    model: str, data: str, *, threads: int, limit: int, category: str | None, show: bool
+    model: str,
+    data: str,
+    *,
+    threads: int,
+    limit: int,
+    category: str | None,
+    show: bool,
+    centre_source: CentreSource = "mean",
 ) -> EvalResult:
     """``evaluate`` over the edge's InferenceEngine (or a baseline detector), with a progress
     line (one tick an image)."""
     from edge.inference import InferenceEngine, InferenceResult
     from train.coco import load_coco
     from train.evaluate import evaluate
+    from train.metrics import EvalParams
     from train.progress import Progress
 
     detect: Callable[[np.ndarray], InferenceResult]
@@ -99,7 +121,9 @@ def _evaluate_with_progress(
             bar.update(1, detections=len(result.instances))
             return result
 
-        return evaluate(infer, data, limit=limit, category=category)
+        return evaluate(
+            infer, data, limit=limit, category=category, params=EvalParams(centre_source=centre_source)
+        )
 
 
 if __name__ == "__main__":

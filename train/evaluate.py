@@ -13,6 +13,7 @@ recall at box IoU ≥ 0.5 and the centre error in pixels (p50 / p95 over true pl
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -23,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from edge.inference import InferenceEngine, InferenceResult
-from edge.skeleton import decode_instance
+from edge.skeleton import CentreMethod, decode_instance
+from edge.targets import spray_point_px
 from train.coco import ImageRecord, load_coco
 from train.materials.library import read_rgb
 from train.metrics import EvalParams, HumanPlant, ImageEval, ModelPlant, TruePlant, evaluate_image
@@ -103,12 +105,14 @@ def evaluate(
         model = []
         for inst in res.instances:
             dec = decode_instance(
-                inst.prob_box,
-                params=params.decoder,
-                offset_uv_px=inst.offset_uv_px,
-                score=inst.score,
-                centre_px=inst.centre_px,
+                inst.prob_box, params=params.decoder, offset_uv_px=inst.offset_uv_px, score=inst.score
             )
+            spray = spray_point_px(inst.centre_px, dec.centre_px, params.centre_source)
+            if spray != dec.centre_px:  # the head's point, or the mean of head and decoder
+                method: CentreMethod = (
+                    "mean" if dec.centre_px is not None and spray != inst.centre_px else "head"
+                )
+                dec = dataclasses.replace(dec, centre_px=spray, centre_method=method)
             model.append(
                 ModelPlant(
                     box_xyxy_px=inst.box_xyxy_px,

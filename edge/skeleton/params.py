@@ -13,7 +13,7 @@ FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 F64Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
-CentreMethod = Literal["median", "segments", "centroid", "head", "none"]
+CentreMethod = Literal["median", "segments", "centroid", "head", "mean", "none"]
 
 DEFAULT_NSPM_SIGMA_PX = 12.0
 """σ of the NSPM the model was trained on (eq. (3), paper IV-A.2); the model file carries it."""
@@ -144,7 +144,8 @@ class DecodedPlant:
     skeleton_mask: bool [h, w] S_o over the input map (map coordinates; see ``offset_uv_px``).
     segments_px: float32 [K, 4] leaf segments (u1, v1, u2, v2) in frame px, inner end first.
     centre_px: (u, v) frame px, or None when nothing was decoded (centre_method "none"); the
-        model's centre-head centre where it has one (centre_method "head").
+        model's centre-head centre where it has one (centre_method "head"), or halfway between
+        the two (centre_method "mean": edge.targets.spray_point_px).
     mean_prob: mean input probability over the skeleton pixels (0 for an empty skeleton).
     score: the detector's score for the instance, when the caller gave one.
     """

@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from edge.config_schema import CentreSource
 from edge.skeleton import DecodedPlant, DecoderParams, decode_instance
 from train.metrics.matching import DEFAULT_MATCH_IOU, box_iou_matrix, match_boxes
 from train.metrics.rates import DensityCounts, Weighted, density_counts, size_weighted
@@ -86,6 +87,9 @@ class EvalParams:
     truth_iou: float = 0.5
     truth_centre_px: float = 15.0
     decoder: DecoderParams = field(default_factory=DecoderParams)
+    centre_source: CentreSource = "mean"
+    """Which centre a model with a centre head is scored by: the edge's spray point (its
+    ``model.centre_source``, "mean" by default), the head's ("model") or the decoder's."""
 
 
 @dataclass(frozen=True, kw_only=True)
