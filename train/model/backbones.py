@@ -17,6 +17,7 @@ import torch
 from torch import nn
 from torchvision.models import mobilenet_v3_large, resnet18, resnet50, resnet101
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
+from torchvision.ops import FrozenBatchNorm2d
 from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork, LastLevelMaxPool
 
 from train.model.config import BACKBONES, LITE0_BACKBONES, ConfigError
@@ -68,7 +69,14 @@ class BodyWithFPN(nn.Module):
 
 def norm_factory(norm: str, *, eps: float = 1e-5, momentum: float = 0.1) -> Callable[[int], nn.Module]:
     """``"batch"`` → trainable BatchNorm2d (``eps``, ``momentum``); ``"group"`` → GroupNorm with
-    up to 32 groups dividing C."""
+    up to 32 groups dividing C; ``"frozen"`` → torchvision's FrozenBatchNorm2d (``eps``): the same
+    state_dict keys as BatchNorm2d (no ``num_batches_tracked``), statistics and affine fixed."""
+    if norm == "frozen":
+
+        def frozen_norm(channels: int) -> nn.Module:
+            return FrozenBatchNorm2d(channels, eps=eps)
+
+        return frozen_norm
     if norm == "batch":
 
         def batch_norm(channels: int) -> nn.Module:
@@ -81,7 +89,7 @@ def norm_factory(norm: str, *, eps: float = 1e-5, momentum: float = 0.1) -> Call
             return nn.GroupNorm(math.gcd(32, channels), channels)
 
         return group_norm
-    raise ConfigError(f"model.norm: must be 'batch' or 'group', got {norm!r}")
+    raise ConfigError(f"model.norm: must be 'batch', 'group' or 'frozen', got {norm!r}")
 
 
 def build_backbone(*, name: str, norm: str, fpn_channels: int) -> BuiltBackbone:

@@ -33,7 +33,7 @@ Architecture = Literal["mask_rcnn", "faster_rcnn"]
 ARCHITECTURES: tuple[Architecture, ...] = get_args(Architecture)
 MaskLoss = Literal["kl", "ce"]
 MASK_LOSSES: tuple[MaskLoss, ...] = get_args(MaskLoss)
-Norm = Literal["batch", "group"]
+Norm = Literal["batch", "group", "frozen"]
 NORMS: tuple[Norm, ...] = get_args(Norm)
 
 _Choice = TypeVar("_Choice", bound=str)
@@ -93,7 +93,9 @@ class ModelConfig:
     """"kl": eq. (6) against P_S (or a binary mask); "ce": eq. (5), torchvision's BCE on binary masks."""
     backbone: Backbone = "mobilenet_v3_large_fpn"
     norm: Norm = "batch"
-    """Trainable "batch" norm or "group" norm (32 groups); frozen BN is a no-op from scratch."""
+    """Trainable "batch" norm, "group" norm (32 groups), or "frozen" BatchNorm (fixed statistics
+    and affine: a no-op from scratch, what training from an exported ONNX file needs, whose
+    BatchNorm is folded into its convolutions: train/model/from_onnx.py)."""
     fpn_channels: int = 256
     num_classes: int = 2
     """Including background (1 = nutsedge)."""

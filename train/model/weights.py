@@ -1,7 +1,8 @@
 """Initial weights from a local file (e.g. a torchvision COCO checkpoint a user copied in).
 
 Nothing is downloaded. Accepted files: a bare ``state_dict``, or a dict with a ``"model"`` key
-(our checkpoints, torchvision reference checkpoints). Keys are matched by name and shape:
+(our checkpoints, torchvision reference checkpoints), or an ONNX file ``nutsedge export`` wrote
+(its weights recovered by train/model/from_onnx.py; needs ``[model] norm = "frozen"``). Keys are matched by name and shape:
 
 - parameters whose shape differs only in the class-specific predictors (COCO's 91 classes against
   our 2) are skipped and stay random (``roi_heads.box_predictor.*``,
@@ -51,6 +52,22 @@ def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     return {str(k).removeprefix("module."): v for k, v in obj.items()}
 
 
+def _onnx_state_dict(model: nn.Module, path: Path) -> dict[str, torch.Tensor]:
+    """The weights of an exported ONNX file (train/model/from_onnx.py); its body's BatchNorm is
+    folded, so the model must keep its norms frozen (``[model] norm = "frozen"``)."""
+    from train.model.from_onnx import OnnxWeightsError, state_dict_from_onnx
+
+    if any(isinstance(m, nn.BatchNorm2d) for m in model.modules()):
+        raise InitWeightsError(
+            f'{path}: an exported ONNX file holds its BatchNorm folded into the convolutions; set [model] norm = "frozen" '
+            "to start from it (trainable BatchNorm would need the statistics the file no longer has)"
+        )
+    try:
+        return state_dict_from_onnx(model, path)
+    except OnnxWeightsError as exc:
+        raise InitWeightsError(str(exc)) from exc
+
+
 def _short(keys: Sequence[str], n: int = 8) -> str:
     return ", ".join(keys[:n]) + (f" ... (+{len(keys) - n} more)" if len(keys) > n else "")
 
@@ -60,7 +77,7 @@ def load_initial_weights(
 ) -> LoadReport:
     """Copy the fitting tensors of ``path`` into ``model``; raise InitWeightsError on any misfit."""
     p = Path(path)
-    src = read_state_dict(p)
+    src = _onnx_state_dict(model, p) if p.suffix == ".onnx" else read_state_dict(p)
     dst = model.state_dict()
     loaded: list[str] = []
     skipped: list[str] = []

@@ -1,0 +1,93 @@
+"""Training can start from an exported ONNX file: its weights, BatchNorm folded, come back exactly."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from edge.inference import InferenceEngine
+from export.pipeline import export_model
+from train.model.builders import build_model
+from train.model.weights import InitWeightsError, load_initial_weights
+from train.training.config import RunConfig
+
+
+def _cfg(backbone: str = "mobilenet_v3_large_fpn", norm: str = "batch", **changes: Any) -> RunConfig:
+    """The tiny test model (tests/helpers/tiny_model.py) with ``backbone`` and ``norm``."""
+    from helpers.tiny_model import tiny_config
+
+    cfg = tiny_config(input_width_px=192, input_height_px=128, **changes)
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, backbone=backbone, norm=norm))
+
+
+def _export(cfg: RunConfig, out: Path, *, seed: int) -> Path:
+    torch.manual_seed(seed)
+    model = build_model(cfg.model).eval()
+    with torch.no_grad():
+        # No two tensors alike, as in a trained model (the exporter stores equal tensors once,
+        # under one name: the zero biases of a fresh model), and BatchNorm statistics far from the
+        # identity, so that folding shows.
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.01)
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.normal_(0.0, 0.3)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.normal_(0.0, 0.2)
+    export_model(
+        model=model,
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=out,
+        evaluation={},
+        code_version="test",
+        score_threshold=0.0,
+    )
+    return out
+
+
+@pytest.mark.parametrize("backbone", ["efficientnet_lite0_fpn_s16", "mobilenet_v3_large_fpn"])
+def test_weights_recovered_from_onnx_export_to_the_same_outputs(tmp_path: Path, backbone: str) -> None:
+    torch.set_num_threads(1)
+    cfg = _cfg(backbone, detections_per_img=5, box_score_thresh=0.0, centre_head=True)
+    original = _export(cfg, tmp_path / "original.onnx", seed=0)
+    frozen = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, norm="frozen"))
+    model = build_model(frozen.model)
+    report = load_initial_weights(model, original)
+    assert len(report.loaded) == len([k for k in model.state_dict() if not k.endswith("num_batches_tracked")])
+    again = tmp_path / "again.onnx"
+    export_model(
+        model=model.eval(),
+        config=frozen,
+        config_dict=frozen.to_dict(),
+        out=again,
+        evaluation={},
+        code_version="test",
+        score_threshold=0.0,
+    )
+    a, b = InferenceEngine(model_path=original, threads=1), InferenceEngine(model_path=again, threads=1)
+    x = np.random.default_rng(1).random((1, 3, 128, 192), dtype=np.float32)
+    out_a, out_b = a.run(x), b.run(x)
+    assert len(out_a["boxes"]) == 5
+    for name in ("boxes", "scores", "mask_probs", "centres"):
+        np.testing.assert_allclose(out_b[name], out_a[name], rtol=1e-4, atol=1e-4, err_msg=name)
+
+
+def test_an_onnx_file_needs_frozen_batchnorm(tmp_path: Path) -> None:
+    cfg = _cfg()
+    original = _export(cfg, tmp_path / "original.onnx", seed=0)
+    with pytest.raises(InitWeightsError, match='norm = "frozen"'):
+        load_initial_weights(build_model(cfg.model), original)
+
+
+def test_an_onnx_file_of_another_architecture_is_refused(tmp_path: Path) -> None:
+    original = _export(_cfg(), tmp_path / "original.onnx", seed=0)
+    other = _cfg("efficientnet_lite0_fpn_s16", norm="frozen")
+    with pytest.raises(InitWeightsError, match=r"original\.onnx"):
+        load_initial_weights(build_model(other.model), original)
