@@ -35,6 +35,25 @@ class WrapError(ValueError):
     """The model cannot be wrapped for export (wrong type or configuration)."""
 
 
+def _unfreeze_norms(module: nn.Module) -> None:
+    """Each FrozenBatchNorm2d (``[model] norm = "frozen"``) as the eval-mode BatchNorm2d it equals,
+    in place: the exporter folds a BatchNorm2d into the convolution before it, a FrozenBatchNorm2d
+    it would leave as a Mul and an Add per layer."""
+    from torchvision.ops import FrozenBatchNorm2d
+
+    for name, child in list(module.named_children()):
+        if isinstance(child, FrozenBatchNorm2d):
+            bn = nn.BatchNorm2d(child.weight.numel(), eps=child.eps).eval()
+            with torch.no_grad():
+                bn.weight.copy_(child.weight)
+                bn.bias.copy_(child.bias)
+                bn.running_mean = child.running_mean.clone()
+                bn.running_var = child.running_var.clone()
+            setattr(module, name, bn)
+        else:
+            _unfreeze_norms(child)
+
+
 class EdgeExportModule(nn.Module):
     """``module(image) -> (boxes, scores, labels[, mask_probs[, centres]])`` for a torchvision-style detector.
 
@@ -56,6 +75,7 @@ class EdgeExportModule(nn.Module):
                     "Mask R-CNN / Faster R-CNN as train.model.builders.build_model makes"
                 )
         inner = copy.deepcopy(model).eval()
+        _unfreeze_norms(inner)
         if hasattr(inner.roi_heads, "mask_nms_thresh"):
             inner.roi_heads.mask_nms_thresh = None  # data dependent: left to the edge
         self.backbone = inner.backbone

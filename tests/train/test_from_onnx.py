@@ -77,6 +77,11 @@ def test_weights_recovered_from_onnx_export_to_the_same_outputs(tmp_path: Path, 
     assert len(out_a["boxes"]) == 5
     for name in ("boxes", "scores", "mask_probs", "centres"):
         np.testing.assert_allclose(out_b[name], out_a[name], rtol=1e-4, atol=1e-4, err_msg=name)
+    # The frozen norms were exported folded into their convolutions again: the same graph.
+    import onnx
+
+    ops = [sorted(n.op_type for n in onnx.load(str(f)).graph.node) for f in (original, again)]
+    assert ops[0] == ops[1]
 
 
 def test_an_onnx_file_needs_frozen_batchnorm(tmp_path: Path) -> None:
