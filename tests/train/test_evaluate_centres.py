@@ -13,24 +13,12 @@ from train.metrics import EvalParams
 
 @pytest.fixture(scope="module")
 def small_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from train.materials.library import save_library
-    from train.materials.procedural import procedural_materials
-    from train.synth.dataset import SynthConfig, synth_dataset
-    from train.synth.recombine import RecombineParams
+    from helpers.small_set import small_synth_set
 
     root = tmp_path_factory.mktemp("eval-centres")
-    templates, bgs = procedural_materials(n_templates=4, n_backgrounds=2, seed=1, patch_px=240)
-    save_library(root / "lib", templates, bgs, sigma_px=4.0)
-    cfg = SynthConfig(
-        n_images=4,
-        workers=1,
-        size_wh=(600, 400),
-        background_pool=2,
-        seed=3,
-        recombine=RecombineParams(density_per_mpx=(20, 30)),
+    return small_synth_set(
+        root, n_images=4, size_wh=(600, 400), density_per_mpx=(20, 30), n_templates=4, patch_px=240
     )
-    synth_dataset(root / "lib", root / "ds", cfg, progress=False)
-    return root / "ds" / "annotations.json"
 
 
 def test_the_mean_is_halfway_between_the_heads_and_the_decoders_centre(small_set: Path) -> None:

@@ -40,8 +40,12 @@ def _export(cfg: RunConfig, out: Path, *, seed: int) -> Path:
                 m.running_var.uniform_(0.5, 2.0)
                 m.weight.uniform_(0.5, 1.5)
                 m.bias.normal_(0.0, 0.2)
+    return _write(model, cfg, out)
+
+
+def _write(model: torch.nn.Module, cfg: RunConfig, out: Path) -> Path:
     export_model(
-        model=model,
+        model=model.eval(),
         config=cfg,
         config_dict=cfg.to_dict(),
         out=out,
@@ -61,16 +65,7 @@ def test_weights_recovered_from_onnx_export_to_the_same_outputs(tmp_path: Path, 
     model = build_model(frozen.model)
     report = load_initial_weights(model, original)
     assert len(report.loaded) == len([k for k in model.state_dict() if not k.endswith("num_batches_tracked")])
-    again = tmp_path / "again.onnx"
-    export_model(
-        model=model.eval(),
-        config=frozen,
-        config_dict=frozen.to_dict(),
-        out=again,
-        evaluation={},
-        code_version="test",
-        score_threshold=0.0,
-    )
+    again = _write(model, frozen, tmp_path / "again.onnx")
     a, b = InferenceEngine(model_path=original, threads=1), InferenceEngine(model_path=again, threads=1)
     x = np.random.default_rng(1).random((1, 3, 128, 192), dtype=np.float32)
     out_a, out_b = a.run(x), b.run(x)

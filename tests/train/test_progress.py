@@ -72,24 +72,11 @@ def test_eta_counts_only_the_steps_max_steps_leaves() -> None:
 
 
 def test_eval_shows_progress(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from train.materials.library import save_library
-    from train.materials.procedural import procedural_materials
-    from train.synth.dataset import SynthConfig, synth_dataset
-    from train.synth.recombine import RecombineParams
+    from helpers.small_set import small_synth_set
 
-    templates, bgs = procedural_materials(n_templates=3, n_backgrounds=2, seed=1, patch_px=160)
-    save_library(tmp_path / "lib", templates, bgs, sigma_px=4.0)
-    cfg = SynthConfig(
-        n_images=3,
-        workers=1,
-        size_wh=(256, 192),
-        background_pool=2,
-        seed=3,
-        recombine=RecombineParams(density_per_mpx=(40, 80)),
-    )
-    synth_dataset(tmp_path / "lib", tmp_path / "ds", cfg, progress=False)
+    annotations = small_synth_set(tmp_path, n_images=3, size_wh=(256, 192), density_per_mpx=(40, 80))
     out = tmp_path / "eval.json"
-    data = str(tmp_path / "ds" / "annotations.json")
+    data = str(annotations)
     assert nutsedge(["eval", str(SHIPPED_MODEL), "--data", data, "--out", str(out), "--threads", "1"]) == 0
     err = capsys.readouterr().err
     assert "eval [" in err and "3/3" in err and "\r" not in err, err  # pytest's capture is not a TTY
