@@ -41,6 +41,13 @@ $BIN/nutsedge synth images --library data/lib-hard --out data/ds-hard -n 100 --s
 # A longer strip in the demo field's own style (procedural materials, no appearance preset), so
 # that the demo-style closed-loop figures rest on ~100 plants with the demo field.
 [ -f data/field-own/field.json ] || $BIN/nutsedge synth field --out data/field-own --length-m 16 --density 8 --seed 4244
+# Two validation fields for choosing send and centre rules (targets.min_confidence,
+# model.centre_source; never in a table of the model card): the hard preset with the second
+# training library (seed 1), and the demo's style.
+[ -f data/lib-train2/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train2 --templates 60 --backgrounds 16 --seed 1
+[ -f data/field-val-hard/field.json ] || $BIN/nutsedge synth field --out data/field-val-hard --length-m 12 --density 8 \
+    --lighting 0.3 --library data/lib-train2 --seed 4250 --appearance hard
+[ -f data/field-val-own/field.json ] || $BIN/nutsedge synth field --out data/field-val-own --length-m 8 --density 8 --seed 4251
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
 train() {  # CONFIG RUN_DIR: start, or resume from the newest checkpoint; a finished run is kept
   if [ -f "$2/model_final.pt" ]; then return 0; fi
