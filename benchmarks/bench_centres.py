@@ -192,11 +192,7 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
 
 def view_near_x_m(camera: Any) -> float:
     """The nearest cart x (m) the camera sees on the ground: the footprint's edge towards the bar."""
-    w, h = camera.image_size_wh
-    border = [(u, v) for u in np.linspace(0, w - 1, 25) for v in (0, h - 1)]
-    border += [(u, v) for u in (0, w - 1) for v in np.linspace(0, h - 1, 17)]
-    ground = camera.pixel_to_ground(np.array(border, np.float64))
-    return float(np.nanmin(ground[:, 0]))
+    return float(np.nanmin(camera.footprint_cart_m()[:, 0]))
 
 
 def reachable_plants(

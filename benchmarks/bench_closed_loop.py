@@ -84,11 +84,8 @@ def run_case(
 
         engine = torch_detector("r50", None)
     if length_m <= 0:  # to the strip's end: the camera stops once its footprint reaches it
-        w_px, h_px = camera.image_size_wh
-        corners = np.array([[0, 0], [w_px - 1, 0], [0, h_px - 1], [w_px - 1, h_px - 1]], np.float64)
-        length_m = (
-            field_map.length_m - float(np.nanmax(camera.pixel_to_ground(corners)[:, 0])) - start_x_m - 0.05
-        )
+        ahead_m = float(np.nanmax(camera.footprint_cart_m()[:, 0]))
+        length_m = field_map.length_m - ahead_m - start_x_m - 0.05
     end_x_m = start_x_m + length_m
     rig = SimRig(cfg=cfg, realtime=cfg.sim.realtime, motion=motion)
     daemon = Daemon(

@@ -242,16 +242,14 @@ def _doctor_reach(cfg: Config, cam: Any) -> tuple[str, str, str]:
     """Whether the camera sees the whole of the bar's reach: a plant in a band it never sees is
     never sprayed. A WARN where a band is wider than the spray radius (the spray aimed at a plant
     just inside the view still covers a band narrower than that)."""
-    from edge.targets import unseen_reach_m
+    from edge.targets import seen_span_y_m, unseen_reach_m
 
     foot = cam.footprint_cart_m()
     lo, hi = unseen_reach_m(foot, cfg.targets.reach_y_m)
     r0, r1 = cfg.targets.reach_y_m
-    ys = sorted(float(v) for v in foot[:, 1])
-    msg = (
-        f"the camera sees y {ys[1]:+.3f}..{ys[-2]:+.3f} m across the cart, the bar reaches "
-        f"{r0:+.3f}..{r1:+.3f} m (targets.reach_y_m)"
-    )
+    span = seen_span_y_m(foot)
+    seen = "no part of the ground" if span is None else f"y {span[0]:+.3f}..{span[1]:+.3f} m across the cart"
+    msg = f"the camera sees {seen}, the bar reaches {r0:+.3f}..{r1:+.3f} m (targets.reach_y_m)"
     if max(lo, hi) <= cfg.targets.spray_radius_m:
         return (
             "reach",

@@ -193,19 +193,27 @@ def grounded_sightings(
     return grounded, sightings
 
 
+def seen_span_y_m(footprint_cart_m: npt.NDArray[np.float64]) -> tuple[float, float] | None:
+    """The lateral span (cart y, m) the camera sees at every x of its ground footprint
+    (``CameraModel.footprint_cart_m``, [4, 2]): between the second-lowest and second-highest
+    corner y (a yawed or tilted camera's footprint is not a rectangle); None without 4 finite
+    corners."""
+    y = np.sort(np.asarray(footprint_cart_m, np.float64).reshape(-1, 2)[:, 1])
+    if len(y) < 4 or not np.all(np.isfinite(y)):
+        return None
+    return (float(y[1]), float(y[-2]))
+
+
 def unseen_reach_m(
     footprint_cart_m: npt.NDArray[np.float64], reach_y_m: tuple[float, float]
 ) -> tuple[float, float]:
     """How much of the bar's reach across the cart (``targets.reach_y_m``) the camera never sees,
-    on the low-y and the high-y side, m (0 where the view covers it). ``footprint_cart_m`` [4, 2]
-    is the image's outline on the ground (``CameraModel.footprint_cart_m``); the lateral span seen
-    at every x of it lies between its second-lowest and second-highest corner y (a yawed or tilted
-    camera's footprint is not a rectangle)."""
-    y = np.sort(np.asarray(footprint_cart_m, np.float64).reshape(-1, 2)[:, 1])
-    if len(y) < 4 or not np.all(np.isfinite(y)):
+    on the low-y and the high-y side, m (0 where the view covers it; inf without a footprint),
+    outside :func:`seen_span_y_m`."""
+    span = seen_span_y_m(footprint_cart_m)
+    if span is None:
         return (math.inf, math.inf)
-    seen_lo, seen_hi = float(y[1]), float(y[-2])
-    return (max(0.0, seen_lo - reach_y_m[0]), max(0.0, reach_y_m[1] - seen_hi))
+    return (max(0.0, span[0] - reach_y_m[0]), max(0.0, reach_y_m[1] - span[1]))
 
 
 def drop_reason(

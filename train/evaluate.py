@@ -107,11 +107,12 @@ def evaluate(
             dec = decode_instance(
                 inst.prob_box, params=params.decoder, offset_uv_px=inst.offset_uv_px, score=inst.score
             )
-            spray = spray_point_px(inst.centre_px, dec.centre_px, params.centre_source)
-            if spray != dec.centre_px:  # the head's point, or the mean of head and decoder
+            if inst.centre_px is not None and (params.centre_source != "decoder" or dec.centre_px is None):
+                # The head's point, or the mean of head and decoder (spray_point_px's rules).
                 method: CentreMethod = (
-                    "mean" if dec.centre_px is not None and spray != inst.centre_px else "head"
+                    "head" if params.centre_source == "model" or dec.centre_px is None else "mean"
                 )
+                spray = spray_point_px(inst.centre_px, dec.centre_px, params.centre_source)
                 dec = dataclasses.replace(dec, centre_px=spray, centre_method=method)
             model.append(
                 ModelPlant(
