@@ -19,7 +19,7 @@ from rerun.chunk import RrdReader
 from edge.config import load_config
 from edge.daemon import Daemon
 
-FRAMES = 24  # the demo field's first plant is detected from about frame 12 (1 m/s, 30 fps)
+FRAMES = 48  # the demo field's first plant is detected from frame 12-17 or later (the camera's noise varies; 1 m/s, 30 fps)
 PER_FRAME = (
     "/camera/image",
     "/camera/detections",
