@@ -14,7 +14,9 @@ is capped at the camera's. The simulated camera renders only the frames the loop
 (grab/retrieve, edge/capture.py); two more cases repeat the first rate (with Rerun on) with a
 camera that renders every frame it produces (``sim_render = every grab``: what a camera that
 costs CPU per frame would do to the loop), and with glibc's own (dynamic) mmap threshold instead
-of the fixed one `nutsedge run` sets (edge/memory.py). ``--repeats N`` runs those ONNX cases N
+of the fixed one `nutsedge run` sets (edge/memory.py), and with the loop taking the newest frame
+however old (``camera.fresh_frame_periods = 1``) instead of waiting for the next one when the
+newest has waited over half a period (the default). ``--repeats N`` runs those ONNX cases N
 times, interleaved, and adds their medians (runs on this machine vary by ±20 %).
 
 Cases: the shipped ONNX model with Rerun off and with the default rotating recording; the same
@@ -104,6 +106,8 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
         f"rerun.image_every_n={args.rerun_image_every_n}",
         "run.log_json=true",
     ]
+    if args.newest_always:
+        sets.append("camera.fresh_frame_periods=1")
     if args.model:
         sets.append(f"model.path={json.dumps(args.model)}")
     engine = None if args.case == "onnx" else torch_detector(args.case, args.checkpoint)
@@ -127,6 +131,7 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "recording_mb": round(rec_bytes / 1e6, 2),
         "frames_skipped": daemon.parts.grabber.stats.replaced if daemon.parts.grabber else None,
+        "waits_for_fresh": daemon.parts.grabber.stats.waited_for_fresh if daemon.parts.grabber else None,
         **score,
     }
 
@@ -140,7 +145,7 @@ def _score(daemon: Any, cfg: Any, summary: dict[str, Any]) -> dict[str, Any]:
 
 def _medians_over_repeats(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per case (all but the figures), the median of fps, latency and memory over its repeats."""
-    keys = ("detector", "rerun", "camera_fps", "sim_render", "mmap_threshold")
+    keys = ("detector", "rerun", "camera_fps", "sim_render", "mmap_threshold", "frame_taken")
     figures = ("fps", "latency_ms_p50", "latency_ms_p95", "peak_rss_mb", "cpu_share")
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
@@ -165,6 +170,7 @@ def main() -> int:
     ap.add_argument("--camera-fps", type=float, nargs="+", default=[30.0, 10.0])
     ap.add_argument("--glibc-mmap", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--eager-sim", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--newest-always", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--repeats", type=int, default=1, help="run the ONNX cases this many times, interleaved")
     ap.add_argument("--rerun-image-every-n", type=int, default=1, help="rerun.image_every_n of the cases")
     ap.add_argument("--case", help=argparse.SUPPRESS)
@@ -182,6 +188,9 @@ def main() -> int:
     # of the fixed one `nutsedge run` sets (edge/memory.py): what each of those costs.
     onnx_cases.append(("onnx", "default", args.frames, fps0, "eager_sim"))
     onnx_cases.append(("onnx", "default", args.frames, fps0, "glibc_mmap"))
+    # ... and with the loop taking the newest frame however long it has waited
+    # (camera.fresh_frame_periods = 1, as before 2026-12-20) instead of passing over a stale one.
+    onnx_cases.append(("onnx", "default", args.frames, fps0, "newest_always"))
     models = [args.model] + ([args.candidate] if args.candidate else [])
     cases = [(rep, *c, m) for rep in range(args.repeats) for c in onnx_cases for m in models]
     if args.checkpoint:
@@ -226,6 +235,7 @@ def main() -> int:
                 "camera_fps": camera_fps,
                 "sim_render": "every grab" if variant == "eager_sim" else "frames taken",
                 "mmap_threshold": "glibc dynamic" if variant == "glibc_mmap" else "fixed 128 KiB",
+                "frame_taken": "newest always" if variant == "newest_always" else "fresh (0.5 period)",
                 "repeat": repeat,
                 **r,
             }
@@ -252,7 +262,7 @@ def main() -> int:
     for r in rows:
         print(
             f"{r['detector']} / rerun {r['rerun']} / camera {r['camera_fps']} fps / {r['sim_render']} / "
-            f"mmap {r['mmap_threshold']} / repeat {r['repeat']}: "
+            f"mmap {r['mmap_threshold']} / {r['frame_taken']} / repeat {r['repeat']}: "
             f"stages p50 ms {r['stage_ms_p50']}"
         )
     return 0

@@ -229,6 +229,8 @@ class GrabberStats:
     delivered: int = 0
     replaced: int = 0
     """Frames overwritten by a newer one before inference took them."""
+    waited_for_fresh: int = 0
+    """Turns of the loop that passed over a stale newest frame to wait for the next one."""
     dropped: Counter[str] = field(default_factory=Counter)
     reconnects: int = 0
     ended: bool = False
@@ -339,8 +341,15 @@ class FrameGrabber:
             self.stats.ended = True
             self._cond.notify_all()
 
-    def latest(self, timeout_s: float) -> Frame | None:
+    def latest(
+        self, timeout_s: float, *, stale_after_s: float | None = None, wait_newer_s: float = 0.0
+    ) -> Frame | None:
         """The newest unconsumed good frame, waiting up to ``timeout_s``; None if none arrived.
+
+        ``stale_after_s``: a newest frame already older than this is passed over for the next
+        one, waited for up to ``wait_newer_s`` (the camera's period: the next frame is due by
+        then); when none comes in time the older frame is taken after all. A loop slower than the
+        camera otherwise takes frames that have waited up to a whole period (half on average).
 
         A grabbed frame is developed and checked here; one that fails is counted and the next
         is waited for, within the same ``timeout_s``."""
@@ -352,6 +361,10 @@ class FrameGrabber:
                     if left <= 0:
                         return None
                     self._cond.wait(left)
+                if stale_after_s is not None and self._latest is not None:
+                    self._wait_for_newer(
+                        self._latest, stale_after_s, min(deadline, time.monotonic() + wait_newer_s)
+                    )
                 taken, self._latest = self._latest, None
             if taken is None:
                 return None
@@ -362,6 +375,18 @@ class FrameGrabber:
                 return frame
             if time.monotonic() >= deadline:  # failed read-outs must not hold the loop past it
                 return None
+
+    def _wait_for_newer(self, newest: Frame | Grabbed, stale_after_s: float, until_mono_s: float) -> None:
+        """With the lock held: wait until a frame newer than ``newest`` arrives or
+        ``until_mono_s``, if ``newest`` is older than ``stale_after_s``."""
+        if (time.monotonic_ns() - newest.t_mono_ns) / 1e9 <= stale_after_s:
+            return
+        self.stats.waited_for_fresh += 1
+        while self._latest is newest and not self.stats.ended:
+            left = until_mono_s - time.monotonic()
+            if left <= 0:
+                return
+            self._cond.wait(left)
 
     def _retrieve(self, grabbed: Grabbed) -> Frame | None:
         """Develop a grabbed frame and check it; None (counted) when it fails."""

@@ -39,10 +39,13 @@ default_x_m = 0.3
 width_px = 1200
 height_px = 800
 # The camera's frame rate, 0.5 to 240 (its frame period also bounds how long a frozen camera
-# is tolerated). The loop takes the newest frame whenever it is ready (~15 fps on a
-# 2-core CPU), so a faster camera means younger frames: at 30 fps a frame waits ~17 ms on
-# average before inference takes it, at 10 fps ~50 ms.
+# is tolerated). The loop takes the newest frame whenever it is ready (~15-25 fps on a
+# 2-core CPU), so a faster camera means younger frames.
 fps = 30.0
+# A newest frame older than this many frame periods when the loop is ready is passed over for
+# the next one (waited for up to one period): at 30 fps, 0.5 takes no frame that has already
+# waited over ~17 ms, for a few ms of waiting. 0 to 1; 1 = always the newest, never wait.
+fresh_frame_periods = 0.5
 # Reconnect back-off after the camera is lost, seconds (doubles up to the maximum).
 retry_initial_s = 0.5
 retry_max_s = 8.0
@@ -157,6 +160,7 @@ class CameraConfig:
     width_px: int = 1200
     height_px: int = 800
     fps: float = 30.0
+    fresh_frame_periods: float = 0.5
     retry_initial_s: float = 0.5
     retry_max_s: float = 8.0
     first_frame_timeout_s: float = 10.0

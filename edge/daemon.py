@@ -153,7 +153,7 @@ class Daemon:
         assert self.parts.grabber is not None and self.parts.link is not None
         if self._stop.is_set():
             return False
-        frame, self._first_frame = self._first_frame or self.parts.grabber.latest(timeout_s=1.0), None
+        frame, self._first_frame = self._first_frame or self._next_frame(), None
         camera_ok = self.parts.grabber.healthy(max_age_s=max(2.0, 3.0 / self.cfg.camera.fps))
         # A camera or a model that is not healthy stops the heartbeat and every target (the link
         # refuses them).
@@ -186,6 +186,18 @@ class Daemon:
             self.request_stop("max_frames")
             return False
         return True
+
+    def _next_frame(self) -> Frame | None:
+        """The newest frame, or the next one when the newest has waited longer than
+        ``camera.fresh_frame_periods`` of a frame period (edge.capture.FrameGrabber.latest)."""
+        assert self.parts.grabber is not None
+        period_s = 1.0 / self.cfg.camera.fps
+        share = self.cfg.camera.fresh_frame_periods
+        return self.parts.grabber.latest(
+            timeout_s=1.0,
+            stale_after_s=share * period_s if share < 1 else None,
+            wait_newer_s=period_s,
+        )
 
     def _report_camera(self, camera_ok: bool) -> None:
         """STATUS= for systemd (``systemctl status``) on each change of the camera's health."""
@@ -245,6 +257,7 @@ class Daemon:
         """capture -> infer -> decode -> ground -> targets -> send -> record, for one frame."""
         p = self.parts
         assert p.engine and p.camera and p.link and p.recorder and self.sender
+        frame_age_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6  # capture -> the loop's turn
         try:
             result = p.engine.infer(frame.image_rgb)
         except ModelOutputError as exc:
@@ -307,6 +320,7 @@ class Daemon:
             plants = self._decode(result)
             decode_ms = (time.perf_counter() - t3) * 1e3
         timings = {
+            "frame_age": frame_age_ms,
             **result.timings_ms,
             "decode": decode_ms,
             "targets": (t3 - t2) * 1e3,

@@ -293,4 +293,5 @@ class Parts:
                 **dict(self.grabber.stats.dropped),
                 "replaced": self.grabber.stats.replaced,
             }
+            out["camera_waits_for_fresh"] = self.grabber.stats.waited_for_fresh
         return out

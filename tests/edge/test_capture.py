@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers.wait import wait_until
 
 from calib.model import default_camera
 from edge.capture import (
@@ -269,6 +270,57 @@ def test_grabber_skips_a_grab_that_fails_on_retrieval_and_waits_for_the_next() -
     assert frame is not None and frame.index == 2 and np.array_equal(frame.image_rgb, good)
     assert src.developed == [0, 1, 2]
     assert g.stats.dropped == {"retrieve_failed": 1, "wrong_size": 1} and g.stats.delivered == 1
+
+
+def _grabber_with_a_stale_frame(n_frames: int, period_s: float) -> tuple[FrameGrabber, GrabSource]:
+    """A grabber whose first frame (of ``n_frames``, one each ``period_s``) has waited ~0.1 s."""
+    rng = np.random.default_rng(4)
+    src = GrabSource(
+        [rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(n_frames)], delay_s=period_s
+    )
+    g = FrameGrabber(source=src, size_wh=(60, 40)).start()
+    assert wait_until(lambda: g.stats.frames >= 1, timeout_s=5)
+    time.sleep(0.1)
+    return g, src
+
+
+def test_a_stale_newest_frame_is_passed_over_for_the_next_one() -> None:
+    """The loop's turn comes 0.1 s after a frame of a 2.5 fps camera: with frames over 0.05 s old
+    passed over, it waits for the next frame instead of working on one that has aged."""
+    g, src = _grabber_with_a_stale_frame(3, period_s=0.4)
+    try:
+        frame = g.latest(timeout_s=3.0, stale_after_s=0.05, wait_newer_s=1.0)
+        assert frame is not None and frame.index == 1
+        assert (time.monotonic_ns() - frame.t_mono_ns) / 1e9 < 0.2  # it has not aged a period
+        assert g.stats.waited_for_fresh == 1 and g.stats.replaced == 1 and src.developed == [1]
+    finally:
+        g.close()
+
+
+def test_a_frame_young_enough_is_taken_without_waiting() -> None:
+    g, _ = _grabber_with_a_stale_frame(3, period_s=0.4)
+    try:
+        t0 = time.monotonic()
+        frame = g.latest(timeout_s=3.0, stale_after_s=0.3, wait_newer_s=1.0)
+        assert frame is not None and frame.index == 0 and time.monotonic() - t0 < 0.2
+        assert g.stats.waited_for_fresh == 0
+    finally:
+        g.close()
+
+
+def test_a_stale_frame_is_taken_after_all_when_the_next_is_late_or_never_comes() -> None:
+    g, _ = _grabber_with_a_stale_frame(3, period_s=0.6)
+    try:  # the next frame is due in ~0.5 s, the wait is 0.05 s: the stale one after all
+        frame = g.latest(timeout_s=3.0, stale_after_s=0.05, wait_newer_s=0.05)
+        assert frame is not None and frame.index == 0 and g.stats.waited_for_fresh == 1
+    finally:
+        g.close()
+    g, _ = _grabber_with_a_stale_frame(1, period_s=0.05)  # its only frame, then the end
+    try:
+        frame = g.latest(timeout_s=3.0, stale_after_s=0.01, wait_newer_s=2.0)
+        assert frame is not None and frame.index == 0
+    finally:
+        g.close()
 
 
 def test_grabs_that_never_develop_make_the_camera_unhealthy() -> None:
