@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -223,6 +223,12 @@ def open_source(spec: str, *, camera: CameraModel, fps: float, realtime: bool = 
     return OpenCVSource(spec, width_px=w, height_px=h, fps=fps)
 
 
+PERIOD_WINDOW = 31
+"""Intervals between frames the grabber keeps to measure the camera's period."""
+PERIOD_MIN_INTERVALS = 4
+"""Fewer intervals than this: the camera's nominal period (camera.fps) stands."""
+
+
 @dataclass
 class GrabberStats:
     frames: int = 0
@@ -258,8 +264,12 @@ class FrameGrabber:
         reopen: Any = None,
         retry_initial_s: float = 0.5,
         retry_max_s: float = 8.0,
+        nominal_period_s: float | None = None,
     ):
         self._source: FrameSource | None = source
+        self.nominal_period_s = nominal_period_s
+        self._intervals_ns: deque[int] = deque(maxlen=PERIOD_WINDOW)
+        self._last_grab_ns = 0
         self.size_wh = size_wh
         self._reopen = reopen
         self.retry_initial_s, self.retry_max_s = retry_initial_s, retry_max_s
@@ -333,6 +343,9 @@ class FrameGrabber:
             with self._cond:
                 if self._latest is not None:
                     self.stats.replaced += 1
+                if self._last_grab_ns:
+                    self._intervals_ns.append(frame.t_mono_ns - self._last_grab_ns)
+                self._last_grab_ns = frame.t_mono_ns
                 self._latest = frame
                 if isinstance(frame, Frame):  # a grab is good once retrieved and checked
                     self._last_good_mono_ns = frame.t_mono_ns
@@ -341,19 +354,28 @@ class FrameGrabber:
             self.stats.ended = True
             self._cond.notify_all()
 
-    def latest(
-        self, timeout_s: float, *, stale_after_s: float | None = None, wait_newer_s: float = 0.0
-    ) -> Frame | None:
+    @property
+    def period_s(self) -> float | None:
+        """The camera's frame period: the median of its last intervals between frames once there
+        are enough of them (a camera slower than configured is seen as it is), else the nominal."""
+        with self._cond:
+            if len(self._intervals_ns) >= PERIOD_MIN_INTERVALS:
+                return float(np.median(self._intervals_ns)) / 1e9
+        return self.nominal_period_s
+
+    def latest(self, timeout_s: float, *, fresh_periods: float | None = None) -> Frame | None:
         """The newest unconsumed good frame, waiting up to ``timeout_s``; None if none arrived.
 
-        ``stale_after_s``: a newest frame already older than this is passed over for the next
-        one, waited for up to ``wait_newer_s`` (the camera's period: the next frame is due by
-        then); when none comes in time the older frame is taken after all. A loop slower than the
-        camera otherwise takes frames that have waited up to a whole period (half on average).
+        ``fresh_periods``: a newest frame that has already waited longer than this share of the
+        camera's period (:attr:`period_s`) is passed over for the next one, waited for up to a
+        period (the next frame is due by then); when none comes in time the older frame is taken
+        after all. A loop slower than the camera otherwise takes frames that have waited up to a
+        whole period (half on average).
 
         A grabbed frame is developed and checked here; one that fails is counted and the next
         is waited for, within the same ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
+        period_s = self.period_s if fresh_periods is not None else None
         while True:
             with self._cond:
                 while self._latest is None and not self.stats.ended:
@@ -361,10 +383,9 @@ class FrameGrabber:
                     if left <= 0:
                         return None
                     self._cond.wait(left)
-                if stale_after_s is not None and self._latest is not None:
-                    self._wait_for_newer(
-                        self._latest, stale_after_s, min(deadline, time.monotonic() + wait_newer_s)
-                    )
+                if period_s is not None and fresh_periods is not None and self._latest is not None:
+                    until = min(deadline, time.monotonic() + period_s)
+                    self._wait_for_newer(self._latest, fresh_periods * period_s, until)
                 taken, self._latest = self._latest, None
             if taken is None:
                 return None

@@ -189,15 +189,10 @@ class Daemon:
 
     def _next_frame(self) -> Frame | None:
         """The newest frame, or the next one when the newest has waited longer than
-        ``camera.fresh_frame_periods`` of a frame period (edge.capture.FrameGrabber.latest)."""
+        ``camera.fresh_frame_periods`` of the camera's period (edge.capture.FrameGrabber.latest)."""
         assert self.parts.grabber is not None
-        period_s = 1.0 / self.cfg.camera.fps
         share = self.cfg.camera.fresh_frame_periods
-        return self.parts.grabber.latest(
-            timeout_s=1.0,
-            stale_after_s=share * period_s if share < 1 else None,
-            wait_newer_s=period_s,
-        )
+        return self.parts.grabber.latest(timeout_s=1.0, fresh_periods=share if share < 1 else None)
 
     def _report_camera(self, camera_ok: bool) -> None:
         """STATUS= for systemd (``systemctl status``) on each change of the camera's health."""

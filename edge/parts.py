@@ -139,6 +139,7 @@ def build_grabber(cfg: Config, camera: CameraModel, source: FrameSource) -> Fram
         reopen=reopen,
         retry_initial_s=cfg.camera.retry_initial_s,
         retry_max_s=cfg.camera.retry_max_s,
+        nominal_period_s=1.0 / cfg.camera.fps,
     )
 
 

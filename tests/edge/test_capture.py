@@ -278,7 +278,7 @@ def _grabber_with_a_stale_frame(n_frames: int, period_s: float) -> tuple[FrameGr
     src = GrabSource(
         [rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(n_frames)], delay_s=period_s
     )
-    g = FrameGrabber(source=src, size_wh=(60, 40)).start()
+    g = FrameGrabber(source=src, size_wh=(60, 40), nominal_period_s=period_s).start()
     assert wait_until(lambda: g.stats.frames >= 1, timeout_s=5)
     time.sleep(0.1)
     return g, src
@@ -289,7 +289,7 @@ def test_a_stale_newest_frame_is_passed_over_for_the_next_one() -> None:
     passed over, it waits for the next frame instead of working on one that has aged."""
     g, src = _grabber_with_a_stale_frame(3, period_s=0.4)
     try:
-        frame = g.latest(timeout_s=3.0, stale_after_s=0.05, wait_newer_s=1.0)
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.125)
         assert frame is not None and frame.index == 1
         assert (time.monotonic_ns() - frame.t_mono_ns) / 1e9 < 0.2  # it has not aged a period
         assert g.stats.waited_for_fresh == 1 and g.stats.replaced == 1 and src.developed == [1]
@@ -301,7 +301,7 @@ def test_a_frame_young_enough_is_taken_without_waiting() -> None:
     g, _ = _grabber_with_a_stale_frame(3, period_s=0.4)
     try:
         t0 = time.monotonic()
-        frame = g.latest(timeout_s=3.0, stale_after_s=0.3, wait_newer_s=1.0)
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.75)
         assert frame is not None and frame.index == 0 and time.monotonic() - t0 < 0.2
         assert g.stats.waited_for_fresh == 0
     finally:
@@ -310,15 +310,31 @@ def test_a_frame_young_enough_is_taken_without_waiting() -> None:
 
 def test_a_stale_frame_is_taken_after_all_when_the_next_is_late_or_never_comes() -> None:
     g, _ = _grabber_with_a_stale_frame(3, period_s=0.6)
-    try:  # the next frame is due in ~0.5 s, the wait is 0.05 s: the stale one after all
-        frame = g.latest(timeout_s=3.0, stale_after_s=0.05, wait_newer_s=0.05)
+    try:  # a camera slower than it says: the next frame is due in ~0.5 s, the wait is 0.06 s
+        g.nominal_period_s = 0.06
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.5)
         assert frame is not None and frame.index == 0 and g.stats.waited_for_fresh == 1
     finally:
         g.close()
     g, _ = _grabber_with_a_stale_frame(1, period_s=0.05)  # its only frame, then the end
     try:
-        frame = g.latest(timeout_s=3.0, stale_after_s=0.01, wait_newer_s=2.0)
+        g.nominal_period_s = 2.0
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.01)
         assert frame is not None and frame.index == 0
+    finally:
+        g.close()
+
+
+def test_the_grabber_measures_the_period_of_a_camera_slower_than_configured() -> None:
+    """Configured at 30 fps, the camera gives a frame each 0.1 s: the period that decides what is
+    stale is the measured one, so the loop does not pass over every frame waiting for the next."""
+    rng = np.random.default_rng(5)
+    src = GrabSource([rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(30)], delay_s=0.1)
+    g = FrameGrabber(source=src, size_wh=(60, 40), nominal_period_s=1 / 30).start()
+    try:
+        assert g.period_s == pytest.approx(1 / 30)  # no intervals yet
+        assert wait_until(lambda: g.stats.frames >= 8, timeout_s=5)
+        assert g.period_s == pytest.approx(0.1, abs=0.03)
     finally:
         g.close()
 
