@@ -227,6 +227,9 @@ PERIOD_WINDOW = 31
 """Intervals between frames the grabber keeps to measure the camera's period."""
 PERIOD_MIN_INTERVALS = 4
 """Fewer intervals than this: the camera's nominal period (camera.fps) stands."""
+NEXT_FRAME_SLACK_PERIODS = 1.5
+"""A stale frame's successor is waited for until this many periods after the stale one's
+capture (it is due after one)."""
 
 
 @dataclass
@@ -236,7 +239,8 @@ class GrabberStats:
     replaced: int = 0
     """Frames overwritten by a newer one before inference took them."""
     waited_for_fresh: int = 0
-    """Turns of the loop that passed over a stale newest frame to wait for the next one."""
+    """Turns of the loop that found the newest frame stale and waited for a newer one (whether
+    or not it came in time)."""
     dropped: Counter[str] = field(default_factory=Counter)
     reconnects: int = 0
     ended: bool = False
@@ -309,6 +313,7 @@ class FrameGrabber:
                 backoff = min(backoff * 2, self.retry_max_s)
                 try:
                     self._source = self._reopen()
+                    self._last_grab_ns = 0  # the gap of the reconnect is no frame interval
                     LOG.info("camera reopened", extra={"event": "camera_reopened"})
                     self.stats.reconnects += 1
                 except Exception as exc:  # any failure to reopen is retried, never fatal
@@ -366,11 +371,13 @@ class FrameGrabber:
     def latest(self, timeout_s: float, *, fresh_periods: float | None = None) -> Frame | None:
         """The newest unconsumed good frame, waiting up to ``timeout_s``; None if none arrived.
 
-        ``fresh_periods``: a newest frame that has already waited longer than this share of the
-        camera's period (:attr:`period_s`) is passed over for the next one, waited for up to a
-        period (the next frame is due by then); when none comes in time the older frame is taken
-        after all. A loop slower than the camera otherwise takes frames that have waited up to a
-        whole period (half on average).
+        ``fresh_periods``: a newest frame that was already there and has waited longer than this
+        share of the camera's period (:attr:`period_s`; None, and no waiting, without a nominal
+        period and before enough frames) is passed over for the next one, waited for until half
+        a period after that one is due (a frame that arrives while this call waits is never
+        stale); when none comes in time the older frame is taken after all. A loop slower than
+        the camera otherwise takes frames that have waited up to a whole period (half on
+        average).
 
         A grabbed frame is developed and checked here; one that fails is counted and the next
         is waited for, within the same ``timeout_s``."""
@@ -378,14 +385,17 @@ class FrameGrabber:
         period_s = self.period_s if fresh_periods is not None else None
         while True:
             with self._cond:
+                was_there = self._latest is not None
                 while self._latest is None and not self.stats.ended:
                     left = deadline - time.monotonic()
                     if left <= 0:
                         return None
                     self._cond.wait(left)
-                if period_s is not None and fresh_periods is not None and self._latest is not None:
-                    until = min(deadline, time.monotonic() + period_s)
-                    self._wait_for_newer(self._latest, fresh_periods * period_s, until)
+                if was_there and period_s is not None and fresh_periods is not None:
+                    newest = self._latest
+                    assert newest is not None
+                    until = min(deadline, newest.t_mono_ns / 1e9 + NEXT_FRAME_SLACK_PERIODS * period_s)
+                    self._wait_for_newer(newest, fresh_periods * period_s, until)
                 taken, self._latest = self._latest, None
             if taken is None:
                 return None

@@ -128,10 +128,10 @@ def _validate(cfg: Config) -> Config:
     _check(c.height_px >= 16, "camera.height_px", c.height_px, ">= 16")
     _check(MIN_FPS <= c.fps <= MAX_FPS, "camera.fps", c.fps, f"in [{MIN_FPS}, {MAX_FPS}]")
     _check(
-        0 <= c.fresh_frame_periods <= 1,
+        0 < c.fresh_frame_periods <= 1,
         "camera.fresh_frame_periods",
         c.fresh_frame_periods,
-        "in [0, 1] (1 = always the newest frame)",
+        "in (0, 1] (1 = always the newest frame)",
     )
     _check(
         0 < c.first_frame_timeout_s <= MAX_FIRST_FRAME_TIMEOUT_S,

@@ -285,56 +285,78 @@ def _grabber_with_a_stale_frame(n_frames: int, period_s: float) -> tuple[FrameGr
 
 
 def test_a_stale_newest_frame_is_passed_over_for_the_next_one() -> None:
-    """The loop's turn comes 0.1 s after a frame of a 2.5 fps camera: with frames over 0.05 s old
+    """The loop's turn comes 0.1 s after a frame of a 1.25 fps camera: with frames over 0.05 s old
     passed over, it waits for the next frame instead of working on one that has aged."""
-    g, src = _grabber_with_a_stale_frame(3, period_s=0.4)
+    g, src = _grabber_with_a_stale_frame(3, period_s=0.8)
     try:
-        frame = g.latest(timeout_s=3.0, fresh_periods=0.125)
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.0625)
         assert frame is not None and frame.index == 1
-        assert (time.monotonic_ns() - frame.t_mono_ns) / 1e9 < 0.2  # it has not aged a period
+        assert (time.monotonic_ns() - frame.t_mono_ns) / 1e9 < 0.4  # it has not aged a period
         assert g.stats.waited_for_fresh == 1 and g.stats.replaced == 1 and src.developed == [1]
     finally:
         g.close()
 
 
 def test_a_frame_young_enough_is_taken_without_waiting() -> None:
-    g, _ = _grabber_with_a_stale_frame(3, period_s=0.4)
+    g, _ = _grabber_with_a_stale_frame(3, period_s=0.8)
     try:
         t0 = time.monotonic()
-        frame = g.latest(timeout_s=3.0, fresh_periods=0.75)
-        assert frame is not None and frame.index == 0 and time.monotonic() - t0 < 0.2
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.75)  # stale after 0.6 s; it is 0.1 s old
+        assert frame is not None and frame.index == 0 and time.monotonic() - t0 < 0.4
         assert g.stats.waited_for_fresh == 0
     finally:
         g.close()
 
 
-def test_a_stale_frame_is_taken_after_all_when_the_next_is_late_or_never_comes() -> None:
-    g, _ = _grabber_with_a_stale_frame(3, period_s=0.6)
-    try:  # a camera slower than it says: the next frame is due in ~0.5 s, the wait is 0.06 s
-        g.nominal_period_s = 0.06
-        frame = g.latest(timeout_s=3.0, fresh_periods=0.5)
-        assert frame is not None and frame.index == 0 and g.stats.waited_for_fresh == 1
+def test_a_frame_that_arrives_during_the_call_is_never_stale() -> None:
+    """The loop waits for a frame: the one that comes is taken, however small the share."""
+    rng = np.random.default_rng(6)
+    src = GrabSource([rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(3)], delay_s=0.3)
+    g = FrameGrabber(source=src, size_wh=(60, 40), nominal_period_s=0.3).start()
+    try:
+        frame = g.latest(timeout_s=3.0, fresh_periods=1e-6)
+        assert frame is not None and frame.index == 0 and g.stats.waited_for_fresh == 0
     finally:
         g.close()
-    g, _ = _grabber_with_a_stale_frame(1, period_s=0.05)  # its only frame, then the end
+
+
+def test_a_stale_frame_is_taken_after_all_when_the_next_is_late_or_never_comes() -> None:
+    g, _ = _grabber_with_a_stale_frame(3, period_s=0.8)
+    try:  # a camera slower than it says: its next frame is overdue by the nominal period already
+        g.nominal_period_s = 0.06
+        t0 = time.monotonic()
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.5)
+        assert frame is not None and frame.index == 0 and g.stats.waited_for_fresh == 1
+        assert time.monotonic() - t0 < 0.4
+    finally:
+        g.close()
+    g, _ = _grabber_with_a_stale_frame(1, period_s=0.3)  # its only frame; the source ends ~0.2 s later
     try:
         g.nominal_period_s = 2.0
-        frame = g.latest(timeout_s=3.0, fresh_periods=0.01)
-        assert frame is not None and frame.index == 0
+        t0 = time.monotonic()
+        frame = g.latest(timeout_s=3.0, fresh_periods=0.01)  # waits for a newer one, up to ~3 s
+        assert frame is not None and frame.index == 0 and g.stats.waited_for_fresh == 1
+        assert time.monotonic() - t0 < 1.5  # the end of the source ended the wait
     finally:
         g.close()
 
 
 def test_the_grabber_measures_the_period_of_a_camera_slower_than_configured() -> None:
-    """Configured at 30 fps, the camera gives a frame each 0.1 s: the period that decides what is
+    """Configured at 30 fps, the camera gives a frame each 0.2 s: the period that decides what is
     stale is the measured one, so the loop does not pass over every frame waiting for the next."""
     rng = np.random.default_rng(5)
-    src = GrabSource([rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(30)], delay_s=0.1)
+    src = GrabSource([rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(30)], delay_s=0.2)
     g = FrameGrabber(source=src, size_wh=(60, 40), nominal_period_s=1 / 30).start()
     try:
         assert g.period_s == pytest.approx(1 / 30)  # no intervals yet
-        assert wait_until(lambda: g.stats.frames >= 8, timeout_s=5)
-        assert g.period_s == pytest.approx(0.1, abs=0.03)
+        assert wait_until(lambda: g.stats.frames >= 6, timeout_s=5)
+        assert g.period_s == pytest.approx(0.2, abs=0.05)
+        assert g.latest(timeout_s=1.0) is not None
+        n0 = g.stats.frames
+        assert wait_until(lambda: g.stats.frames > n0, timeout_s=2, poll_s=0.002)
+        time.sleep(0.05)  # 0.05 s old: stale by 30 fps (0.025 s), fresh by the measured 0.15 s
+        frame = g.latest(timeout_s=1.0, fresh_periods=0.75)
+        assert frame is not None and frame.index == n0 and g.stats.waited_for_fresh == 0
     finally:
         g.close()
 

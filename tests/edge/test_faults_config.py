@@ -56,7 +56,7 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "camera.width_px": ["8", "-1200"],
     "camera.height_px": ["8", "0"],
     "camera.fps": ["0", "-2.0", "0.1", "1000"],
-    "camera.fresh_frame_periods": ["-0.1", "1.5"],
+    "camera.fresh_frame_periods": ["-0.1", "0", "1.5"],
     "camera.first_frame_timeout_s": ["0", "-1", "1e9"],
     "camera.retry_initial_s": ["0", "-1", "9.0"],  # > retry_max_s (8)
     "camera.retry_max_s": ["0.1"],  # < retry_initial_s (0.5)
