@@ -54,3 +54,12 @@ def test_hard_appearance_shades_the_ground_and_scales_the_plants(library: Path, 
     r_hard = np.median([p.radius_m for p in load_field(hard).plants])
     assert r_hard / r_plain == pytest.approx(1.3, rel=0.2)
     assert json.loads(hard.read_text())["appearance"] == "test"
+
+
+def test_a_strip_too_long_for_one_image_is_refused_before_any_rendering() -> None:
+    """36 m at 2 000 px/m is 72 000 px, past what a JPEG holds: refused at once, with the limit."""
+    with pytest.raises(ValueError, match=r"at most 32\.8 m at this resolution"):
+        FieldConfig(length_m=36.0, px_per_m=2000.0)
+    assert FieldConfig(length_m=32.0, px_per_m=2000.0).length_m == 32.0
+    with pytest.raises(ValueError, match="holds at most 65500 px"):
+        FieldConfig(length_m=1.0, width_m=0.6, px_per_m=70000.0)

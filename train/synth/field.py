@@ -39,6 +39,9 @@ from train.synth.appearance import (
 from train.synth.recombine import paper_matrix, paste_template, transform_points
 from train.synth.texture import synthesize_texture
 
+MAX_JPEG_SIDE_PX = 65500
+"""The longest side a JPEG (so a field image) can have."""
+
 
 @dataclass(frozen=True)
 class FieldConfig:
@@ -58,6 +61,14 @@ class FieldConfig:
         for key in ("length_m", "width_m", "px_per_m"):
             if not getattr(self, key) > 0:
                 raise ValueError(f"{key} must be > 0, got {getattr(self, key)}")
+        long_side_px = round(max(self.length_m, self.width_m) * self.px_per_m)
+        if long_side_px > MAX_JPEG_SIDE_PX:
+            raise ValueError(
+                f"a {self.length_m:g} m strip at {self.px_per_m:g} px/m is {long_side_px} px long; a field "
+                f"image (JPEG) holds at most {MAX_JPEG_SIDE_PX} px, so at most "
+                f"{MAX_JPEG_SIDE_PX / self.px_per_m:.1f} m at this resolution: make several fields "
+                "(other seeds) or lower px_per_m"
+            )
         if self.density_per_m2 < 0 or not 0 <= self.lighting < 1:
             raise ValueError(
                 f"density_per_m2 must be >= 0 and lighting in [0, 1), got {self.density_per_m2}, {self.lighting}"
