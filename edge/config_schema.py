@@ -81,9 +81,10 @@ centre_source = "mean"
 [targets]
 # A track is sent once one of its sightings scored at least this; detections between the
 # model's score threshold and this one still track a plant and place its centre, but send
-# nothing (shipped model v3: 0.9, the highest value that lost no plant at 1 m/s on two validation
-# fields, edge/models/MODEL_CARD.md). At or under the score threshold it does nothing.
-min_confidence = 0.9
+# nothing (shipped model v4: 0.95, chosen on four validation fields: hits minus false targets
+# equal to 0.9's, with fewer false targets; edge/models/MODEL_CARD.md). At or under the score
+# threshold it does nothing.
+min_confidence = 0.95
 # A frame older than this when its targets are ready sends nothing (at most 10 000 ms).
 latency_budget_ms = 300.0
 # Sprayer reach across the cart, metres (cart frame y), and how far behind the nozzle bar
@@ -187,7 +188,7 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TargetsConfig:
-    min_confidence: float = 0.9
+    min_confidence: float = 0.95
     latency_budget_ms: float = 300.0
     reach_y_m: tuple[float, float] = (-0.35, 0.35)
     min_x_m: float = -0.02

@@ -63,8 +63,14 @@ def test_a_plant_seen_at_a_low_score_is_sent_once_one_view_reaches_min_confidenc
     from edge.config import Config
     from edge.targets import Associator, Sighting, drop_reason_for
 
+    import onnx
+
+    from edge.model_contract import parse_metadata
+    from edge.inference import SHIPPED_MODEL
+
     t = Config().targets
-    assert t.min_confidence > 0.5  # above the shipped model's score threshold: the band exists
+    meta = {p.key: p.value for p in onnx.load(str(SHIPPED_MODEL), load_external_data=False).metadata_props}
+    assert t.min_confidence > parse_metadata(meta).score_threshold  # the band exists
     assoc = Associator.from_config(t, confirm_hits=1)
 
     def sent(x_m: float, conf: float, frame: int) -> bool:
