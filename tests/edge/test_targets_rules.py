@@ -60,13 +60,12 @@ def test_drop_rules_apply_in_order() -> None:
 def test_a_plant_seen_at_a_low_score_is_sent_once_one_view_reaches_min_confidence() -> None:
     """Detections between the model's threshold and targets.min_confidence track a plant but send
     nothing; the first view at min_confidence sends it (the hysteresis the daemon's default sets)."""
-    from edge.config import Config
-    from edge.targets import Associator, Sighting, drop_reason_for
-
     import onnx
 
-    from edge.model_contract import parse_metadata
+    from edge.config import Config
     from edge.inference import SHIPPED_MODEL
+    from edge.model_contract import parse_metadata
+    from edge.targets import Associator, Sighting, drop_reason_for
 
     t = Config().targets
     meta = {p.key: p.value for p in onnx.load(str(SHIPPED_MODEL), load_external_data=False).metadata_props}
