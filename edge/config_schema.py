@@ -43,9 +43,10 @@ height_px = 800
 # 2-core CPU), so a faster camera means younger frames.
 fps = 30.0
 # A newest frame older than this many frame periods when the loop is ready is passed over for
-# the next one (waited for up to one period; the period as measured between frames, so a camera
-# slower than `fps` is waited for as it is): at 30 fps, 0.5 takes no frame that has already
-# waited over ~17 ms, for a few ms of waiting. Over 0, at most 1; 1 = always the newest, never wait.
+# the next one (waited for until half a period after it is due, then the older one is taken; the
+# period as measured between frames, so a camera slower than `fps` is waited for as it is): at
+# 30 fps, 0.5 takes no frame that has already waited over ~17 ms, for a few ms of waiting. Over
+# 0, at most 1; 1 = always the newest, never wait.
 fresh_frame_periods = 0.5
 # Reconnect back-off after the camera is lost, seconds (doubles up to the maximum).
 retry_initial_s = 0.5

@@ -49,14 +49,7 @@ $BIN/nutsedge synth images --library data/lib-hard --out data/ds-hard -n 100 --s
     --lighting 0.3 --library data/lib-train2 --seed 4250 --appearance hard
 [ -f data/field-val-own/field.json ] || $BIN/nutsedge synth field --out data/field-val-own --length-m 8 --density 8 --seed 4251
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
-train() {  # CONFIG RUN_DIR: start, or resume from the newest checkpoint; a finished run is kept
-  if [ -f "$2/model_final.pt" ]; then return 0; fi
-  if ls "$2"/checkpoints/step_*.pt >/dev/null 2>&1; then
-    $BIN/nutsedge train --resume "$2"
-  else
-    $BIN/nutsedge train --config "$1" --run-dir "$2"
-  fi
-}
+. scripts/_train_or_resume.sh  # train CONFIG RUN_DIR: start or resume
 train configs/edge_v2.toml runs/edge-v2                 # stage 1: 600 steps from ImageNet
 train configs/edge_v2_stage2.toml runs/edge-v2b         # stage 2: 640 more from runs/edge-v2/model_final.pt
 # STAGES=3 / 4: the experiments that followed the shipped v2.1 (edge/models/MODEL_CARD.md).

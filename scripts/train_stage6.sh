@@ -16,9 +16,5 @@ mkdir -p data runs/models
     --seed 3 --background-pool 8 --appearance configs/appearance/wide.toml --density 3,22
 [ -f data/ds-v5b-train/coco_sp.json ] || $BIN/nutsedge synth images --library data/lib-train2 --out data/ds-v5b-train -n 600 \
     --seed 6 --background-pool 8 --appearance configs/appearance/wide.toml --density 3,22
-if [ -f runs/edge-v3f/model_final.pt ]; then exit 0; fi
-if ls runs/edge-v3f/checkpoints/step_*.pt >/dev/null 2>&1; then
-  $BIN/nutsedge train --resume runs/edge-v3f
-else
-  $BIN/nutsedge train --config configs/edge_v3_stage6.toml --run-dir runs/edge-v3f
-fi
+. scripts/_train_or_resume.sh
+train configs/edge_v3_stage6.toml runs/edge-v3f
