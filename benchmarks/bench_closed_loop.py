@@ -9,8 +9,11 @@ sprayer, scored against the field's ground truth.
 
 ``--field`` (repeatable) drives other fields than the bundled demo field (``camera.source =
 "sim:FIELD"``), ``--length-m 0`` each to its strip's end, ``--repeats N`` every case N times
-(real time: repeats differ), and the table ends with each detector's sums over the fields per
-speed.
+(real time: repeats differ). With repeats the table ends with one row per field pooled over its
+repeats (position error p50 / p95 over every matched target of them: the issue's goals are per
+field over at least 100 plants, and a p95 over one 24-plant strip is one plant's error), then
+each detector's sums over every field per speed; the JSON's ``met_shipped_per_field`` checks
+the goals (GOALS_1MPS, GOALS_2MPS_HIT_RATE_MIN) on the pooled rows.
 
 Detectors: ``shipped`` (the ONNX model, onnxruntime), ``green`` (the green-pixel threshold
 baseline, edge.sim.green), ``oracle`` (the field's true skeletons through the decoder: the cost
@@ -39,7 +42,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import RESULTS, report
 
 REPO = Path(__file__).resolve().parents[1]
-GOALS_1MPS = {"hit_rate_min": 0.99, "herbicide_pct_max": 10.0, "pos_err_cm_p95_max": 2.0}
+GOALS_1MPS = {
+    "hit_rate_min": 0.99,
+    "herbicide_pct_max": 10.0,
+    "pos_err_cm_p95_max": 2.0,
+    "false_sprays_per_10_max": 1.0,
+    "targets_per_plant_max": 1.1,
+}
+"""Issue 16's closed-loop goals at 1 m/s (per field, over at least 100 plants)."""
+GOALS_2MPS_HIT_RATE_MIN = 0.95
 
 
 def run_case(
@@ -130,20 +141,25 @@ def run_case(
         "stop_reason": summary["stop_reason"],  # "strip length", or the strip was not all seen
         "dropped": summary["targets_dropped"],
         "picture": str(paths["png"].relative_to(REPO)),
+        "pos_errors_cm": [round(100.0 * e, 3) for e in score.position_errors_m],
     }
 
 
-def sums_per_detector(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (detector, speed): plants, hits, false sprays and targets summed over every
-    field and repeat, the hit rate and targets per plant hit of those sums."""
-    out: dict[tuple[str, float], dict[str, Any]] = {}
+def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]]:
+    """One row per (detector, speed[, field]): counts summed over the group's runs, rates of
+    those sums, the strip-weighted herbicide share and the position error pooled over every
+    matched target of the group (a p95 over one 24-plant strip is one plant's error)."""
+    out: dict[tuple[Any, ...], dict[str, Any]] = {}
+    errors: dict[tuple[Any, ...], list[float]] = {}
+    weighted: dict[tuple[Any, ...], list[float]] = {}
     for r in rows:
+        key = (r["detector"], r["speed_mps"], r.get("field", "") if per_field else "")
         s = out.setdefault(
-            (r["detector"], r["speed_mps"]),
+            key,
             {
                 "detector": r["detector"],
                 "speed_mps": r["speed_mps"],
-                "field": "all (sum)",
+                "field": f"{key[2]} (pooled)" if per_field else "all (sum)",
                 "runs": 0,
                 "plants": 0,
                 "hit": 0,
@@ -155,10 +171,58 @@ def sums_per_detector(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         s["runs"] += 1
         for k in ("plants", "hit", "false_sprays", "targets", "false_targets"):
             s[k] += r[k] or 0
-    for s in out.values():
+        errors.setdefault(key, []).extend(r.get("pos_errors_cm") or [])
+        if r.get("herbicide_pct") is not None and r.get("strip_m"):
+            w = weighted.setdefault(key, [0.0, 0.0])
+            w[0] += r["herbicide_pct"] * r["strip_m"]
+            w[1] += r["strip_m"]
+    for key, s in out.items():
         s["hit_rate"] = round(s["hit"] / s["plants"], 4) if s["plants"] else None
         s["targets_per_plant_hit"] = round(s["targets"] / s["hit"], 3) if s["hit"] else None
+        s["false_sprays_per_10_plants"] = (
+            round(10 * s["false_sprays"] / s["plants"], 2) if s["plants"] else None
+        )
+        area = weighted.get(key)
+        s["herbicide_pct"] = round(area[0] / area[1], 2) if area and area[1] else None
+        e = errors.get(key, [])
+        s["pos_err_n"] = len(e)
+        s["pos_err_cm_p50"] = round(float(np.percentile(e, 50)), 2) if e else None
+        s["pos_err_cm_p95"] = round(float(np.percentile(e, 95)), 2) if e else None
     return list(out.values())
+
+
+def sums_per_detector(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (detector, speed) over every field and repeat (:func:`_sums`)."""
+    return _sums(rows, per_field=False)
+
+
+def sums_per_field(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (detector, speed, field) over its repeats (:func:`_sums`)."""
+    return _sums(rows, per_field=True)
+
+
+def goals_met(pooled: list[dict[str, Any]], detector: str = "shipped") -> dict[str, dict[str, bool]]:
+    """Issue 16's closed-loop goals per field, on the rows pooled over repeats: at 1 m/s hit
+    rate, p95 position error, false sprays per 10 plants, herbicide share and targets per plant
+    hit; at 2 m/s the hit rate."""
+    met: dict[str, dict[str, bool]] = {}
+    for r in pooled:
+        if r["detector"] != detector:
+            continue
+        m = met.setdefault(r["field"], {})
+        if r["speed_mps"] == 1.0:
+            m["hit_rate_1mps"] = (r["hit_rate"] or 0) >= GOALS_1MPS["hit_rate_min"]
+            p95 = r["pos_err_cm_p95"]
+            m["pos_err_cm_p95_1mps"] = p95 is not None and p95 <= GOALS_1MPS["pos_err_cm_p95_max"]
+            f10 = r["false_sprays_per_10_plants"]
+            m["false_sprays_per_10_1mps"] = f10 is not None and f10 <= GOALS_1MPS["false_sprays_per_10_max"]
+            hp = r["herbicide_pct"]
+            m["herbicide_pct_1mps"] = hp is not None and hp <= GOALS_1MPS["herbicide_pct_max"]
+            tpp = r["targets_per_plant_hit"]
+            m["targets_per_plant_1mps"] = tpp is not None and tpp <= GOALS_1MPS["targets_per_plant_max"]
+        elif r["speed_mps"] == 2.0:
+            m["hit_rate_2mps"] = (r["hit_rate"] or 0) >= GOALS_2MPS_HIT_RATE_MIN
+    return met
 
 
 def _model_info(model: str) -> dict[str, Any]:
@@ -246,18 +310,17 @@ def main() -> int:
             raise SystemExit(f"case {det} at {speed} m/s failed")
         rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
         print(f"  {det} {speed} m/s {fld} done ({time.monotonic() - t0:.0f} s)", file=sys.stderr)
-    shipped_1 = next((r for r in rows if r["detector"] == "shipped" and r["speed_mps"] == 1.0), None)
-    goals: dict[str, Any] = {"targets_shipped_1mps": GOALS_1MPS}
-    if shipped_1 is not None:
-        goals["met_shipped_1mps"] = {
-            "hit_rate": (shipped_1["hit_rate"] or 0) >= GOALS_1MPS["hit_rate_min"],
-            "herbicide_pct": (shipped_1["herbicide_pct"] or 0) <= GOALS_1MPS["herbicide_pct_max"],
-            "pos_err_cm_p95": shipped_1["pos_err_cm_p95"] is not None
-            and shipped_1["pos_err_cm_p95"] <= GOALS_1MPS["pos_err_cm_p95_max"],
-        }
-    flat = [{k: v for k, v in r.items() if k not in ("dropped", "picture")} for r in rows]
+    flat = [{k: v for k, v in r.items() if k not in ("dropped", "picture", "pos_errors_cm")} for r in rows]
+    pooled = sums_per_field(rows)
+    if args.repeats > 1:
+        flat += pooled
     if len(args.field) > 1 or args.repeats > 1:
         flat += sums_per_detector(rows)
+    goals: dict[str, Any] = {
+        "targets_shipped_1mps": GOALS_1MPS,
+        "target_shipped_2mps_hit_rate": GOALS_2MPS_HIT_RATE_MIN,
+        "met_shipped_per_field": goals_met(pooled),
+    }
     report(
         args.name,
         flat,

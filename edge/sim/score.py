@@ -116,6 +116,9 @@ class SprayScore:
     region: ScoreRegion
     plants: tuple[PlantOutcome, ...] = field(repr=False)
     false_spray_indices: tuple[int, ...] = field(repr=False)
+    position_errors_m: tuple[float, ...] = field(default=(), repr=False)
+    """Each matched target's distance to its plant's centre (the p50 / p95 above), so that
+    repeats and fields can be pooled: a p95 over one 24-plant strip is one plant's error."""
 
     @property
     def hit_rate(self) -> float | None:
@@ -156,6 +159,7 @@ class SprayScore:
             "region": {"x_range_m": list(self.region.x_range_m), "y_range_m": list(self.region.y_range_m)},
             "plants_detail": [p.__dict__ for p in self.plants],
             "false_spray_indices": list(self.false_spray_indices),
+            "position_errors_cm": [round(100.0 * e, 3) for e in self.position_errors_m],
         }
 
     def table(self) -> str:
@@ -248,6 +252,7 @@ def score_sprays(
         region=region,
         plants=outcomes,
         false_spray_indices=false_idx,
+        position_errors_m=tuple(errors_m),
     )
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from bench_closed_loop import sums_per_detector
+from bench_closed_loop import goals_met, sums_per_detector, sums_per_field
 
 
 def test_sums_add_every_field_and_repeat_of_one_detector_and_speed() -> None:
@@ -55,3 +57,52 @@ def test_sums_add_every_field_and_repeat_of_one_detector_and_speed() -> None:
     assert sums[("shipped", 2.0)]["plants"] == 42
     green = sums[("green", 1.0)]
     assert green["hit_rate"] == 0 and green["targets_per_plant_hit"] is None and green["false_targets"] == 0
+
+
+def _drive(field: str, speed: float, plants: int, hit: int, errors_cm: list[float], **kw: float) -> dict:
+    return {
+        "detector": "shipped",
+        "speed_mps": speed,
+        "field": field,
+        "plants": plants,
+        "hit": hit,
+        "false_sprays": kw.get("false_sprays", 0),
+        "targets": kw.get("targets", hit),
+        "false_targets": 0,
+        "herbicide_pct": kw.get("herbicide_pct", 5.0),
+        "strip_m": kw.get("strip_m", 7.5),
+        "pos_errors_cm": errors_cm,
+    }
+
+
+def test_pooled_rows_take_the_p95_over_every_repeat_of_a_field() -> None:
+    # Each repeat alone has p95 ~1 cm or ~5 cm; pooled, the 5 cm target is 1 of 40.
+    calm = [0.5] * 19 + [1.0]
+    one_bad = [0.5] * 19 + [5.0]
+    rows = [
+        _drive("demo_field", 1.0, 20, 20, calm, herbicide_pct=4.0, strip_m=5.0),
+        _drive("demo_field", 1.0, 20, 20, one_bad, herbicide_pct=6.0, strip_m=15.0),
+        _drive("field-hard", 1.0, 40, 39, [1.0] * 39, false_sprays=6),
+    ]
+    pooled = {r["field"]: r for r in sums_per_field(rows)}
+    demo = pooled["demo_field (pooled)"]
+    assert (demo["runs"], demo["plants"], demo["hit"], demo["pos_err_n"]) == (2, 40, 40, 40)
+    assert demo["pos_err_cm_p95"] == round(float(np.percentile(calm + one_bad, 95)), 2) < 2.0
+    assert demo["herbicide_pct"] == round((4.0 * 5 + 6.0 * 15) / 20, 2)
+    hard = pooled["field-hard (pooled)"]
+    assert hard["false_sprays_per_10_plants"] == 1.5 and hard["hit_rate"] == round(39 / 40, 4)
+    overall = sums_per_detector(rows)[0]
+    assert overall["pos_err_n"] == 79 and overall["field"] == "all (sum)"
+
+
+def test_goals_are_checked_per_field_on_the_pooled_rows() -> None:
+    rows = [
+        _drive("demo_field", 1.0, 100, 100, [0.5] * 100),
+        _drive("demo_field", 2.0, 100, 94, [0.5] * 94),
+        _drive("field-hard", 1.0, 100, 98, [3.0] * 98, false_sprays=11, targets=120, herbicide_pct=12.0),
+    ]
+    met = goals_met(sums_per_field(rows))
+    assert all(met["demo_field (pooled)"][k] for k in met["demo_field (pooled)"] if k.endswith("_1mps"))
+    assert met["demo_field (pooled)"]["hit_rate_2mps"] is False
+    hard = met["field-hard (pooled)"]
+    assert not any(hard.values()) and len(hard) == 5
