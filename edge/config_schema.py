@@ -104,6 +104,13 @@ central_off_centre = 0.5
 # plant detected apart (the spray aimed at the stronger one covers it): it starts no track.
 # 0 = off. Keep it at most spray_radius_m, or close plants lose their own target.
 same_frame_merge_m = 0.03
+# A detection whose spray point lies within this ground distance (m, at the image centre's
+# sampling) of the image border is a cut view, like one whose box touches the border: a plant's
+# centre that close to the edge has leaves outside the frame, so the point is biased, and it only
+# places a track until a better view comes (replayed drives of 8 fields at 1 m/s: a third fewer
+# second targets, position p95 1.76 -> 1.47 cm, 13 more hits of 6 278; edge/targets.py).
+# 0 = only boxes on the border.
+cut_margin_m = 0.04
 # Cart speed when the autopilot does not report one, m/s.
 fallback_speed_mps = 1.0
 spray_radius_m = 0.03
@@ -198,6 +205,7 @@ class TargetsConfig:
     confirm_by_x_m: float = 0.06
     central_off_centre: float = 0.5
     same_frame_merge_m: float = 0.03
+    cut_margin_m: float = 0.04
     fallback_speed_mps: float = 1.0
     spray_radius_m: float = 0.03
 

@@ -288,6 +288,7 @@ class Daemon:
             radius_m=self.cfg.targets.spray_radius_m,
             frame_index=frame.index,
             t_capture_ns=frame.t_mono_ns,
+            cut_margin_px=self.cfg.targets.cut_margin_m / p.camera.m_per_px_at_centre(),
         )
         updates = self.associator.update(sightings, s_capture)
         # Each detection's track (target) id, -1 for one not on the ground: its colour in Rerun.

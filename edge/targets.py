@@ -12,7 +12,14 @@ the median of its whole sightings when it has any. Its bias is up to about half 
 (measured on the demo field at 0.5 m/s: 3-7 cm, along the cut), so a pair where the sighting is
 cut, or the track has only cut views, is matched within ``truncated_radius_m`` (default 2.5 ×
 ``radius_m``) instead: otherwise a plant entering at the top edge and leaving at the bottom got
-three targets, two of them 3-7 cm off.
+three targets, two of them 3-7 cm off. A sighting whose centre lies within the daemon's
+``targets.cut_margin_m`` of the border is cut too, whatever its box: a plant entering the
+frame is often found by a part of it whose box stops short of the border, and that first view
+(4-9 cm off, measured in real-time drives of the demo field) made the track's estimate and sent
+the plant's next, whole views to a second track (replays of 30 fps lockstep drives with
+real-time frame gaps, v4, 8 fields × 3 phases × 5 frame patterns, 6 278 plant passes at 1 m/s:
+second targets 201 to 134, false targets 158 to 149, position p95 1.76 to 1.47 cm, 13 more
+hits; at 2 m/s 88 to 79 second targets and 10 more hits).
 
 Views are not equal (measured lockstep, benchmarks/bench_centres.py, shipped model, demo field
 at 1 m/s): whole views p95 1.4 cm, those whose centre lies in the inner half of the image
@@ -106,6 +113,15 @@ def box_touches_edge(box_xyxy_px: tuple[float, float, float, float], image_wh: t
     return x0 <= m or y0 <= m or x1 >= w - 1 - m or y1 >= h - 1 - m
 
 
+def centre_near_edge(centre_uv_px: tuple[float, float], image_wh: tuple[int, int], margin_px: float) -> bool:
+    """Whether a plant's centre lies within ``margin_px`` of the image's border: its leaves reach
+    past the frame even where the detection's box stops short of the border (the model found
+    only the part in view), so its centre is biased like a cut view's."""
+    u, v = centre_uv_px
+    w, h = image_wh
+    return min(u, v, w - 1 - u, h - 1 - v) < margin_px
+
+
 @dataclass(frozen=True)
 class Sighting:
     """One decoded plant of one frame, on the ground in the cart frame at capture time."""
@@ -173,9 +189,11 @@ def grounded_sightings(
     radius_m: float,
     frame_index: int,
     t_capture_ns: int,
+    cut_margin_px: float = 0.0,
 ) -> tuple[list[int], list[Sighting]]:
     """The detections whose centre reaches the ground (a finite ``ground_cart_m`` [N, 2] row) as
-    sightings, with their detection indices."""
+    sightings, with their detection indices. A sighting is ``truncated`` when its box touches the
+    border or its centre lies within ``cut_margin_px`` of it."""
     grounded = [k for k, g in enumerate(ground_cart_m) if np.all(np.isfinite(g))]
     sightings = [
         Sighting(
@@ -185,7 +203,8 @@ def grounded_sightings(
             radius_m=radius_m,
             frame_index=frame_index,
             t_capture_ns=t_capture_ns,
-            truncated=box_touches_edge(boxes_xyxy_px[k], image_wh),
+            truncated=box_touches_edge(boxes_xyxy_px[k], image_wh)
+            or centre_near_edge((float(centres_px[k][0]), float(centres_px[k][1])), image_wh, cut_margin_px),
             off_centre=off_centre((float(centres_px[k][0]), float(centres_px[k][1])), image_wh),
         )
         for k in grounded

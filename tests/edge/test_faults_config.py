@@ -76,6 +76,7 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "targets.confirm_by_x_m": ["-2", "1.5", '"near"'],
     "targets.central_off_centre": ["0", "1.2"],
     "targets.same_frame_merge_m": ["-0.01", '"near"'],
+    "targets.cut_margin_m": ["-0.01", "0.5", '"edge"'],
     "targets.fallback_speed_mps": ["-1.0"],
     "targets.spray_radius_m": ["0", "-0.03"],
     "link.url": ['""', '"bogus"', '"udpout:127.0.0.1"', '"tcp::5760"', '"udpin:0.0.0.0:99999"', '"/dev/"'],

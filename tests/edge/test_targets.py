@@ -91,6 +91,24 @@ def test_a_plant_cut_by_the_image_edge_gives_way_to_whole_views() -> None:
     assert u2.track.x_odom_m == pytest.approx(0.50) and not u2.moved
 
 
+def test_a_biased_first_view_cut_by_the_margin_leaves_the_whole_views_one_track() -> None:
+    """Measured in a real-time drive of the demo field: a plant entering at the top edge was
+    first found 5 cm off with a box short of the border; taken as whole, that view made the
+    track's estimate and the next whole views (4 cm gate) started a second target. Marked cut
+    (centre within the margin), it gives way and the whole views join its track."""
+    whole_first = Associator(radius_m=0.04)
+    whole_first.update([s(0.46, 0.13, 0)], 0.0)  # biased view, taken as whole: odom 0.46
+    whole_first.update([s(0.41, 0.10, 1, truncated=True)], 0.1)  # cut: joins (wide gate), ranks lower
+    whole_first.update([s(0.31, 0.10, 2)], 0.2)  # whole: odom 0.51, 5.8 cm from 0.46 -> new plant
+    assert whole_first.plants_seen == 2
+    cut_first = Associator(radius_m=0.04)
+    cut_first.update([s(0.46, 0.13, 0, truncated=True)], 0.0)
+    cut_first.update([s(0.41, 0.10, 1, truncated=True)], 0.1)
+    (u,) = cut_first.update([s(0.31, 0.10, 2)], 0.2)
+    assert cut_first.plants_seen == 1 and u.track.x_odom_m == pytest.approx(0.51)
+    assert u.track.y_m == pytest.approx(0.10)
+
+
 def test_box_touches_edge() -> None:
     assert box_touches_edge((0.0, 100.0, 50.0, 150.0), (1200, 800))
     assert box_touches_edge((100.0, 100.0, 150.0, 798.5), (1200, 800))

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from edge.targets import drop_reason, grounded_sightings, plant_centres_px
+from edge.targets import centre_near_edge, drop_reason, grounded_sightings, plant_centres_px
 
 RULES = {"min_confidence": 0.5, "reach_y_m": (-0.3, 0.3), "min_x_m": -0.1, "latency_budget_ms": 200.0}
 
@@ -45,6 +45,30 @@ def test_only_detections_on_the_ground_become_sightings() -> None:
         t_capture_ns=0,
     )
     assert empty == ([], [])
+
+
+def test_a_centre_near_the_border_makes_a_cut_view_whatever_its_box() -> None:
+    """A plant entering the frame found by a part of it whose box stops short of the border: its
+    centre 30 px from the top edge is a cut view once the margin (73.5 px = 4 cm at 1838 px/m)
+    is on, and a whole one with the margin off; a centred plant is whole either way."""
+    assert centre_near_edge((600.0, 30.0), (1200, 800), 73.5)
+    assert centre_near_edge((1170.0, 400.0), (1200, 800), 73.5)  # right border: 29 px
+    assert not centre_near_edge((600.0, 400.0), (1200, 800), 73.5)
+    assert not centre_near_edge((600.0, 30.0), (1200, 800), 0.0)
+    kw = {
+        "ground_cart_m": np.array([[0.5, 0.1], [0.3, 0.0]]),
+        "centres_px": np.array([[600.0, 30.0], [600.0, 400.0]]),
+        "confidences": [0.9, 0.9],
+        "boxes_xyxy_px": [(540.0, 10.0, 660.0, 90.0), (550.0, 350.0, 650.0, 450.0)],
+        "image_wh": (1200, 800),
+        "radius_m": 0.03,
+        "frame_index": 1,
+        "t_capture_ns": 1,
+    }
+    _, off = grounded_sightings(**kw)
+    _, on = grounded_sightings(**kw, cut_margin_px=73.5)
+    assert [x.truncated for x in off] == [False, False]
+    assert [x.truncated for x in on] == [True, False]
 
 
 def test_drop_rules_apply_in_order() -> None:
