@@ -134,6 +134,7 @@ def run_case(
         "pos_err_cm_p95": h["pos_err_cm_p95"],
         "targets": h["targets"],
         "false_targets": h["false_targets"],
+        "mirror_targets": score.mirror_targets,
         "late_targets": h["late_targets"],
         "capture_to_spray_ms_p50": h["capture_to_spray_ms_p50"],
         "capture_to_receipt_ms_p50": h["capture_to_receipt_ms_p50"],
@@ -166,11 +167,12 @@ def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]
                 "false_sprays": 0,
                 "targets": 0,
                 "false_targets": 0,
+                "mirror_targets": 0,
             },
         )
         s["runs"] += 1
-        for k in ("plants", "hit", "false_sprays", "targets", "false_targets"):
-            s[k] += r[k] or 0
+        for k in ("plants", "hit", "false_sprays", "targets", "false_targets", "mirror_targets"):
+            s[k] += r.get(k) or 0
         errors.setdefault(key, []).extend(r.get("pos_errors_cm") or [])
         if r.get("herbicide_pct") is not None and r.get("strip_m"):
             w = weighted.setdefault(key, [0.0, 0.0])

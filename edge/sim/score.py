@@ -15,6 +15,14 @@ nozzle bar's lateral reach). Then:
   others are *false targets*;
 - capture-to-spray latency: a target's first valve opening minus its capture time;
   capture-to-receipt: its first arrival minus its capture time (the detector and link delay).
+
+The simulated camera sees a little past the strip's sides and shows the field reflected there
+(``SimCamera``, ``BORDER_REFLECT``), so a plant near a side appears a second time, mirrored
+past it, with no entry in the ground truth. Those mirror images (:func:`mirror_plants`) are
+leaves on screen: a spray touching one is not a false spray, a target on one is neither false
+nor a position-error sample (``mirror_targets`` counts them), and none is a plant to hit.
+Measured on v4's replayed drives of the four test fields: 29 % of the false targets lay past a
+side, on the reflection.
 """
 
 from __future__ import annotations
@@ -84,6 +92,25 @@ class PlantOutcome:
     hit: bool
 
 
+def mirror_plants(field_map: Field) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Centres [M, 2] and radii [M] of the plants' mirror images past the strip's four edges
+    (reflected about each edge, as the simulated camera shows the field past it), for the plants
+    whose disc reaches past that edge."""
+    plants = field_map.plants
+    c = np.array([p.center_m for p in plants], np.float64).reshape(-1, 2)
+    r = np.array([p.radius_m for p in plants], np.float64)
+    half_w = field_map.width_m / 2
+    out_c: list[npt.NDArray[np.float64]] = []
+    out_r: list[npt.NDArray[np.float64]] = []
+    for axis, edge in ((1, -half_w), (1, half_w), (0, 0.0), (0, field_map.length_m)):
+        near = np.abs(c[:, axis] - edge) < r
+        m = c[near].copy()
+        m[:, axis] = 2 * edge - m[:, axis]
+        out_c.append(m)
+        out_r.append(r[near])
+    return np.concatenate(out_c).reshape(-1, 2), np.concatenate(out_r)
+
+
 def _touches(s: Spray, x_m: float, y_m: float, radius_m: float) -> bool:
     """Whether the spray rectangle overlaps the plant's disc (centre, ``radius_m``)."""
     dx = max(s.x0_m - x_m, 0.0, x_m - s.x1_m)
@@ -117,6 +144,8 @@ class SprayScore:
     plants: tuple[PlantOutcome, ...] = field(repr=False)
     false_spray_indices: tuple[int, ...] = field(repr=False)
     position_errors_m: tuple[float, ...] = field(default=(), repr=False)
+    mirror_targets: int = 0
+    """Targets on a plant's mirror image past the strip's side (module docstring)."""
     """Each matched target's distance to its plant's centre (the p50 / p95 above), so that
     repeats and fields can be pooled: a p95 over one 24-plant strip is one plant's error."""
 
@@ -160,6 +189,7 @@ class SprayScore:
             "plants_detail": [p.__dict__ for p in self.plants],
             "false_spray_indices": list(self.false_spray_indices),
             "position_errors_cm": [round(100.0 * e, 3) for e in self.position_errors_m],
+            "mirror_targets": self.mirror_targets,
         }
 
     def table(self) -> str:
@@ -189,11 +219,15 @@ def score_sprays(
     radii = np.array([p.radius_m for p in plants], np.float64)
     counted = region.contains(centres)
     hit = np.array([any(s.contains(float(x), float(y)) for s in sprays) for x, y in centres], bool)
+    mirror_c, mirror_r = mirror_plants(field_map)
+    on_screen_c = np.concatenate([centres, mirror_c]).reshape(-1, 2)
+    on_screen_r = np.concatenate([radii, mirror_r])
     false_idx = tuple(
         i
         for i, s in enumerate(sprays)
         if not any(
-            _touches(s, float(c[0]), float(c[1]), float(r)) for c, r in zip(centres, radii, strict=True)
+            _touches(s, float(c[0]), float(c[1]), float(r))
+            for c, r in zip(on_screen_c, on_screen_r, strict=True)
         )
     )
     first: dict[int, TargetVersion] = {}
@@ -203,15 +237,18 @@ def score_sprays(
         if not v.cancel:
             last[v.target_id] = v
     errors_m: list[float] = []
-    false_targets = 0
+    false_targets = mirror_targets = 0
     for v in last.values():
-        if len(centres) == 0:
-            false_targets += 1
-            continue
-        d = np.hypot(centres[:, 0] - v.x_field_m, centres[:, 1] - v.y_field_m)
-        k = int(np.argmin(d))
-        if d[k] <= radii[k]:
-            errors_m.append(float(d[k]))
+        if len(centres):
+            d = np.hypot(centres[:, 0] - v.x_field_m, centres[:, 1] - v.y_field_m)
+            k = int(np.argmin(d))
+            if d[k] <= radii[k]:
+                errors_m.append(float(d[k]))
+                continue
+        if len(mirror_c) and np.any(
+            np.hypot(mirror_c[:, 0] - v.x_field_m, mirror_c[:, 1] - v.y_field_m) <= mirror_r
+        ):
+            mirror_targets += 1
         else:
             false_targets += 1
     opened: dict[int, float] = {}
@@ -253,6 +290,7 @@ def score_sprays(
         plants=outcomes,
         false_spray_indices=false_idx,
         position_errors_m=tuple(errors_m),
+        mirror_targets=mirror_targets,
     )
 
 

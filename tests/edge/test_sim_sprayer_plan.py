@@ -22,7 +22,7 @@ from edge.sim.plan import (
     sprays_from_commands,
     target_commands,
 )
-from edge.sim.score import ScoreRegion, score_sprays, write_score
+from edge.sim.score import ScoreRegion, mirror_plants, score_sprays, write_score
 
 BAR = NozzleBar.evenly(count=4, width_m=0.4, footprint_depth_m=0.02, valve_latency_s=0.02)
 """Bands [-0.2, -0.1], [-0.1, 0], [0, 0.1], [0.1, 0.2] (nozzle indices 0..3, relays 0..3)."""
@@ -208,3 +208,50 @@ def test_score_counts_hits_misses_false_sprays_area_and_errors(tmp_path: Path) -
     png = cv2.imread(str(paths["png"]))
     assert png is not None and png.shape[1] == 500  # 2 m rows at 250 px/m
     assert "hit_rate" in s.table().splitlines()[0]
+
+
+def test_a_plant_mirrored_past_the_strip_side_is_no_false_spray_and_no_plant_to_hit(tmp_path: Path) -> None:
+    """The simulated camera shows the field reflected past its sides: a plant 3 cm inside the
+    +y side (radius 5 cm) stands mirrored 3 cm past it. A spray or target on that image is not
+    false; one on bare reflected turf still is; the image is never a plant to hit."""
+    plants = [
+        {"id": 0, "center_m": [2.0, 0.27], "radius_m": 0.05},
+        {"id": 1, "center_m": [4.0, 0.0], "radius_m": 0.05},  # far from every edge: no image
+    ]
+    doc = {"format": "nutsedge-field", "version": 1, "image": "none.jpg", "px_per_m": 100}
+    (tmp_path / "field.json").write_text(json.dumps({**doc, "length_m": 6, "width_m": 0.6, "plants": plants}))
+    field = load_field(tmp_path / "field.json")
+    centres, radii = mirror_plants(field)
+    assert centres.tolist() == [[2.0, pytest.approx(0.33)]] and radii.tolist() == [0.05]
+
+    def rect(x: float, y0: float, y1: float) -> Spray:
+        return Spray(
+            nozzle=7,
+            relay_instance=7,
+            x0_m=x - 0.02,
+            x1_m=x + 0.02,
+            y0_m=y0,
+            y1_m=y1,
+            t_open_s=x,
+            t_close_s=x + 0.04,
+            target_ids=(),
+        )
+
+    def target(tid: int, x: float, y: float) -> TargetVersion:
+        return TargetVersion(
+            target_id=tid,
+            flags=1,
+            t_received_s=x,
+            t_capture_s=x - 0.1,
+            x_field_m=x,
+            y_field_m=y,
+            radius_m=0.03,
+            confidence=0.99,
+        )
+
+    sprays = [rect(2.0, 0.33, 0.36), rect(3.0, 0.33, 0.36)]  # on the image; on bare reflected turf
+    targets = [target(1, 2.0, 0.34), target(2, 3.0, 0.34)]
+    region = ScoreRegion(x_range_m=(0.5, 5.0), y_range_m=(-0.35, 0.35))
+    s = score_sprays(field_map=field, sprays=sprays, targets=targets, region=region, bar_width_m=0.7)
+    assert s.false_spray_indices == (1,) and s.false_targets == 1 and s.mirror_targets == 1
+    assert s.position_errors_m == () and (s.plants_counted, s.hit) == (2, 0)
