@@ -28,7 +28,10 @@ radii: the ground error, whether its box touches the image edge (``truncated``),
 from the image centre. For every track: the error of the estimate the daemon would send (the
 median of whole views, else of all views), of its first sighting (what the first target
 carries), and of other fusion rules, and whether it is a duplicate (a second track on a plant
-that already has one) or false (no plant within 2 radii). Detectors: ``model`` (the ONNX file
+that already has one) or false (no plant within 2 radii; one on a plant's mirror image past the
+strip's side, which the simulated camera shows, is a ``mirror_tracks`` instead: edge/sim/score.py).
+Sightings are cut as the daemon's are (box on the border, or centre within
+``targets.cut_margin_m`` of it). Detectors: ``model`` (the ONNX file
 through onnxruntime, 2 threads), ``oracle`` (the field's true skeletons rendered as P_S through
 the same decoder: the chain's own error), ``green`` (the green-threshold baseline), and, for a
 model with a centre head (train/model/centre_head.py), ``model-head`` and ``model-decoder``: the
@@ -92,6 +95,9 @@ class Recorded:
     """Per true plant: the spray bar can reach it in this drive (seen by the camera before the
     bar reaches it: not behind the footprint at the first frame; reached by the last one; within
     the bar's reach across the strip)."""
+    mirrors: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    """The plants' mirror images past the strip's sides (edge.sim.score.mirror_plants): the
+    camera shows them; a track there is no false track."""
 
 
 def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
@@ -104,8 +110,9 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
     from edge.sim.camera import SimCamera
     from edge.sim.green import GreenThresholdDetector
     from edge.sim.oracle import OracleDetector
+    from edge.sim.score import mirror_plants
     from edge.skeleton import decode_instance
-    from edge.targets import Sighting, box_touches_edge, off_centre, spray_point_px
+    from edge.targets import Sighting, box_touches_edge, centre_near_edge, off_centre, spray_point_px
 
     cfg = Config()
     with warnings.catch_warnings():
@@ -137,7 +144,14 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         raise SystemExit(f"unknown detector {detector!r}")
     gate_m = 2 * cfg.targets.spray_radius_m
     end_x = a.start_x_m + a.length_m if a.length_m > 0 else fld.length_m
-    recorded = Recorded(frames=[], truth=truth, gate_m=gate_m, reachable=np.zeros(len(truth), bool))
+    recorded = Recorded(
+        frames=[],
+        truth=truth,
+        gate_m=gate_m,
+        reachable=np.zeros(len(truth), bool),
+        mirrors=mirror_plants(fld)[0],
+    )
+    cut_margin_px = cfg.targets.cut_margin_m / camera.m_per_px_at_centre()
     while True:
         x_k = cam.cart_x_at(cam._index)
         if x_k > end_x:
@@ -166,7 +180,8 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
                     radius_m=cfg.targets.spray_radius_m,
                     frame_index=frame.index,
                     t_capture_ns=frame.t_mono_ns,
-                    truncated=box_touches_edge(inst.box_xyxy_px, (w, h)),
+                    truncated=box_touches_edge(inst.box_xyxy_px, (w, h))
+                    or centre_near_edge(c, (w, h), cut_margin_px),
                     off_centre=off_centre(c, (w, h)),
                 )
             )
@@ -276,7 +291,9 @@ def associate(
             if u.send and not dropped:
                 t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
                 u.track.sent_xy_odom_m = t.sent_xy_m
-    row = summarise(detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable)
+    row = summarise(
+        detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable, rec.mirrors
+    )
     return {**row, "same_frame_merge_m": same_frame_merge_m, "min_confidence": rules.min_confidence}
 
 
@@ -295,6 +312,7 @@ def summarise(
     gate_m: float,
     a: argparse.Namespace,
     reachable: np.ndarray,
+    mirrors: np.ndarray | None = None,
 ) -> dict[str, Any]:
     views = [v for t in tracks.values() for v in t.views if v.plant >= 0]
     whole = [v.err_m for v in views if not v.truncated]
@@ -308,7 +326,7 @@ def summarise(
         "mean_whole": [],
     }
     owner: dict[int, int] = {}
-    duplicates = false_tracks = held = 0
+    duplicates = false_tracks = mirror_tracks = held = 0
     for tid, t in sorted(tracks.items()):
         xy = np.array([v.xy_m for v in t.views])
         cut_flags = np.array([v.truncated for v in t.views])
@@ -317,7 +335,10 @@ def summarise(
             continue
         k, e = _err(t.sent_xy_m, truth)
         if e > gate_m:
-            false_tracks += 1
+            if mirrors is not None and len(mirrors) and _err(t.sent_xy_m, mirrors)[1] <= gate_m:
+                mirror_tracks += 1  # on a plant's image past the strip's side: not turf
+            else:
+                false_tracks += 1
             continue
         if k in owner:
             duplicates += 1
@@ -364,7 +385,10 @@ def summarise(
         "reachable_hit": int((hit & reachable).sum()),
         "duplicate_tracks": duplicates,
         "false_tracks": false_tracks,
-        "targets_per_plant": round((len(tracks) - held - false_tracks) / max(plants_with_track, 1), 3),
+        "mirror_tracks": mirror_tracks,
+        "targets_per_plant": round(
+            (len(tracks) - held - false_tracks - mirror_tracks) / max(plants_with_track, 1), 3
+        ),
     }
     for name, errs in rules.items():
         row[f"track_{name}_cm_p50"] = _pct(errs, 50)

@@ -153,6 +153,7 @@ def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]
     out: dict[tuple[Any, ...], dict[str, Any]] = {}
     errors: dict[tuple[Any, ...], list[float]] = {}
     weighted: dict[tuple[Any, ...], list[float]] = {}
+    distinct: dict[tuple[Any, ...], dict[str, int]] = {}
     for r in rows:
         key = (r["detector"], r["speed_mps"], r.get("field", "") if per_field else "")
         s = out.setdefault(
@@ -173,6 +174,7 @@ def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]
         s["runs"] += 1
         for k in ("plants", "hit", "false_sprays", "targets", "false_targets", "mirror_targets"):
             s[k] += r.get(k) or 0
+        distinct.setdefault(key, {})[r.get("field", "")] = r["plants"] or 0
         errors.setdefault(key, []).extend(r.get("pos_errors_cm") or [])
         if r.get("herbicide_pct") is not None and r.get("strip_m"):
             w = weighted.setdefault(key, [0.0, 0.0])
@@ -180,7 +182,10 @@ def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]
             w[1] += r["strip_m"]
     for key, s in out.items():
         s["hit_rate"] = round(s["hit"] / s["plants"], 4) if s["plants"] else None
-        s["targets_per_plant_hit"] = round(s["targets"] / s["hit"], 3) if s["hit"] else None
+        # Targets on mirror images past a strip's side aim at no plant of the truth (score.py).
+        on_plants = s["targets"] - s["mirror_targets"]
+        s["targets_per_plant_hit"] = round(on_plants / s["hit"], 3) if s["hit"] else None
+        s["plants_distinct"] = sum(distinct[key].values())
         s["false_sprays_per_10_plants"] = (
             round(10 * s["false_sprays"] / s["plants"], 2) if s["plants"] else None
         )
@@ -206,12 +211,14 @@ def sums_per_field(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def goals_met(pooled: list[dict[str, Any]], detector: str = "shipped") -> dict[str, dict[str, bool]]:
     """Issue 16's closed-loop goals per field, on the rows pooled over repeats: at 1 m/s hit
     rate, p95 position error, false sprays per 10 plants, herbicide share and targets per plant
-    hit; at 2 m/s the hit rate."""
+    hit; at 2 m/s the hit rate; and whether the field has the 100 distinct plants the issue asks
+    the goals to be measured over (repeats pass the same plants again)."""
     met: dict[str, dict[str, bool]] = {}
     for r in pooled:
         if r["detector"] != detector:
             continue
         m = met.setdefault(r["field"], {})
+        m["at_least_100_plants"] = r["plants_distinct"] >= 100
         if r["speed_mps"] == 1.0:
             m["hit_rate_1mps"] = (r["hit_rate"] or 0) >= GOALS_1MPS["hit_rate_min"]
             p95 = r["pos_err_cm_p95"]

@@ -116,10 +116,12 @@ def box_touches_edge(box_xyxy_px: tuple[float, float, float, float], image_wh: t
 def centre_near_edge(centre_uv_px: tuple[float, float], image_wh: tuple[int, int], margin_px: float) -> bool:
     """Whether a plant's centre lies within ``margin_px`` of the image's border: its leaves reach
     past the frame even where the detection's box stops short of the border (the model found
-    only the part in view), so its centre is biased like a cut view's."""
+    only the part in view), so its centre is biased like a cut view's. All four borders: a plant
+    this close to a side border is cut in every view of its pass, and its track keeps the wider
+    gate of cut views throughout. ``margin_px`` 0 is off."""
     u, v = centre_uv_px
     w, h = image_wh
-    return min(u, v, w - 1 - u, h - 1 - v) < margin_px
+    return margin_px > 0 and min(u, v, w - 1 - u, h - 1 - v) < margin_px
 
 
 @dataclass(frozen=True)

@@ -16,5 +16,6 @@ mkdir -p data runs/models
     --seed 3 --background-pool 8 --appearance configs/appearance/wide.toml --density 3,22
 [ -f data/ds-v5b-train/coco_sp.json ] || $BIN/nutsedge synth images --library data/lib-train2 --out data/ds-v5b-train -n 600 \
     --seed 6 --background-pool 8 --appearance configs/appearance/wide.toml --density 3,22
+[ "${DATA_ONLY:-0}" = 1 ] && exit 0
 . scripts/_train_or_resume.sh
 train configs/edge_v3_stage6.toml runs/edge-v3f

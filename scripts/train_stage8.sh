@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
-[ -f runs/edge-v3g/model_final.pt ] || scripts/train_stage7.sh
+scripts/train_stage7.sh  # its data, and stage 7 itself unless DATA_ONLY=1 (kept when finished)
 [ -f data/lib-train6/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train6 --templates 60 --backgrounds 16 --seed 6
 [ -f data/ds-v8-train/coco_sp.json ] || $BIN/nutsedge synth images --library data/lib-train6 --out data/ds-v8-train -n 1200 \
     --seed 8 --background-pool 8 --appearance configs/appearance/edge.toml --density 3,24

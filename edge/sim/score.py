@@ -19,8 +19,9 @@ nozzle bar's lateral reach). Then:
 The simulated camera sees a little past the strip's sides and shows the field reflected there
 (``SimCamera``, ``BORDER_REFLECT``), so a plant near a side appears a second time, mirrored
 past it, with no entry in the ground truth. Those mirror images (:func:`mirror_plants`) are
-leaves on screen: a spray touching one is not a false spray, a target on one is neither false
-nor a position-error sample (``mirror_targets`` counts them), and none is a plant to hit.
+leaves on screen: a spray touching one is not a false spray, a target nearer one than any plant
+(each within its radius) is neither false nor a position-error sample (``mirror_targets``
+counts them), and none is a plant to hit.
 Measured on v4's replayed drives of the four test fields: 29 % of the false targets lay past a
 side, on the reflection.
 """
@@ -93,22 +94,21 @@ class PlantOutcome:
 
 
 def mirror_plants(field_map: Field) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Centres [M, 2] and radii [M] of the plants' mirror images past the strip's four edges
-    (reflected about each edge, as the simulated camera shows the field past it), for the plants
-    whose disc reaches past that edge."""
-    plants = field_map.plants
-    c = np.array([p.center_m for p in plants], np.float64).reshape(-1, 2)
-    r = np.array([p.radius_m for p in plants], np.float64)
+    """Centres [2N, 2] and radii [2N] of every plant's mirror image about both long sides of the
+    strip (y = ±width / 2), as the simulated camera shows the field past them. Every plant is
+    mirrored: the camera sees ~2.6 cm past a side, so a plant just inside it shows leaves there
+    whether or not its disc crosses the side, and a mirror disc's part inside the strip lies
+    within the plant's own disc, so it excuses nothing there. The strip's ends are never in view
+    (the drive stops before the footprint reaches them)."""
+    c = np.array([p.center_m for p in field_map.plants], np.float64).reshape(-1, 2)
+    r = np.array([p.radius_m for p in field_map.plants], np.float64)
     half_w = field_map.width_m / 2
-    out_c: list[npt.NDArray[np.float64]] = []
-    out_r: list[npt.NDArray[np.float64]] = []
-    for axis, edge in ((1, -half_w), (1, half_w), (0, 0.0), (0, field_map.length_m)):
-        near = np.abs(c[:, axis] - edge) < r
-        m = c[near].copy()
-        m[:, axis] = 2 * edge - m[:, axis]
-        out_c.append(m)
-        out_r.append(r[near])
-    return np.concatenate(out_c).reshape(-1, 2), np.concatenate(out_r)
+    images = []
+    for side in (-half_w, half_w):
+        m = c.copy()
+        m[:, 1] = 2 * side - m[:, 1]
+        images.append(m)
+    return np.concatenate(images).reshape(-1, 2), np.concatenate([r, r])
 
 
 def _touches(s: Spray, x_m: float, y_m: float, radius_m: float) -> bool:
@@ -144,10 +144,10 @@ class SprayScore:
     plants: tuple[PlantOutcome, ...] = field(repr=False)
     false_spray_indices: tuple[int, ...] = field(repr=False)
     position_errors_m: tuple[float, ...] = field(default=(), repr=False)
-    mirror_targets: int = 0
-    """Targets on a plant's mirror image past the strip's side (module docstring)."""
     """Each matched target's distance to its plant's centre (the p50 / p95 above), so that
     repeats and fields can be pooled: a p95 over one 24-plant strip is one plant's error."""
+    mirror_targets: int = 0
+    """Targets on a plant's mirror image past the strip's side (module docstring)."""
 
     @property
     def hit_rate(self) -> float | None:
@@ -172,6 +172,7 @@ class SprayScore:
             "targets": self.targets,
             "false_targets": self.false_targets,
             "late_targets": self.late_targets,
+            "mirror_targets": self.mirror_targets,
             "pos_err_cm_p50": self.position_error_cm_p50,
             "pos_err_cm_p95": self.position_error_cm_p95,
             "capture_to_spray_ms_p50": self.capture_to_spray_ms_p50,
@@ -189,7 +190,6 @@ class SprayScore:
             "plants_detail": [p.__dict__ for p in self.plants],
             "false_spray_indices": list(self.false_spray_indices),
             "position_errors_cm": [round(100.0 * e, 3) for e in self.position_errors_m],
-            "mirror_targets": self.mirror_targets,
         }
 
     def table(self) -> str:
@@ -239,16 +239,18 @@ def score_sprays(
     errors_m: list[float] = []
     false_targets = mirror_targets = 0
     for v in last.values():
-        if len(centres):
-            d = np.hypot(centres[:, 0] - v.x_field_m, centres[:, 1] - v.y_field_m)
-            k = int(np.argmin(d))
-            if d[k] <= radii[k]:
-                errors_m.append(float(d[k]))
-                continue
-        if len(mirror_c) and np.any(
-            np.hypot(mirror_c[:, 0] - v.x_field_m, mirror_c[:, 1] - v.y_field_m) <= mirror_r
-        ):
+        # The nearer of the plants and their mirror images, each within its own radius: a
+        # target past a side aims at what the camera showed there, the image.
+        d = np.hypot(centres[:, 0] - v.x_field_m, centres[:, 1] - v.y_field_m)
+        dm = np.hypot(mirror_c[:, 0] - v.x_field_m, mirror_c[:, 1] - v.y_field_m)
+        on_plant = np.flatnonzero(d <= radii)
+        on_image = np.flatnonzero(dm <= mirror_r)
+        best_plant = float(d[on_plant].min()) if len(on_plant) else np.inf
+        best_image = float(dm[on_image].min()) if len(on_image) else np.inf
+        if best_image < best_plant:
             mirror_targets += 1
+        elif np.isfinite(best_plant):
+            errors_m.append(best_plant)
         else:
             false_targets += 1
     opened: dict[int, float] = {}

@@ -105,4 +105,14 @@ def test_goals_are_checked_per_field_on_the_pooled_rows() -> None:
     assert all(met["demo_field (pooled)"][k] for k in met["demo_field (pooled)"] if k.endswith("_1mps"))
     assert met["demo_field (pooled)"]["hit_rate_2mps"] is False
     hard = met["field-hard (pooled)"]
+    assert hard.pop("at_least_100_plants") is True
     assert not any(hard.values()) and len(hard) == 5
+    few = goals_met(sums_per_field([_drive("demo_field", 1.0, 24, 24, [0.5] * 24)] * 5))
+    assert few["demo_field (pooled)"]["at_least_100_plants"] is False  # 5 repeats of 24 plants
+
+
+def test_targets_on_mirror_images_are_no_targets_per_plant() -> None:
+    row = {**_drive("field-hard", 1.0, 40, 40, [1.0] * 40, targets=46), "mirror_targets": 4}
+    (pooled,) = sums_per_field([row, row])
+    assert (pooled["targets"], pooled["mirror_targets"], pooled["plants_distinct"]) == (92, 8, 40)
+    assert pooled["targets_per_plant_hit"] == round(84 / 80, 3)

@@ -212,17 +212,19 @@ def test_score_counts_hits_misses_false_sprays_area_and_errors(tmp_path: Path) -
 
 def test_a_plant_mirrored_past_the_strip_side_is_no_false_spray_and_no_plant_to_hit(tmp_path: Path) -> None:
     """The simulated camera shows the field reflected past its sides: a plant 3 cm inside the
-    +y side (radius 5 cm) stands mirrored 3 cm past it. A spray or target on that image is not
-    false; one on bare reflected turf still is; the image is never a plant to hit."""
+    +y side (radius 5 cm) stands mirrored 3 cm past it, one 2 cm inside the -y side 2 cm past
+    that. A spray or target on an image is not false, a target nearer an image than its plant
+    is no position-error sample, one on bare reflected turf is false; no image is a plant to hit."""
     plants = [
         {"id": 0, "center_m": [2.0, 0.27], "radius_m": 0.05},
-        {"id": 1, "center_m": [4.0, 0.0], "radius_m": 0.05},  # far from every edge: no image
+        {"id": 1, "center_m": [4.0, -0.28], "radius_m": 0.05},
     ]
     doc = {"format": "nutsedge-field", "version": 1, "image": "none.jpg", "px_per_m": 100}
     (tmp_path / "field.json").write_text(json.dumps({**doc, "length_m": 6, "width_m": 0.6, "plants": plants}))
     field = load_field(tmp_path / "field.json")
     centres, radii = mirror_plants(field)
-    assert centres.tolist() == [[2.0, pytest.approx(0.33)]] and radii.tolist() == [0.05]
+    assert np.allclose(centres, [[2.0, -0.87], [4.0, -0.32], [2.0, 0.33], [4.0, 0.88]])
+    assert radii.tolist() == [0.05] * 4
 
     def rect(x: float, y0: float, y1: float) -> Spray:
         return Spray(
@@ -250,8 +252,11 @@ def test_a_plant_mirrored_past_the_strip_side_is_no_false_spray_and_no_plant_to_
         )
 
     sprays = [rect(2.0, 0.33, 0.36), rect(3.0, 0.33, 0.36)]  # on the image; on bare reflected turf
-    targets = [target(1, 2.0, 0.34), target(2, 3.0, 0.34)]
+    # On the +y image; on bare turf; 4.9 cm from plant 1 (within its disc) but 1.1 cm from its
+    # image; on plant 1 itself, 1 cm from its centre.
+    targets = [target(1, 2.0, 0.34), target(2, 3.0, 0.34), target(3, 4.0, -0.329), target(4, 4.0, -0.27)]
     region = ScoreRegion(x_range_m=(0.5, 5.0), y_range_m=(-0.35, 0.35))
     s = score_sprays(field_map=field, sprays=sprays, targets=targets, region=region, bar_width_m=0.7)
-    assert s.false_spray_indices == (1,) and s.false_targets == 1 and s.mirror_targets == 1
-    assert s.position_errors_m == () and (s.plants_counted, s.hit) == (2, 0)
+    assert s.false_spray_indices == (1,) and s.false_targets == 1 and s.mirror_targets == 2
+    assert s.position_errors_m == (pytest.approx(0.01),) and (s.plants_counted, s.hit) == (2, 0)
+    assert s.headline()["mirror_targets"] == 2
