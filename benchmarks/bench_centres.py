@@ -28,8 +28,9 @@ radii: the ground error, whether its box touches the image edge (``truncated``),
 from the image centre. For every track: the error of the estimate the daemon would send (the
 median of whole views, else of all views), of its first sighting (what the first target
 carries), and of other fusion rules, and whether it is a duplicate (a second track on a plant
-that already has one) or false (no plant within 2 radii; one on a plant's mirror image past the
-strip's side, which the simulated camera shows, is a ``mirror_tracks`` instead: edge/sim/score.py).
+that already has one) or false (no plant within 2 radii; one past the strip's side, where there
+is no ground truth and the simulated camera shows a reflection, is an ``off_strip_tracks``
+instead: edge/sim/score.py).
 Sightings are cut as the daemon's are (box on the border, or centre within
 ``targets.cut_margin_m`` of it). Detectors: ``model`` (the ONNX file
 through onnxruntime, 2 threads), ``oracle`` (the field's true skeletons rendered as P_S through
@@ -95,9 +96,8 @@ class Recorded:
     """Per true plant: the spray bar can reach it in this drive (seen by the camera before the
     bar reaches it: not behind the footprint at the first frame; reached by the last one; within
     the bar's reach across the strip)."""
-    mirrors: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    """The plants' mirror images past the strip's sides (edge.sim.score.mirror_plants): the
-    camera shows them; a track there is no false track."""
+    half_width_m: float = np.inf
+    """Half the strip's width: past it there is no ground truth (edge.sim.score.off_strip)."""
 
 
 def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
@@ -110,7 +110,6 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
     from edge.sim.camera import SimCamera
     from edge.sim.green import GreenThresholdDetector
     from edge.sim.oracle import OracleDetector
-    from edge.sim.score import mirror_plants
     from edge.skeleton import decode_instance
     from edge.targets import Sighting, box_touches_edge, centre_near_edge, off_centre, spray_point_px
 
@@ -149,7 +148,7 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         truth=truth,
         gate_m=gate_m,
         reachable=np.zeros(len(truth), bool),
-        mirrors=mirror_plants(fld)[0],
+        half_width_m=fld.width_m / 2,
     )
     cut_margin_px = cfg.targets.cut_margin_m / camera.m_per_px_at_centre()
     while True:
@@ -292,7 +291,7 @@ def associate(
                 t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
                 u.track.sent_xy_odom_m = t.sent_xy_m
     row = summarise(
-        detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable, rec.mirrors
+        detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable, rec.half_width_m
     )
     return {**row, "same_frame_merge_m": same_frame_merge_m, "min_confidence": rules.min_confidence}
 
@@ -312,7 +311,7 @@ def summarise(
     gate_m: float,
     a: argparse.Namespace,
     reachable: np.ndarray,
-    mirrors: np.ndarray | None = None,
+    half_width_m: float = np.inf,
 ) -> dict[str, Any]:
     views = [v for t in tracks.values() for v in t.views if v.plant >= 0]
     whole = [v.err_m for v in views if not v.truncated]
@@ -326,19 +325,19 @@ def summarise(
         "mean_whole": [],
     }
     owner: dict[int, int] = {}
-    duplicates = false_tracks = mirror_tracks = held = 0
+    duplicates = false_tracks = off_strip_tracks = held = 0
     for tid, t in sorted(tracks.items()):
         xy = np.array([v.xy_m for v in t.views])
         cut_flags = np.array([v.truncated for v in t.views])
         if t.sent_xy_m is None:
             held += 1  # never confirmed: nothing went to the sprayer
             continue
+        if abs(t.sent_xy_m[1]) > half_width_m:
+            off_strip_tracks += 1  # past the strip's side: no ground truth, a reflection on screen
+            continue
         k, e = _err(t.sent_xy_m, truth)
         if e > gate_m:
-            if mirrors is not None and len(mirrors) and _err(t.sent_xy_m, mirrors)[1] <= gate_m:
-                mirror_tracks += 1  # on a plant's image past the strip's side: not turf
-            else:
-                false_tracks += 1
+            false_tracks += 1
             continue
         if k in owner:
             duplicates += 1
@@ -385,9 +384,9 @@ def summarise(
         "reachable_hit": int((hit & reachable).sum()),
         "duplicate_tracks": duplicates,
         "false_tracks": false_tracks,
-        "mirror_tracks": mirror_tracks,
+        "off_strip_tracks": off_strip_tracks,
         "targets_per_plant": round(
-            (len(tracks) - held - false_tracks - mirror_tracks) / max(plants_with_track, 1), 3
+            (len(tracks) - held - false_tracks - off_strip_tracks) / max(plants_with_track, 1), 3
         ),
     }
     for name, errs in rules.items():

@@ -134,7 +134,7 @@ def run_case(
         "pos_err_cm_p95": h["pos_err_cm_p95"],
         "targets": h["targets"],
         "false_targets": h["false_targets"],
-        "mirror_targets": score.mirror_targets,
+        "off_strip_targets": score.off_strip_targets,
         "late_targets": h["late_targets"],
         "capture_to_spray_ms_p50": h["capture_to_spray_ms_p50"],
         "capture_to_receipt_ms_p50": h["capture_to_receipt_ms_p50"],
@@ -168,11 +168,11 @@ def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]
                 "false_sprays": 0,
                 "targets": 0,
                 "false_targets": 0,
-                "mirror_targets": 0,
+                "off_strip_targets": 0,
             },
         )
         s["runs"] += 1
-        for k in ("plants", "hit", "false_sprays", "targets", "false_targets", "mirror_targets"):
+        for k in ("plants", "hit", "false_sprays", "targets", "false_targets", "off_strip_targets"):
             s[k] += r.get(k) or 0
         distinct.setdefault(key, {})[r.get("field", "")] = r["plants"] or 0
         errors.setdefault(key, []).extend(r.get("pos_errors_cm") or [])
@@ -182,8 +182,8 @@ def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]
             w[1] += r["strip_m"]
     for key, s in out.items():
         s["hit_rate"] = round(s["hit"] / s["plants"], 4) if s["plants"] else None
-        # Targets on mirror images past a strip's side aim at no plant of the truth (score.py).
-        on_plants = s["targets"] - s["mirror_targets"]
+        # Targets past a strip's side aim where there is no ground truth (edge/sim/score.py).
+        on_plants = s["targets"] - s["off_strip_targets"]
         s["targets_per_plant_hit"] = round(on_plants / s["hit"], 3) if s["hit"] else None
         s["plants_distinct"] = sum(distinct[key].values())
         s["false_sprays_per_10_plants"] = (

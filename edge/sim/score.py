@@ -16,14 +16,14 @@ nozzle bar's lateral reach). Then:
 - capture-to-spray latency: a target's first valve opening minus its capture time;
   capture-to-receipt: its first arrival minus its capture time (the detector and link delay).
 
-The simulated camera sees a little past the strip's sides and shows the field reflected there
-(``SimCamera``, ``BORDER_REFLECT``), so a plant near a side appears a second time, mirrored
-past it, with no entry in the ground truth. Those mirror images (:func:`mirror_plants`) are
-leaves on screen: a spray touching one is not a false spray, a target nearer one than any plant
-(each within its radius) is neither false nor a position-error sample (``mirror_targets``
-counts them), and none is a plant to hit.
-Measured on v4's replayed drives of the four test fields: 29 % of the false targets lay past a
-side, on the reflection.
+The ground truth ends at the strip's long sides (y = ±width / 2). The simulated camera sees a
+little past them (2.6 cm a side with the nominal camera on a 0.6 m strip) and shows the field
+reflected there (``SimCamera``, ``BORDER_REFLECT``): mirror images of the plants near a side,
+and at the seam mirror-symmetric turf that reads as a plant's radiating leaves, which no real
+field has. So a target past a side is *off the strip* (``off_strip_targets``): neither false nor
+a position-error sample, and a spray whose every target is off the strip is not a false spray.
+Measured on replays of v4's drives of the four test fields (30 fps lockstep recordings, 3 phases
+× 5 real-time frame patterns, 1 m/s): 37 of 147 false targets lay past a side, on such seams.
 """
 
 from __future__ import annotations
@@ -93,22 +93,9 @@ class PlantOutcome:
     hit: bool
 
 
-def mirror_plants(field_map: Field) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Centres [2N, 2] and radii [2N] of every plant's mirror image about both long sides of the
-    strip (y = ±width / 2), as the simulated camera shows the field past them. Every plant is
-    mirrored: the camera sees ~2.6 cm past a side, so a plant just inside it shows leaves there
-    whether or not its disc crosses the side, and a mirror disc's part inside the strip lies
-    within the plant's own disc, so it excuses nothing there. The strip's ends are never in view
-    (the drive stops before the footprint reaches them)."""
-    c = np.array([p.center_m for p in field_map.plants], np.float64).reshape(-1, 2)
-    r = np.array([p.radius_m for p in field_map.plants], np.float64)
-    half_w = field_map.width_m / 2
-    images = []
-    for side in (-half_w, half_w):
-        m = c.copy()
-        m[:, 1] = 2 * side - m[:, 1]
-        images.append(m)
-    return np.concatenate(images).reshape(-1, 2), np.concatenate([r, r])
+def off_strip(field_map: Field, y_field_m: float) -> bool:
+    """Whether a field point lies past the strip's long sides, where there is no ground truth."""
+    return abs(y_field_m) > field_map.width_m / 2
 
 
 def _touches(s: Spray, x_m: float, y_m: float, radius_m: float) -> bool:
@@ -146,8 +133,8 @@ class SprayScore:
     position_errors_m: tuple[float, ...] = field(default=(), repr=False)
     """Each matched target's distance to its plant's centre (the p50 / p95 above), so that
     repeats and fields can be pooled: a p95 over one 24-plant strip is one plant's error."""
-    mirror_targets: int = 0
-    """Targets on a plant's mirror image past the strip's side (module docstring)."""
+    off_strip_targets: int = 0
+    """Targets past the strip's sides, where there is no ground truth (module docstring)."""
 
     @property
     def hit_rate(self) -> float | None:
@@ -172,7 +159,7 @@ class SprayScore:
             "targets": self.targets,
             "false_targets": self.false_targets,
             "late_targets": self.late_targets,
-            "mirror_targets": self.mirror_targets,
+            "off_strip_targets": self.off_strip_targets,
             "pos_err_cm_p50": self.position_error_cm_p50,
             "pos_err_cm_p95": self.position_error_cm_p95,
             "capture_to_spray_ms_p50": self.capture_to_spray_ms_p50,
@@ -219,40 +206,34 @@ def score_sprays(
     radii = np.array([p.radius_m for p in plants], np.float64)
     counted = region.contains(centres)
     hit = np.array([any(s.contains(float(x), float(y)) for s in sprays) for x, y in centres], bool)
-    mirror_c, mirror_r = mirror_plants(field_map)
-    on_screen_c = np.concatenate([centres, mirror_c]).reshape(-1, 2)
-    on_screen_r = np.concatenate([radii, mirror_r])
-    false_idx = tuple(
-        i
-        for i, s in enumerate(sprays)
-        if not any(
-            _touches(s, float(c[0]), float(c[1]), float(r))
-            for c, r in zip(on_screen_c, on_screen_r, strict=True)
-        )
-    )
     first: dict[int, TargetVersion] = {}
     last: dict[int, TargetVersion] = {}
     for v in sorted(targets, key=lambda v: v.t_received_s):
         first.setdefault(v.target_id, v)
         if not v.cancel:
             last[v.target_id] = v
+    off_ids = {t for t, v in last.items() if off_strip(field_map, v.y_field_m)}
+    false_idx = tuple(
+        i
+        for i, s in enumerate(sprays)
+        if not any(
+            _touches(s, float(c[0]), float(c[1]), float(r)) for c, r in zip(centres, radii, strict=True)
+        )
+        and not (s.target_ids and all(t in off_ids for t in s.target_ids))
+    )
     errors_m: list[float] = []
-    false_targets = mirror_targets = 0
-    for v in last.values():
-        # The nearer of the plants and their mirror images, each within its own radius: a
-        # target past a side aims at what the camera showed there, the image.
-        d = np.hypot(centres[:, 0] - v.x_field_m, centres[:, 1] - v.y_field_m)
-        dm = np.hypot(mirror_c[:, 0] - v.x_field_m, mirror_c[:, 1] - v.y_field_m)
-        on_plant = np.flatnonzero(d <= radii)
-        on_image = np.flatnonzero(dm <= mirror_r)
-        best_plant = float(d[on_plant].min()) if len(on_plant) else np.inf
-        best_image = float(dm[on_image].min()) if len(on_image) else np.inf
-        if best_image < best_plant:
-            mirror_targets += 1
-        elif np.isfinite(best_plant):
-            errors_m.append(best_plant)
-        else:
-            false_targets += 1
+    false_targets = 0
+    for t, v in last.items():
+        if t in off_ids:
+            continue
+        if len(centres):
+            dist = np.hypot(centres[:, 0] - v.x_field_m, centres[:, 1] - v.y_field_m)
+            k = int(np.argmin(dist))
+            if dist[k] <= radii[k]:
+                errors_m.append(float(dist[k]))
+                continue
+        false_targets += 1
+    off_strip_targets = len(off_ids)
     opened: dict[int, float] = {}
     for s in sprays:
         for tid in s.target_ids:
@@ -292,7 +273,7 @@ def score_sprays(
         plants=outcomes,
         false_spray_indices=false_idx,
         position_errors_m=tuple(errors_m),
-        mirror_targets=mirror_targets,
+        off_strip_targets=off_strip_targets,
     )
 
 

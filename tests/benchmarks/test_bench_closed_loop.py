@@ -111,8 +111,8 @@ def test_goals_are_checked_per_field_on_the_pooled_rows() -> None:
     assert few["demo_field (pooled)"]["at_least_100_plants"] is False  # 5 repeats of 24 plants
 
 
-def test_targets_on_mirror_images_are_no_targets_per_plant() -> None:
-    row = {**_drive("field-hard", 1.0, 40, 40, [1.0] * 40, targets=46), "mirror_targets": 4}
+def test_targets_past_the_strip_side_are_no_targets_per_plant() -> None:
+    row = {**_drive("field-hard", 1.0, 40, 40, [1.0] * 40, targets=46), "off_strip_targets": 4}
     (pooled,) = sums_per_field([row, row])
-    assert (pooled["targets"], pooled["mirror_targets"], pooled["plants_distinct"]) == (92, 8, 40)
+    assert (pooled["targets"], pooled["off_strip_targets"], pooled["plants_distinct"]) == (92, 8, 40)
     assert pooled["targets_per_plant_hit"] == round(84 / 80, 3)

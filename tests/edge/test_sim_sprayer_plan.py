@@ -22,7 +22,7 @@ from edge.sim.plan import (
     sprays_from_commands,
     target_commands,
 )
-from edge.sim.score import ScoreRegion, mirror_plants, score_sprays, write_score
+from edge.sim.score import ScoreRegion, off_strip, score_sprays, write_score
 
 BAR = NozzleBar.evenly(count=4, width_m=0.4, footprint_depth_m=0.02, valve_latency_s=0.02)
 """Bands [-0.2, -0.1], [-0.1, 0], [0, 0.1], [0.1, 0.2] (nozzle indices 0..3, relays 0..3)."""
@@ -210,23 +210,17 @@ def test_score_counts_hits_misses_false_sprays_area_and_errors(tmp_path: Path) -
     assert "hit_rate" in s.table().splitlines()[0]
 
 
-def test_a_plant_mirrored_past_the_strip_side_is_no_false_spray_and_no_plant_to_hit(tmp_path: Path) -> None:
-    """The simulated camera shows the field reflected past its sides: a plant 3 cm inside the
-    +y side (radius 5 cm) stands mirrored 3 cm past it, one 2 cm inside the -y side 2 cm past
-    that. A spray or target on an image is not false, a target nearer an image than its plant
-    is no position-error sample, one on bare reflected turf is false; no image is a plant to hit."""
-    plants = [
-        {"id": 0, "center_m": [2.0, 0.27], "radius_m": 0.05},
-        {"id": 1, "center_m": [4.0, -0.28], "radius_m": 0.05},
-    ]
+def test_past_the_strip_side_nothing_is_scored(tmp_path: Path) -> None:
+    """The truth ends at the strip's sides (y = ±0.3 m here); the simulated camera shows a
+    reflection past them. A target there is neither false nor an error sample, and a spray
+    aimed only at such targets is no false spray; one on bare turf inside the strip still is."""
+    plants = [{"id": 0, "center_m": [2.0, 0.27], "radius_m": 0.05}]
     doc = {"format": "nutsedge-field", "version": 1, "image": "none.jpg", "px_per_m": 100}
     (tmp_path / "field.json").write_text(json.dumps({**doc, "length_m": 6, "width_m": 0.6, "plants": plants}))
     field = load_field(tmp_path / "field.json")
-    centres, radii = mirror_plants(field)
-    assert np.allclose(centres, [[2.0, -0.87], [4.0, -0.32], [2.0, 0.33], [4.0, 0.88]])
-    assert radii.tolist() == [0.05] * 4
+    assert off_strip(field, 0.31) and off_strip(field, -0.31) and not off_strip(field, 0.29)
 
-    def rect(x: float, y0: float, y1: float) -> Spray:
+    def rect(x: float, y0: float, y1: float, ids: tuple[int, ...]) -> Spray:
         return Spray(
             nozzle=7,
             relay_instance=7,
@@ -236,7 +230,7 @@ def test_a_plant_mirrored_past_the_strip_side_is_no_false_spray_and_no_plant_to_
             y1_m=y1,
             t_open_s=x,
             t_close_s=x + 0.04,
-            target_ids=(),
+            target_ids=ids,
         )
 
     def target(tid: int, x: float, y: float) -> TargetVersion:
@@ -251,12 +245,12 @@ def test_a_plant_mirrored_past_the_strip_side_is_no_false_spray_and_no_plant_to_
             confidence=0.99,
         )
 
-    sprays = [rect(2.0, 0.33, 0.36), rect(3.0, 0.33, 0.36)]  # on the image; on bare reflected turf
-    # On the +y image; on bare turf; 4.9 cm from plant 1 (within its disc) but 1.1 cm from its
-    # image; on plant 1 itself, 1 cm from its centre.
-    targets = [target(1, 2.0, 0.34), target(2, 3.0, 0.34), target(3, 4.0, -0.329), target(4, 4.0, -0.27)]
-    region = ScoreRegion(x_range_m=(0.5, 5.0), y_range_m=(-0.35, 0.35))
+    # 1: past the +y side, 5.3 cm from the plant (outside its disc); 2: past the -y side;
+    # 3: bare turf inside the strip; 4: on the plant, 1 cm from its centre.
+    targets = [target(1, 3.0, 0.315), target(2, 4.0, -0.31), target(3, 5.0, 0.1), target(4, 2.0, 0.28)]
+    sprays = [rect(3.0, 0.2625, 0.35, (1,)), rect(4.0, -0.35, -0.2625, (2,)), rect(5.0, 0.0, 0.0875, (3,))]
+    region = ScoreRegion(x_range_m=(0.5, 5.5), y_range_m=(-0.35, 0.35))
     s = score_sprays(field_map=field, sprays=sprays, targets=targets, region=region, bar_width_m=0.7)
-    assert s.false_spray_indices == (1,) and s.false_targets == 1 and s.mirror_targets == 2
-    assert s.position_errors_m == (pytest.approx(0.01),) and (s.plants_counted, s.hit) == (2, 0)
-    assert s.headline()["mirror_targets"] == 2
+    assert s.false_spray_indices == (2,) and s.false_targets == 1 and s.off_strip_targets == 2
+    assert s.position_errors_m == (pytest.approx(0.01),) and (s.plants_counted, s.hit) == (1, 0)
+    assert s.headline()["off_strip_targets"] == 2
