@@ -33,6 +33,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
@@ -146,22 +147,26 @@ def run_case(
     }
 
 
-def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]]:
-    """One row per (detector, speed[, field]): counts summed over the group's runs, rates of
-    those sums, the strip-weighted herbicide share and the position error pooled over every
-    matched target of the group (a p95 over one 24-plant strip is one plant's error)."""
+def _sums(rows: list[dict[str, Any]], label: Callable[[dict[str, Any]], str | None]) -> list[dict[str, Any]]:
+    """One row per (detector, speed, ``label(row)``; rows labelled None are left out): counts
+    summed over the label's runs, rates of those sums, the strip-weighted herbicide share and
+    the position error pooled over every matched target of them (a p95 over one 24-plant strip
+    is one plant's error)."""
     out: dict[tuple[Any, ...], dict[str, Any]] = {}
     errors: dict[tuple[Any, ...], list[float]] = {}
     weighted: dict[tuple[Any, ...], list[float]] = {}
     distinct: dict[tuple[Any, ...], dict[str, int]] = {}
     for r in rows:
-        key = (r["detector"], r["speed_mps"], r.get("field", "") if per_field else "")
+        name = label(r)
+        if name is None:
+            continue
+        key = (r["detector"], r["speed_mps"], name)
         s = out.setdefault(
             key,
             {
                 "detector": r["detector"],
                 "speed_mps": r["speed_mps"],
-                "field": f"{key[2]} (pooled)" if per_field else "all (sum)",
+                "field": name,
                 "runs": 0,
                 "plants": 0,
                 "hit": 0,
@@ -200,12 +205,30 @@ def _sums(rows: list[dict[str, Any]], *, per_field: bool) -> list[dict[str, Any]
 
 def sums_per_detector(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (detector, speed) over every field and repeat (:func:`_sums`)."""
-    return _sums(rows, per_field=False)
+    return _sums(rows, lambda r: "all (sum)")
 
 
 def sums_per_field(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (detector, speed, field) over its repeats (:func:`_sums`)."""
-    return _sums(rows, per_field=True)
+    return _sums(rows, lambda r: f"{r.get('field', '')} (pooled)")
+
+
+def sums_per_group(rows: list[dict[str, Any]], groups: dict[str, list[str]]) -> list[dict[str, Any]]:
+    """One row per (detector, speed, group) over the group's fields (folder names) and repeats:
+    fields of one kind pooled to the 100 distinct plants the goals ask for (:func:`_sums`)."""
+    group_of = {f: g for g, fields in groups.items() for f in fields}
+    return _sums(rows, lambda r: f"{group_of[r['field']]} (group)" if r.get("field") in group_of else None)
+
+
+def parse_groups(specs: list[str]) -> dict[str, list[str]]:
+    """``--group NAME=FIELD,FIELD`` (field folder names) -> {NAME: [FIELD, ...]}."""
+    groups: dict[str, list[str]] = {}
+    for spec in specs:
+        name, sep, fields = spec.partition("=")
+        if not sep or not name or not fields:
+            raise SystemExit(f"--group {spec!r}: give NAME=FIELD,FIELD (field folder names, e.g. demo_field)")
+        groups[name] = [f for f in fields.split(",") if f]
+    return groups
 
 
 def goals_met(pooled: list[dict[str, Any]], detector: str = "shipped") -> dict[str, dict[str, bool]]:
@@ -266,9 +289,17 @@ def main() -> int:
         help="field.json to drive (repeatable; default the demo field)",
     )
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument(
+        "--group",
+        action="append",
+        default=[],
+        metavar="NAME=FIELD,FIELD",
+        help="pool these fields (folder names) into one row per detector and speed; repeatable",
+    )
     ap.add_argument("--name", default="closed_loop", help="results: benchmarks/results/NAME.json and NAME/")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    groups = parse_groups(args.group)
     if args.case:
         detector, speed = args.case.split(":")
         row = run_case(
@@ -321,14 +352,16 @@ def main() -> int:
         print(f"  {det} {speed} m/s {fld} done ({time.monotonic() - t0:.0f} s)", file=sys.stderr)
     flat = [{k: v for k, v in r.items() if k not in ("dropped", "picture", "pos_errors_cm")} for r in rows]
     pooled = sums_per_field(rows)
+    grouped = sums_per_group(rows, groups)
     if args.repeats > 1:
         flat += pooled
+    flat += grouped
     if len(args.field) > 1 or args.repeats > 1:
         flat += sums_per_detector(rows)
     goals: dict[str, Any] = {
         "targets_shipped_1mps": GOALS_1MPS,
         "target_shipped_2mps_hit_rate": GOALS_2MPS_HIT_RATE_MIN,
-        "met_shipped_per_field": goals_met(pooled),
+        "met_shipped_per_field": goals_met(pooled + grouped),
     }
     report(
         args.name,

@@ -6,9 +6,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from bench_closed_loop import goals_met, sums_per_detector, sums_per_field
+from bench_closed_loop import goals_met, parse_groups, sums_per_detector, sums_per_field, sums_per_group
 
 
 def test_sums_add_every_field_and_repeat_of_one_detector_and_speed() -> None:
@@ -116,3 +117,22 @@ def test_targets_past_the_strip_side_are_no_targets_per_plant() -> None:
     (pooled,) = sums_per_field([row, row])
     assert (pooled["targets"], pooled["off_strip_targets"], pooled["plants_distinct"]) == (92, 8, 40)
     assert pooled["targets_per_plant_hit"] == round(84 / 80, 3)
+
+
+def test_groups_pool_fields_of_one_kind_to_their_distinct_plants() -> None:
+    rows = [
+        _drive("demo_field", 1.0, 24, 24, [0.5] * 24),
+        _drive("field-own", 1.0, 84, 84, [0.5] * 84),
+        _drive("field-hard", 1.0, 42, 41, [1.0] * 41, false_sprays=2),
+    ]
+    groups = parse_groups(["own=demo_field,field-own"])
+    (own,) = sums_per_group(rows, groups)
+    assert (own["field"], own["plants_distinct"], own["hit"], own["pos_err_n"]) == (
+        "own (group)",
+        108,
+        108,
+        108,
+    )
+    assert goals_met([own])["own (group)"]["at_least_100_plants"] is True
+    with pytest.raises(SystemExit, match="NAME=FIELD"):
+        parse_groups(["own"])
