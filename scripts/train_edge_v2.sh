@@ -34,20 +34,20 @@ $BIN/nutsedge synth images --library data/lib-train --out data/ds-v2-val -n 60 -
 $BIN/nutsedge synth images --library data/lib-test --out data/ds-test-own -n 100 --seed 2000 --background-pool 4
 $BIN/nutsedge synth images --library data/lib-hard --out data/ds-hard -n 100 --seed 3000 --background-pool 4 \
     --appearance hard --density 10,24
-[ -f data/field-hard/field.json ] || $BIN/nutsedge synth field --out data/field-hard --length-m 12 --density 6 \
+[ -f data/field-hard/field.json ] || $BIN/nutsedge synth field --out data/field-hard --width-m 0.6 --length-m 12 --density 6 \
     --lighting 0.3 --library data/lib-hard --seed 4242 --appearance hard
-[ -f data/field-hard2/field.json ] || $BIN/nutsedge synth field --out data/field-hard2 --length-m 12 --density 10 \
+[ -f data/field-hard2/field.json ] || $BIN/nutsedge synth field --out data/field-hard2 --width-m 0.6 --length-m 12 --density 10 \
     --lighting 0.3 --library data/lib-hard --seed 4243 --appearance hard
 # A longer strip in the demo field's own style (procedural materials, no appearance preset), so
 # that the demo-style closed-loop figures rest on ~100 plants with the demo field.
-[ -f data/field-own/field.json ] || $BIN/nutsedge synth field --out data/field-own --length-m 16 --density 8 --seed 4244
+[ -f data/field-own/field.json ] || $BIN/nutsedge synth field --out data/field-own --width-m 0.6 --length-m 16 --density 8 --seed 4244
 # Two validation fields for choosing send and centre rules (targets.min_confidence,
 # model.centre_source; never in a table of the model card): the hard preset with the second
 # training library (seed 1), and the demo's style.
 [ -f data/lib-train2/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train2 --templates 60 --backgrounds 16 --seed 1
-[ -f data/field-val-hard/field.json ] || $BIN/nutsedge synth field --out data/field-val-hard --length-m 12 --density 8 \
+[ -f data/field-val-hard/field.json ] || $BIN/nutsedge synth field --out data/field-val-hard --width-m 0.6 --length-m 12 --density 8 \
     --lighting 0.3 --library data/lib-train2 --seed 4250 --appearance hard
-[ -f data/field-val-own/field.json ] || $BIN/nutsedge synth field --out data/field-val-own --length-m 8 --density 8 --seed 4251
+[ -f data/field-val-own/field.json ] || $BIN/nutsedge synth field --out data/field-val-own --width-m 0.6 --length-m 8 --density 8 --seed 4251
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
 . scripts/_train_or_resume.sh  # train CONFIG RUN_DIR: start or resume
 train configs/edge_v2.toml runs/edge-v2                 # stage 1: 600 steps from ImageNet

@@ -24,7 +24,7 @@ scripts/train_stage6.sh
 [ -f data/lib-val/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-val --templates 24 --backgrounds 8 --seed 5
 for f_seed in field-val-hard2:4260 field-val-hard3:4261; do
   f=data/${f_seed%%:*}
-  [ -f $f/field.json ] || $BIN/nutsedge synth field --out $f --length-m 16 --density 8 --lighting 0.3 \
+  [ -f $f/field.json ] || $BIN/nutsedge synth field --out $f --width-m 0.6 --length-m 16 --density 8 --lighting 0.3 \
       --library data/lib-val --seed ${f_seed##*:} --appearance hard
 done
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0

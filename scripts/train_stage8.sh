@@ -13,7 +13,7 @@ scripts/train_stage7.sh  # its data, and stage 7 itself unless DATA_ONLY=1 (kept
 # A third hard validation field, from a second validation library (seed 7) used nowhere else, denser (10 per
 # m²) like the hard2 test field whose false sprays the other validation fields did not show.
 [ -f data/lib-val2/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-val2 --templates 24 --backgrounds 8 --seed 7
-[ -f data/field-val-hard4/field.json ] || $BIN/nutsedge synth field --out data/field-val-hard4 --length-m 16 --density 10 \
+[ -f data/field-val-hard4/field.json ] || $BIN/nutsedge synth field --out data/field-val-hard4 --width-m 0.6 --length-m 16 --density 10 \
     --lighting 0.3 --library data/lib-val2 --seed 4262 --appearance hard
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
 . scripts/_train_or_resume.sh

@@ -158,7 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("field", help="a long strip of turf with nutsedge at known positions (simulator)")
     s.add_argument("--out", required=True)
     s.add_argument("--length-m", type=float, default=20.0)
-    s.add_argument("--width-m", type=float, default=0.6)
+    s.add_argument(
+        "--width-m",
+        type=float,
+        default=0.7,
+        help="across the strip (default: the bar's reach, wider than the camera's view)",
+    )
     s.add_argument("--px-per-m", type=float, default=2000.0)
     s.add_argument("--density", type=float, default=4.0, help="plants per square metre")
     s.add_argument("--lighting", type=float, default=0.15, help="brightness variation along the strip")

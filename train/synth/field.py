@@ -46,7 +46,11 @@ MAX_JPEG_SIDE_PX = 65500
 @dataclass(frozen=True)
 class FieldConfig:
     length_m: float = 20.0
-    width_m: float = 0.6
+    width_m: float = 0.7
+    """Across the strip. 0.7 m is the nozzle bar's reach and wider than the nominal camera's view
+    (0.653 m at 0.5 m): a narrower strip shows the camera its reflection past the sides, where
+    the ground truth ends (edge/sim/score.py leaves that unscored). The fields made before
+    2026-12-21 are 0.6 m; their scripts pin it."""
     px_per_m: float = 2000.0
     density_per_m2: float = 4.0
     lighting: float = 0.15
