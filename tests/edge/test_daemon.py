@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from _mavproxy import start_mavproxy_router
@@ -217,3 +218,27 @@ def test_relay_mode_drives_the_nozzles_with_commands(edge_model: Path, tmp_path:
     assert summary["targets_sent"] > 0
     assert commands and {c["command"] for c in commands} <= {181, 182}  # DO_SET_RELAY / DO_REPEAT_RELAY
     assert all(0 <= int(c["param1"]) < cfg.link.relay_nozzles for c in commands)
+
+
+@pytest.mark.parametrize("margin_m", [0.04, 0.0])
+def test_the_cut_margin_reaches_the_sightings_in_frame_pixels(
+    edge_model: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, margin_m: float
+) -> None:
+    """targets.cut_margin_m is ground metres; the loop hands it to the sightings in frame pixels
+    at the camera's own sampling (73.5 px for 4 cm on the nominal camera), and 0 keeps it off."""
+    import edge.daemon as daemon_module
+
+    seen: list[float] = []
+    real = daemon_module.grounded_sightings
+
+    def spy(**kw: Any) -> Any:
+        seen.append(kw["cut_margin_px"])
+        return real(**kw)
+
+    monkeypatch.setattr(daemon_module, "grounded_sightings", spy)
+    d, s = run_daemon(edge_model, tmp_path, "run.max_frames=2", f"targets.cut_margin_m={margin_m}")
+    assert s["frames"] == 2 and len(seen) == 2
+    assert d.parts.camera is not None
+    expected_px = margin_m / d.parts.camera.m_per_px_at_centre()
+    assert seen == [pytest.approx(expected_px)] * 2
+    assert (expected_px > 70) == (margin_m > 0)
