@@ -96,8 +96,8 @@ class Recorded:
     """Per true plant: the spray bar can reach it in this drive (seen by the camera before the
     bar reaches it: not behind the footprint at the first frame; reached by the last one; within
     the bar's reach across the strip)."""
-    half_width_m: float = np.inf
-    """Half the strip's width: past it there is no ground truth (edge.sim.score.off_strip)."""
+    width_m: float = np.inf
+    """The strip's width: past its sides there is no ground truth (edge.sim.score.off_strip)."""
 
 
 def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
@@ -148,7 +148,7 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         truth=truth,
         gate_m=gate_m,
         reachable=np.zeros(len(truth), bool),
-        half_width_m=fld.width_m / 2,
+        width_m=fld.width_m,
     )
     cut_margin_px = cfg.targets.cut_margin_m / camera.m_per_px_at_centre()
     while True:
@@ -291,7 +291,7 @@ def associate(
                 t.sent_xy_m = (u.track.x_odom_m, u.track.y_m)
                 u.track.sent_xy_odom_m = t.sent_xy_m
     row = summarise(
-        detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable, rec.half_width_m
+        detector, speed_mps, len(rec.frames), tracks, truth, gate_m, a, rec.reachable, rec.width_m
     )
     return {**row, "same_frame_merge_m": same_frame_merge_m, "min_confidence": rules.min_confidence}
 
@@ -311,8 +311,10 @@ def summarise(
     gate_m: float,
     a: argparse.Namespace,
     reachable: np.ndarray,
-    half_width_m: float = np.inf,
+    width_m: float = np.inf,
 ) -> dict[str, Any]:
+    from edge.sim.score import off_strip
+
     views = [v for t in tracks.values() for v in t.views if v.plant >= 0]
     whole = [v.err_m for v in views if not v.truncated]
     cut = [v.err_m for v in views if v.truncated]
@@ -332,7 +334,7 @@ def summarise(
         if t.sent_xy_m is None:
             held += 1  # never confirmed: nothing went to the sprayer
             continue
-        if abs(t.sent_xy_m[1]) > half_width_m:
+        if off_strip(t.sent_xy_m[1], width_m):
             off_strip_tracks += 1  # past the strip's side: no ground truth, a reflection on screen
             continue
         k, e = _err(t.sent_xy_m, truth)

@@ -91,6 +91,8 @@ class Daemon:
         """0, or EXIT_JOURNAL_FAILED when the journal failed (``nutsedge run`` exits with it)."""
         self._first_frame: Frame | None = None
         self._rejects_logged = 0
+        self._cut_margin_px = 0.0
+        """targets.cut_margin_m in frame px at the camera's sampling (set once the camera is open)."""
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -103,6 +105,7 @@ class Daemon:
         )
         assert p.journal and p.link and p.recorder and p.grabber and p.camera
         self.sender = TargetSender(journal=p.journal, link=p.link, relay=p.relay, rules=cfg.targets)
+        self._cut_margin_px = cfg.targets.cut_margin_m / p.camera.m_per_px_at_centre()
         # The Python log lines (this loop, the link, the camera) go to the recording's log view too.
         self._log_handler = RecorderLogHandler(p.recorder)
         logging.getLogger().addHandler(self._log_handler)
@@ -288,7 +291,7 @@ class Daemon:
             radius_m=self.cfg.targets.spray_radius_m,
             frame_index=frame.index,
             t_capture_ns=frame.t_mono_ns,
-            cut_margin_px=self.cfg.targets.cut_margin_m / p.camera.m_per_px_at_centre(),
+            cut_margin_px=self._cut_margin_px,
         )
         updates = self.associator.update(sightings, s_capture)
         # Each detection's track (target) id, -1 for one not on the ground: its colour in Rerun.

@@ -197,6 +197,7 @@ def grounded_sightings(
     sightings, with their detection indices. A sighting is ``truncated`` when its box touches the
     border or its centre lies within ``cut_margin_px`` of it."""
     grounded = [k for k, g in enumerate(ground_cart_m) if np.all(np.isfinite(g))]
+    uv = [(float(centres_px[k][0]), float(centres_px[k][1])) for k in grounded]
     sightings = [
         Sighting(
             x_cart_m=float(ground_cart_m[k][0]),
@@ -206,10 +207,10 @@ def grounded_sightings(
             frame_index=frame_index,
             t_capture_ns=t_capture_ns,
             truncated=box_touches_edge(boxes_xyxy_px[k], image_wh)
-            or centre_near_edge((float(centres_px[k][0]), float(centres_px[k][1])), image_wh, cut_margin_px),
-            off_centre=off_centre((float(centres_px[k][0]), float(centres_px[k][1])), image_wh),
+            or centre_near_edge(c, image_wh, cut_margin_px),
+            off_centre=off_centre(c, image_wh),
         )
-        for k in grounded
+        for k, c in zip(grounded, uv, strict=True)
     ]
     return grounded, sightings
 

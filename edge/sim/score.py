@@ -93,9 +93,10 @@ class PlantOutcome:
     hit: bool
 
 
-def off_strip(field_map: Field, y_field_m: float) -> bool:
-    """Whether a field point lies past the strip's long sides, where there is no ground truth."""
-    return abs(y_field_m) > field_map.width_m / 2
+def off_strip(y_field_m: float, width_m: float) -> bool:
+    """Whether a field point lies past the long sides of a strip ``width_m`` wide, where there is
+    no ground truth."""
+    return abs(y_field_m) > width_m / 2
 
 
 def _touches(s: Spray, x_m: float, y_m: float, radius_m: float) -> bool:
@@ -212,7 +213,7 @@ def score_sprays(
         first.setdefault(v.target_id, v)
         if not v.cancel:
             last[v.target_id] = v
-    off_ids = {t for t, v in last.items() if off_strip(field_map, v.y_field_m)}
+    off_ids = {t for t, v in last.items() if off_strip(v.y_field_m, field_map.width_m)}
     false_idx = tuple(
         i
         for i, s in enumerate(sprays)

@@ -218,7 +218,11 @@ def test_past_the_strip_side_nothing_is_scored(tmp_path: Path) -> None:
     doc = {"format": "nutsedge-field", "version": 1, "image": "none.jpg", "px_per_m": 100}
     (tmp_path / "field.json").write_text(json.dumps({**doc, "length_m": 6, "width_m": 0.6, "plants": plants}))
     field = load_field(tmp_path / "field.json")
-    assert off_strip(field, 0.31) and off_strip(field, -0.31) and not off_strip(field, 0.29)
+    assert (
+        off_strip(0.31, field.width_m)
+        and off_strip(-0.31, field.width_m)
+        and not off_strip(0.29, field.width_m)
+    )
 
     def rect(x: float, y0: float, y1: float, ids: tuple[int, ...]) -> Spray:
         return Spray(
