@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -91,6 +92,7 @@ def main() -> int:
         models[name] = _export_variant(tmp / f"{name}.onnx", backbone, int(w), int(h))
     models.update({Path(m).stem: Path(m) for m in a.models})
     engines = {k: InferenceEngine(model_path=v, threads=2, score_threshold=0.0) for k, v in models.items()}
+    shutil.rmtree(tmp)  # the sessions hold the variants now
     frames = [scene_frame((800, 1200), seed=10 + i, n_plants=6).rgb for i in range(8)]
     times: dict[str, list[float]] = {k: [] for k in engines}
     dets: dict[str, list[int]] = {k: [] for k in engines}

@@ -32,6 +32,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -100,13 +101,9 @@ def run_case(
         length_m = field_map.length_m - ahead_m - start_x_m - 0.05
     end_x_m = start_x_m + length_m
     rig = SimRig(cfg=cfg, realtime=cfg.sim.realtime, motion=motion)
-    daemon = Daemon(
-        config=cfg,
-        run_dir=Path(os.environ.get("TMPDIR", "/tmp")) / f"closed-loop-{os.getpid()}",
-        engine=cast(InferenceEngine, engine),
-        rig=rig,
-    )
-    run = drive_strip(daemon, rig, start_x_m=start_x_m, end_x_m=end_x_m)
+    with tempfile.TemporaryDirectory(prefix="closed-loop-") as run_tmp:  # the daemon's logs: not kept
+        daemon = Daemon(config=cfg, run_dir=Path(run_tmp), engine=cast(InferenceEngine, engine), rig=rig)
+        run = drive_strip(daemon, rig, start_x_m=start_x_m, end_x_m=end_x_m)
     summary, score, sprays, sprayer, region = run.summary, run.score, run.sprays, run.sprayer, run.region
     paths = write_score(
         RESULTS / name,

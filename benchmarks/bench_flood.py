@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -118,6 +119,7 @@ def run_case(
         rejects = link.rejects()
     finally:
         d.close()
+        shutil.rmtree(run_dir, ignore_errors=True)  # the daemon's logs: not kept
     assert flood_done_at is not None
     gaps = [b - a for a, b in zip([t_flood, *sent_times], [*sent_times, last], strict=True)]
     return {
