@@ -165,8 +165,11 @@ def spray_point_px(
     """A plant's spray point (frame px) under ``model.centre_source``: "mean" halfway between the
     centre head's point and the skeleton decoder's, "model" the head's, "decoder" the decoder's;
     whichever exists where the chosen one is missing (a file without the head, a mask with no
-    skeleton). The two err apart: on the validation fields, lockstep at 1 m/s, the mean hit 81 of
-    81 reachable plants where either alone hit 80 (edge/models/MODEL_CARD.md)."""
+    skeleton). The mean is the default. The head alone is the more precise at p50 (own test set,
+    v5: 2.8 px against 7.5) and takes the decoder off the capture-to-target path (~8 ms in the
+    real loop), but its tail is the longer (p95 46.3 px against 43.0), and in the real loop over
+    the four test fields (2 repeats, 2026-12-21) it hit 409 of 416 plant passes at 1 m/s where the
+    mean hit 412 (edge/models/MODEL_CARD.md, "Spray point")."""
     if source == "decoder" or head_px is None:
         return decoded_px if decoded_px is not None else head_px
     if source == "model" or decoded_px is None:

@@ -8,7 +8,8 @@ data) the review step of III-C.2 is done automatically from them, and the plant-
 (the spray point) is measured against the true centres.
 
 Besides the paper's table (``train.metrics.aggregate``) the result has detection precision and
-recall at box IoU ≥ 0.5 and the centre error in pixels (p50 / p95 over true plants found).
+recall at box IoU ≥ 0.5 and the centre error in pixels (p50 / p95 over true plants found, and
+by how each plant stands: isolated, crowded or cut by the border, :func:`plant_groups`).
 """
 
 from __future__ import annotations
@@ -75,6 +76,39 @@ def detection_counts(
     return tp, len(pred_boxes) - tp, len(truth_boxes) - tp
 
 
+CENTRE_GROUPS = ("isolated", "crowded", "cut")
+"""How a true plant stands, for the centre error's breakdown (:func:`plant_groups`)."""
+
+
+def plant_groups(truth_boxes_xyxy_px: np.ndarray, width_px: int, height_px: int) -> list[str]:
+    """Each true plant's group: ``cut`` when its box reaches the image border (within 1 px; its
+    centre may be out of view), else ``crowded`` when its box overlaps another plant's, else
+    ``isolated``. On the own test set (v5, the edge's spray point) the p95 is 12.7 px on the 66
+    isolated plants, 46.7 on the 306 crowded and 44.2 on the 342 cut ones: one p95 over all
+    plants says little about a plant standing alone."""
+    b = np.asarray(truth_boxes_xyxy_px, np.float64).reshape(-1, 4)
+    out = []
+    for i, (x0, y0, x1, y1) in enumerate(b):
+        if x0 <= 1 or y0 <= 1 or x1 >= width_px - 1 or y1 >= height_px - 1:
+            out.append("cut")
+            continue
+        w = np.minimum(b[:, 2], x1) - np.maximum(b[:, 0], x0)
+        h = np.minimum(b[:, 3], y1) - np.maximum(b[:, 1], y0)
+        overlap = (w > 0) & (h > 0)
+        overlap[i] = False
+        out.append("crowded" if overlap.any() else "isolated")
+    return out
+
+
+def _percentiles(errors: list[float]) -> dict[str, Any]:
+    e = np.asarray(errors, np.float64)
+    return {
+        "n": len(errors),
+        "p50": round(float(np.percentile(e, 50)), 2) if len(e) else None,
+        "p95": round(float(np.percentile(e, 95)), 2) if len(e) else None,
+    }
+
+
 def evaluate(
     infer: Callable[[np.ndarray], InferenceResult],
     dataset_json: str | Path,
@@ -93,6 +127,7 @@ def evaluate(
     evals, rows = [], []
     inputs: list[tuple[Path, list[HumanPlant], list[ModelPlant]]] = []
     centre_err: list[float] = []
+    centre_err_by_group: dict[str, list[float]] = {g: [] for g in CENTRE_GROUPS}
     mask_iou: list[float] = []
     derived = 0
     tp = fp = fn = 0
@@ -150,19 +185,19 @@ def evaluate(
         tp, fp, fn = tp + a, fp + b, fn + c
         if truth is not None and len(pb):
             iou = box_iou_matrix(tb, pb)
+            groups = plant_groups(tb, rec.width, rec.height)
             for i, t in enumerate(truth):
                 j = int(np.argmax(iou[i]))
                 if iou[i, j] >= 0.5 and t.mask is not None:
                     mask_iou.append(predicted_mask_iou(t.mask, model[j]))
                 d = model[j].decoded
                 if iou[i, j] >= 0.5 and d is not None and d.centre_px is not None and t.centre_px is not None:
-                    centre_err.append(
-                        float(np.hypot(d.centre_px[0] - t.centre_px[0], d.centre_px[1] - t.centre_px[1]))
-                    )
+                    err_px = float(np.hypot(d.centre_px[0] - t.centre_px[0], d.centre_px[1] - t.centre_px[1]))
+                    centre_err.append(err_px)
+                    centre_err_by_group[groups[i]].append(err_px)
         row["detections"] = len(model)
         rows.append(row)
     table = aggregate(evals, params=params)
-    ce = np.array(centre_err) if centre_err else np.array([np.nan])
     table["detection"] = {
         "iou_min": 0.5,
         "precision": tp / (tp + fp) if tp + fp else None,
@@ -172,9 +207,8 @@ def evaluate(
         "fn": fn,
     }
     table["centre_error_px"] = {
-        "n": len(centre_err),
-        "p50": None if not centre_err else round(float(np.percentile(ce, 50)), 2),
-        "p95": None if not centre_err else round(float(np.percentile(ce, 95)), 2),
+        **_percentiles(centre_err),
+        "by_group": {g: _percentiles(v) for g, v in centre_err_by_group.items()},
     }
     table["mask_iou"] = {"n": len(mask_iou), "mean": round(float(np.mean(mask_iou)), 4) if mask_iou else None}
     if derived:
@@ -231,6 +265,10 @@ def format_table(table: dict[str, Any]) -> str:
         f"{'recall@0.5':<17} {f(det.get('recall'))}",
         f"{'centre err p50':<17} {f(ce.get('p50'))} px (n={ce.get('n')})",
         f"{'centre err p95':<17} {f(ce.get('p95'))} px",
+        *(
+            f"{'  ' + g:<17} p50 {f(v.get('p50'))} / p95 {f(v.get('p95'))} px (n={v.get('n')})"
+            for g, v in ce.get("by_group", {}).items()
+        ),
         f"{'mask IoU':<17} {f(table.get('mask_iou', {}).get('mean'))} (n={table.get('mask_iou', {}).get('n')})",
         f"{'images':<17} {table.get('n_images')}",
     ]

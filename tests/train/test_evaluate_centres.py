@@ -1,13 +1,15 @@
-"""``nutsedge eval`` scores a centre-head model by the edge's spray point (``centre_source``)."""
+"""``nutsedge eval`` scores a centre-head model by the edge's spray point (``centre_source``), and
+breaks the centre error down by how each true plant stands."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from edge.inference import SHIPPED_MODEL, InferenceEngine
-from train.evaluate import evaluate
+from train.evaluate import CENTRE_GROUPS, evaluate, format_table, plant_groups
 from train.metrics import EvalParams
 
 
@@ -39,3 +41,35 @@ def test_the_mean_is_halfway_between_the_heads_and_the_decoders_centre(small_set
         assert head_how == "head" and mean_how == "mean"
         assert mean_px == pytest.approx(((head_px[0] + dec_px[0]) / 2, (head_px[1] + dec_px[1]) / 2))
         assert head_px != pytest.approx(dec_px)
+
+
+def test_plant_groups_tell_cut_crowded_and_isolated_plants_apart() -> None:
+    boxes = np.array(
+        [
+            [0.0, 50.0, 80.0, 120.0],  # reaches the left border: cut
+            [200.0, 200.0, 300.0, 300.0],  # overlaps the next: crowded
+            [290.0, 250.0, 380.0, 340.0],  # crowded
+            [450.0, 20.0, 520.0, 90.0],  # alone, whole: isolated
+            [500.0, 300.0, 599.5, 390.0],  # within 1 px of the right border (600 wide): cut
+        ]
+    )
+    assert plant_groups(boxes, 600, 400) == ["cut", "crowded", "crowded", "isolated", "cut"]
+    # Touching corners do not overlap; a plant cut by the border is cut even when crowded.
+    assert plant_groups(np.array([[10.0, 10.0, 50.0, 50.0], [50.0, 50.0, 90.0, 90.0]]), 600, 400) == [
+        "isolated",
+        "isolated",
+    ]
+    assert plant_groups(np.zeros((0, 4)), 600, 400) == []
+
+
+def test_the_centre_error_is_broken_down_by_how_each_plant_stands(small_set: Path) -> None:
+    engine = InferenceEngine(model_path=SHIPPED_MODEL, threads=1)
+    table = evaluate(engine.infer, small_set).table
+    ce = table["centre_error_px"]
+    groups = ce["by_group"]
+    assert set(groups) == set(CENTRE_GROUPS)
+    assert sum(g["n"] for g in groups.values()) == ce["n"] > 0
+    assert any(g["n"] > 0 for name, g in groups.items() if name != "isolated")  # 20-30 plants per MP crowd
+    for g in groups.values():
+        assert (g["p50"] is None) == (g["n"] == 0)
+    assert "crowded" in format_table(table)
