@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -83,16 +82,18 @@ def main() -> int:
     from export.scenes import scene_frame
 
     load_start = os.getloadavg()
-    tmp = Path(tempfile.mkdtemp(prefix="bench_backbones_"))
-    models = {"shipped": SHIPPED}
-    for v in a.variants:
-        backbone, _, size = v.partition(":")
-        w, _, h = size.partition("x")
-        name = f"{backbone.removeprefix('efficientnet_')}_{w}x{h}"
-        models[name] = _export_variant(tmp / f"{name}.onnx", backbone, int(w), int(h))
-    models.update({Path(m).stem: Path(m) for m in a.models})
-    engines = {k: InferenceEngine(model_path=v, threads=2, score_threshold=0.0) for k, v in models.items()}
-    shutil.rmtree(tmp)  # the sessions hold the variants now
+    models: dict[str, Path] = {"shipped": SHIPPED}
+    with tempfile.TemporaryDirectory(prefix="bench_backbones_") as tmp_dir:  # the sessions hold the variants
+        tmp = Path(tmp_dir)
+        for v in a.variants:
+            backbone, _, size = v.partition(":")
+            w, _, h = size.partition("x")
+            name = f"{backbone.removeprefix('efficientnet_')}_{w}x{h}"
+            models[name] = _export_variant(tmp / f"{name}.onnx", backbone, int(w), int(h))
+        models.update({Path(m).stem: Path(m) for m in a.models})
+        engines = {
+            k: InferenceEngine(model_path=v, threads=2, score_threshold=0.0) for k, v in models.items()
+        }
     frames = [scene_frame((800, 1200), seed=10 + i, n_plants=6).rgb for i in range(8)]
     times: dict[str, list[float]] = {k: [] for k in engines}
     dets: dict[str, list[int]] = {k: [] for k in engines}

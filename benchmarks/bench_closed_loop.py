@@ -101,10 +101,13 @@ def run_case(
         length_m = field_map.length_m - ahead_m - start_x_m - 0.05
     end_x_m = start_x_m + length_m
     rig = SimRig(cfg=cfg, realtime=cfg.sim.realtime, motion=motion)
-    with tempfile.TemporaryDirectory(prefix="closed-loop-") as run_tmp:  # the daemon's logs: not kept
+    # The daemon's journal and logs are not kept (a failing thread's late write must not lose the case).
+    with tempfile.TemporaryDirectory(prefix="closed-loop-", ignore_cleanup_errors=True) as run_tmp:
         daemon = Daemon(config=cfg, run_dir=Path(run_tmp), engine=cast(InferenceEngine, engine), rig=rig)
         run = drive_strip(daemon, rig, start_x_m=start_x_m, end_x_m=end_x_m)
-    summary, score, sprays, sprayer, region = run.summary, run.score, run.sprays, run.sprayer, run.region
+    # Its paths name the removed folder.
+    summary = {k: v for k, v in run.summary.items() if k not in ("run_dir", "journal", "recording")}
+    score, sprays, sprayer, region = run.score, run.sprays, run.sprayer, run.region
     paths = write_score(
         RESULTS / name,
         score=score,

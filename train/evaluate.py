@@ -83,7 +83,8 @@ CENTRE_GROUPS = ("isolated", "crowded", "cut")
 def plant_groups(truth_boxes_xyxy_px: np.ndarray, width_px: int, height_px: int) -> list[str]:
     """Each true plant's group: ``cut`` when its box reaches the image border (within 1 px; its
     centre may be out of view), else ``crowded`` when its box overlaps another plant's, else
-    ``isolated``. On the own test set (v5, the edge's spray point) the p95 is 12.7 px on the 66
+    ``isolated`` (only plants of the evaluated category count: a weed beside a crop of another
+    category is isolated). On the own test set (v5, the edge's spray point) the p95 is 12.7 px on the 66
     isolated plants, 46.7 on the 306 crowded and 44.2 on the 342 cut ones: one p95 over all
     plants says little about a plant standing alone."""
     b = np.asarray(truth_boxes_xyxy_px, np.float64).reshape(-1, 4)

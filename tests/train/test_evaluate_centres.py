@@ -3,12 +3,14 @@ breaks the centre error down by how each true plant stands."""
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from edge.inference import SHIPPED_MODEL, InferenceEngine
+from train.coco import load_coco
 from train.evaluate import CENTRE_GROUPS, evaluate, format_table, plant_groups
 from train.metrics import EvalParams
 
@@ -59,6 +61,10 @@ def test_plant_groups_tell_cut_crowded_and_isolated_plants_apart() -> None:
         "isolated",
         "isolated",
     ]
+    assert plant_groups(np.array([[0.0, 10.0, 60.0, 60.0], [40.0, 20.0, 100.0, 80.0]]), 600, 400) == [
+        "cut",
+        "crowded",
+    ]
     assert plant_groups(np.zeros((0, 4)), 600, 400) == []
 
 
@@ -69,6 +75,15 @@ def test_the_centre_error_is_broken_down_by_how_each_plant_stands(small_set: Pat
     groups = ce["by_group"]
     assert set(groups) == set(CENTRE_GROUPS)
     assert sum(g["n"] for g in groups.values()) == ce["n"] > 0
+    # No group holds more plants found than the set has plants standing so.
+    standing = Counter(
+        g
+        for rec in load_coco(small_set)
+        for g in plant_groups(
+            np.array([i.box_xyxy_px for i in rec.instances]).reshape(-1, 4), rec.width, rec.height
+        )
+    )
+    assert all(groups[g]["n"] <= standing[g] for g in CENTRE_GROUPS), (groups, standing)
     assert any(g["n"] > 0 for name, g in groups.items() if name != "isolated")  # 20-30 plants per MP crowd
     for g in groups.values():
         assert (g["p50"] is None) == (g["n"] == 0)
