@@ -189,8 +189,8 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
     # when the cart is at x_p, and the camera's footprint starts view_near_x_m ahead of the bar:
     # those behind the footprint at the first frame (the strip's first ~38 cm with the nominal
     # camera, 8 cm ahead of the bar), those the bar has not reached by the last frame (the camera
-    # stops a footprint short of the strip's end) and those outside the bar's reach across the
-    # strip cannot be sprayed.
+    # stops a footprint short of the strip's end) and those outside the bar's reach or the
+    # camera's view across the strip cannot be sprayed.
     x_first_m = recorded.frames[0][1] if recorded.frames else a.start_x_m
     x_last_m = recorded.frames[-1][1] if recorded.frames else a.start_x_m
     recorded.reachable = reachable_plants(
@@ -200,6 +200,7 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
         min_x_m=cfg.targets.min_x_m,
         reach_y_m=cfg.targets.reach_y_m,
         view_near_x_m=view_near_x_m(camera),
+        view_y_m=view_y_range_m(camera),
     )
     return recorded
 
@@ -207,6 +208,12 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
 def view_near_x_m(camera: Any) -> float:
     """The nearest cart x (m) the camera sees on the ground: the footprint's edge towards the bar."""
     return float(np.nanmin(camera.footprint_cart_m()[:, 0]))
+
+
+def view_y_range_m(camera: Any) -> tuple[float, float]:
+    """The cart y (m) the camera sees across the strip, as ``edge.sim.score.seen_region`` takes it."""
+    fp = camera.footprint_cart_m()
+    return float(np.nanmin(fp[:, 1])), float(np.nanmax(fp[:, 1]))
 
 
 def reachable_plants(
@@ -217,17 +224,20 @@ def reachable_plants(
     min_x_m: float,
     reach_y_m: tuple[float, float],
     view_near_x_m: float = -np.inf,
+    view_y_m: tuple[float, float] = (-np.inf, np.inf),
 ) -> np.ndarray:
     """Per plant (field x, y in m): whether the bar can spray it in a drive whose cart x runs from
     ``x_first_m`` to ``x_last_m`` (targets are sent while the plant's cart-frame x >= ``min_x_m``)
-    and the camera, whose footprint starts ``view_near_x_m`` ahead of the bar, can see it first
-    (a plant between the bar and the footprint at the start is never seen)."""
+    and the camera, whose footprint starts ``view_near_x_m`` ahead of the bar and spans
+    ``view_y_m`` across it, can see it first (a plant between the bar and the footprint at the
+    start is never seen, nor one the bar reaches past the view's side: a field wider than the
+    view, such as `nutsedge synth field`'s 0.7 m default under the nominal camera's 0.653 m)."""
     x, y = truth_xy_m[:, 0], truth_xy_m[:, 1]
     return np.asarray(
         (x - max(min_x_m, view_near_x_m) >= x_first_m)
         & (x <= x_last_m)
-        & (y >= reach_y_m[0])
-        & (y <= reach_y_m[1])
+        & (y >= max(reach_y_m[0], view_y_m[0]))
+        & (y <= min(reach_y_m[1], view_y_m[1]))
     )
 
 

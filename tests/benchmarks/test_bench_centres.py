@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from bench_centres import reachable_plants
@@ -35,6 +36,27 @@ def test_plants_between_the_bar_and_the_cameras_footprint_at_the_start_are_not_c
         truth, x_first_m=0.3, x_last_m=9.7, min_x_m=-0.02, reach_y_m=(-0.35, 0.35), view_near_x_m=0.083
     )
     assert got.tolist() == [False, False, True, True]
+
+
+def test_plants_the_bar_reaches_past_the_cameras_side_are_not_counted() -> None:
+    # A 0.7 m strip under the nominal camera (it sees 0.653 m): the bar reaches +-0.35 m, the
+    # camera +-0.3265 m, and a plant between the two is never seen.
+    truth = np.array([[5.0, 0.30], [5.0, 0.33], [5.0, -0.34], [5.0, -0.32]])
+    got = reachable_plants(
+        truth, x_first_m=0.3, x_last_m=9.7, min_x_m=-0.02, reach_y_m=(-0.35, 0.35), view_y_m=(-0.3265, 0.3265)
+    )
+    assert got.tolist() == [True, False, False, True]
+
+
+def test_the_cameras_view_across_the_strip_is_its_footprints_width() -> None:
+    from bench_centres import view_y_range_m
+
+    from calib.model import default_camera
+
+    y0, y1 = view_y_range_m(default_camera(warn=False))
+    assert y0 < 0 < y1
+    assert 0.6 < y1 - y0 < 0.7  # 0.653 m at the nominal 0.5 m height
+    assert y0 == pytest.approx(-y1, abs=1e-3)
 
 
 def test_the_footprints_near_edge_is_where_the_daemons_camera_starts_seeing() -> None:
