@@ -88,17 +88,11 @@ def plant_groups(truth_boxes_xyxy_px: np.ndarray, width_px: int, height_px: int)
     isolated plants, 46.7 on the 306 crowded and 44.2 on the 342 cut ones: one p95 over all
     plants says little about a plant standing alone."""
     b = np.asarray(truth_boxes_xyxy_px, np.float64).reshape(-1, 4)
-    out = []
-    for i, (x0, y0, x1, y1) in enumerate(b):
-        if x0 <= 1 or y0 <= 1 or x1 >= width_px - 1 or y1 >= height_px - 1:
-            out.append("cut")
-            continue
-        w = np.minimum(b[:, 2], x1) - np.maximum(b[:, 0], x0)
-        h = np.minimum(b[:, 3], y1) - np.maximum(b[:, 1], y0)
-        overlap = (w > 0) & (h > 0)
-        overlap[i] = False
-        out.append("crowded" if overlap.any() else "isolated")
-    return out
+    cut = (b[:, 0] <= 1) | (b[:, 1] <= 1) | (b[:, 2] >= width_px - 1) | (b[:, 3] >= height_px - 1)
+    overlap = box_iou_matrix(b, b) > 0
+    np.fill_diagonal(overlap, False)
+    crowded = np.asarray(overlap.any(axis=1), bool)
+    return ["cut" if c else "crowded" if o else "isolated" for c, o in zip(cut, crowded, strict=True)]
 
 
 def _percentiles(errors: list[float]) -> dict[str, Any]:
