@@ -207,13 +207,16 @@ def record(detector: str, speed_mps: float, a: argparse.Namespace) -> Recorded:
 
 def view_near_x_m(camera: Any) -> float:
     """The nearest cart x (m) the camera sees on the ground: the footprint's edge towards the bar."""
-    return float(np.nanmin(camera.footprint_cart_m()[:, 0]))
+    from edge.sim.score import footprint_extent_m
+
+    return footprint_extent_m(camera.footprint_cart_m())[0][0]
 
 
 def view_y_range_m(camera: Any) -> tuple[float, float]:
     """The cart y (m) the camera sees across the strip, as ``edge.sim.score.seen_region`` takes it."""
-    fp = camera.footprint_cart_m()
-    return float(np.nanmin(fp[:, 1])), float(np.nanmax(fp[:, 1]))
+    from edge.sim.score import footprint_extent_m
+
+    return footprint_extent_m(camera.footprint_cart_m())[1]
 
 
 def reachable_plants(

@@ -58,6 +58,15 @@ def _parser() -> argparse.ArgumentParser:
         "config's model.box_score_thresh); keep it below the edge's score threshold",
     )
     p.add_argument(
+        "--rpn-proposals",
+        type=int,
+        default=None,
+        metavar="N",
+        help="region proposals kept after the RPN's NMS for the box head (default: the training "
+        "config's model.rpn_post_nms_top_n_test); more lets plants in dense clusters each get one, "
+        "at a box-head cost per proposal",
+    )
+    p.add_argument(
         "--input-size",
         default=None,
         metavar="WxH",
@@ -101,6 +110,22 @@ def with_inference_limits(loaded: Any, detections: int | None, score_thresh: flo
             raise ValueError(f"--box-score-thresh: in [0, 1), got {score_thresh}")
         loaded.model.roi_heads.score_thresh = score_thresh
         changes["box_score_thresh"] = score_thresh
+    return with_model_settings(loaded, changes)
+
+
+def with_rpn_proposals(loaded: Any, proposals: int | None) -> Any:
+    """``loaded`` with the proposals kept after the RPN's NMS at inference changed, in the model,
+    its config and the recorded config (at least as many as the pre-NMS candidates per level)."""
+    if proposals is None:
+        return loaded
+    pre = loaded.config.model.rpn_pre_nms_top_n_test
+    if not 1 <= proposals <= 1000:
+        raise ValueError(f"--rpn-proposals: in [1, 1000], got {proposals}")
+    changes: dict[str, Any] = {"rpn_post_nms_top_n_test": proposals}
+    if pre < proposals:
+        changes["rpn_pre_nms_top_n_test"] = proposals
+        loaded.model.rpn._pre_nms_top_n["testing"] = proposals
+    loaded.model.rpn._post_nms_top_n["testing"] = proposals
     return with_model_settings(loaded, changes)
 
 
@@ -164,7 +189,7 @@ def main(argv: list[str]) -> int:
         trained = with_inference_limits(
             load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
         )
-        loaded = with_input_size(trained, size)
+        loaded = with_input_size(with_rpn_proposals(trained, args.rpn_proposals), size)
         extra = {}
         if size is not None:
             m = trained.config.model

@@ -62,6 +62,18 @@ class ScoreRegion:
         )
 
 
+def footprint_extent_m(
+    footprint_cart_m: npt.NDArray[np.float64],
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """((x min, x max), (y min, y max)) in the cart frame (m) of a camera footprint [N, 2]; a
+    corner whose ray misses the ground (NaN) is left out."""
+    fp = np.asarray(footprint_cart_m, np.float64).reshape(-1, 2)
+    if not np.isfinite(fp).all(axis=1).any():
+        raise ValueError("camera footprint: no corner of the image reaches the ground")
+    lo, hi = np.nanmin(fp, axis=0), np.nanmax(fp, axis=0)
+    return (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
+
+
 def seen_region(
     *,
     cart_x_first_m: float,
@@ -74,13 +86,13 @@ def seen_region(
     """The swath a camera with ``footprint_cart_m`` [4, 2] swept while the cart drove from
     ``cart_x_first_m`` to ``cart_x_last_m``, cut to the bar's reach (and the strip's length) and
     shrunk along x by ``margin_m`` at both ends (plants only half in the first or last frame)."""
-    fp = np.asarray(footprint_cart_m, np.float64).reshape(-1, 2)
-    x0 = cart_x_first_m + float(fp[:, 0].min()) + margin_m
-    x1 = cart_x_last_m + float(fp[:, 0].max()) - margin_m
+    (fp_x0, fp_x1), (fp_y0, fp_y1) = footprint_extent_m(footprint_cart_m)
+    x0 = cart_x_first_m + fp_x0 + margin_m
+    x1 = cart_x_last_m + fp_x1 - margin_m
     if field_length_m is not None:
         x0, x1 = max(x0, 0.0), min(x1, field_length_m)
-    y0 = max(float(fp[:, 1].min()), bar_y_range_m[0])
-    y1 = min(float(fp[:, 1].max()), bar_y_range_m[1])
+    y0 = max(fp_y0, bar_y_range_m[0])
+    y1 = min(fp_y1, bar_y_range_m[1])
     return ScoreRegion(x_range_m=(x0, x1), y_range_m=(y0, y1))
 
 

@@ -22,7 +22,7 @@ from edge.sim.plan import (
     sprays_from_commands,
     target_commands,
 )
-from edge.sim.score import ScoreRegion, off_strip, score_sprays, write_score
+from edge.sim.score import ScoreRegion, footprint_extent_m, off_strip, score_sprays, seen_region, write_score
 
 BAR = NozzleBar.evenly(count=4, width_m=0.4, footprint_depth_m=0.02, valve_latency_s=0.02)
 """Bands [-0.2, -0.1], [-0.1, 0], [0, 0.1], [0.1, 0.2] (nozzle indices 0..3, relays 0..3)."""
@@ -258,3 +258,22 @@ def test_past_the_strip_side_nothing_is_scored(tmp_path: Path) -> None:
     assert s.false_spray_indices == (2,) and s.false_targets == 1 and s.off_strip_targets == 2
     assert s.position_errors_m == (pytest.approx(0.01),) and (s.plants_counted, s.hit) == (1, 0)
     assert s.headline()["off_strip_targets"] == 2
+
+
+def test_the_seen_region_is_the_swept_footprint_cut_to_the_bar_and_a_lost_corner_is_left_out() -> None:
+    """edge.sim.score.seen_region: x from the first frame's near edge to the last frame's far edge
+    (less the margin), y the footprint's span cut to the bar; a corner whose ray misses the ground
+    (NaN, a tilted camera) does not make the region NaN."""
+    fp = np.array([[0.3, -0.33], [0.8, -0.36], [0.8, 0.36], [0.3, 0.33]])
+    region = seen_region(
+        cart_x_first_m=1.0, cart_x_last_m=5.0, footprint_cart_m=fp, bar_y_range_m=(-0.3, 0.4), margin_m=0.05
+    )
+    assert region.x_range_m == pytest.approx((1.35, 5.75))
+    assert region.y_range_m == pytest.approx((-0.3, 0.36))
+    lost = fp.copy()
+    lost[1] = np.nan
+    assert footprint_extent_m(lost) == ((0.3, 0.8), (-0.33, 0.36))
+    region = seen_region(cart_x_first_m=0.0, cart_x_last_m=1.0, footprint_cart_m=lost, bar_y_range_m=(-1, 1))
+    assert np.isfinite(region.x_range_m).all() and region.y_range_m == pytest.approx((-0.33, 0.36))
+    with pytest.raises(ValueError, match="no corner"):
+        footprint_extent_m(np.full((4, 2), np.nan))

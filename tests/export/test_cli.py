@@ -118,3 +118,22 @@ def test_the_input_size_can_be_changed_at_export(
     for bad, message in (("96", "expected WxH"), ("96x32", "height 32 px must be in [64, 4096]")):
         assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--input-size", bad]) == 1
         assert message in capsys.readouterr().err
+
+
+def test_the_rpn_proposals_can_be_set_for_inference(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--rpn-proposals sets how many region proposals reach the box head in the graph: with 2, no
+    more than 2 plants come out of a frame that fills any cap at score floor 0; out of range is refused."""
+    from export.scenes import scene_frame
+
+    frame = scene_frame((96, 128), seed=1, n_plants=6).rgb
+    found = {}
+    for n in (2, 40):
+        out = tmp_path / f"p{n}.onnx"
+        argv = [str(run_dir), "--out", str(out), "--rpn-proposals", str(n), "--detections-per-img", "20"]
+        assert main([*argv, "--box-score-thresh", "0.0"]) == 0, capsys.readouterr().err
+        found[n] = len(InferenceEngine(model_path=out, threads=1, score_threshold=0.0).infer(frame).instances)
+    assert 1 <= found[2] <= 2 < found[40]
+    assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--rpn-proposals", "0"]) == 1
+    assert "--rpn-proposals: in [1, 1000]" in capsys.readouterr().err

@@ -150,6 +150,34 @@ def test_params_are_checked_and_files_name_the_key(tmp_path: Path) -> None:
         load_appearance(str(tmp_path / "missing.toml"))
 
 
+def test_an_appearance_file_can_start_from_another_file(tmp_path: Path) -> None:
+    """``preset = "other.toml"``: the other file's ranges (relative to this file), then this one's;
+    a chain that goes round, a missing base and a base of the wrong type name the file."""
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "base.toml").write_text('[appearance]\npreset = "randomised"\ngain = [0.9, 1.1]\n')
+    child = tmp_path / "sub" / "child.toml"
+    child.write_text('[appearance]\npreset = "../base.toml"\nnoise_sigma = [1.0, 2.0]\n')
+    got = load_appearance(str(child))
+    assert got == replace(PRESETS["randomised"], gain=(0.9, 1.1), noise_sigma=(1.0, 2.0))
+    (tmp_path / "base.toml").write_text('[appearance]\npreset = "sub/child.toml"\n')
+    with pytest.raises(ValueError, match="round in a circle"):
+        load_appearance(str(child))
+    child.write_text('[appearance]\npreset = "gone.toml"\n')
+    with pytest.raises(ValueError, match=r"child\.toml: appearance\.preset: .*gone\.toml"):
+        load_appearance(str(child))
+    child.write_text("[appearance]\npreset = 3\n")
+    with pytest.raises(ValueError, match=r"preset must be a preset name or a \.toml file"):
+        load_appearance(str(child))
+
+
+def test_the_negatives_file_is_edge_under_shadows_everywhere() -> None:
+    """configs/appearance/negatives.toml (stage 9) says only what differs from edge.toml."""
+    configs = Path(__file__).parents[2] / "configs/appearance"
+    edge, neg = load_appearance(str(configs / "edge.toml")), load_appearance(str(configs / "negatives.toml"))
+    assert edge is not None and neg is not None
+    assert neg == replace(edge, cast_shadow_share=1.0, cast_shadow_cover=(0.15, 0.58))
+
+
 def test_hard_preset_sits_past_the_training_ranges() -> None:
     train, hard = PRESETS["randomised"], PRESETS["hard"]
     assert hard.turf_like_share > train.turf_like_share

@@ -238,6 +238,14 @@ def test_a_study_can_randomise_the_training_appearance(tmp_path: Path) -> None:
     study.write_text(text.replace("workers = 1\n", 'workers = 1\nappearance = "glossy"\n'))
     with pytest.raises(ConfigError, match=r"data\.appearance"):
         load_study(study)
+    (tmp_path / "looks").mkdir()
+    (tmp_path / "looks" / "mine.toml").write_text('[appearance]\npreset = "randomised"\ngain = [0.9, 1.1]\n')
+    study.write_text(text.replace("workers = 1\n", 'workers = 1\ntest_appearance = "looks/mine.toml"\n'))
+    mine = load_study(study).data.test_appearance
+    assert Path(mine) == (tmp_path / "looks" / "mine.toml").resolve()  # relative to the study file
+    study.write_text(text.replace("workers = 1\n", 'workers = 1\ntest_appearance = "looks/none.toml"\n'))
+    with pytest.raises(ConfigError, match=r"data\.test_appearance"):
+        load_study(study)
     lib = tmp_path / "lib"
     build_library(lib, n_templates=3, n_backgrounds=1, seed=0, patch_px=128)
     for name, preset in (("rand", spec.data.appearance), ("paper", spec.data.test_appearance)):

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -335,24 +336,38 @@ def camera_effects(
 
 
 def load_appearance(spec: str) -> AppearanceParams | None:
-    """A preset name (:data:`PRESETS`) or a TOML file whose ``[appearance]`` table (optionally
-    ``preset = "NAME"`` to start from) sets the ranges; "paper" gives None (nothing drawn)."""
-    import tomllib
-    from pathlib import Path
-
+    """A preset name (:data:`PRESETS`) or a TOML file whose ``[appearance]`` table sets the ranges,
+    starting from ``preset = "NAME"`` (a built-in preset) or ``preset = "other.toml"`` (another
+    such file, relative to this one: say only what differs); "paper" gives None (nothing drawn)."""
     if spec in PRESETS:
         return None if spec == "paper" else PRESETS[spec]
-    path = Path(spec)
+    return AppearanceParams.from_mapping(_appearance_file(Path(spec), ()), where=f"{spec}: appearance")
+
+
+def _appearance_file(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """The ranges of one appearance TOML over those of its ``preset`` (a preset or a file)."""
+    import tomllib
+
     if not path.is_file():
-        raise ValueError(f"--appearance: {spec!r} is neither a preset {sorted(PRESETS)} nor a TOML file")
+        where = f"{chain[-1]}: appearance.preset" if chain else "--appearance"
+        raise ValueError(f"{where}: {str(path)!r} is neither a preset {sorted(PRESETS)} nor a TOML file")
+    if path.resolve() in chain:
+        raise ValueError(f"{path}: appearance.preset goes round in a circle: {[str(c) for c in chain]}")
     try:
         doc = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ValueError(f"{path}: not a readable TOML file: {exc}") from exc
     table = dict(doc.get("appearance", {}))
     base = table.pop("preset", "paper")
-    if base not in PRESETS:
-        raise ValueError(f"{path}: appearance.preset must be one of {sorted(PRESETS)}, got {base!r}")
-    start = PRESETS[base].to_dict()
+    if not isinstance(base, str):
+        raise ValueError(f"{path}: appearance.preset must be a preset name or a .toml file, got {base!r}")
+    if base in PRESETS:
+        start = PRESETS[base].to_dict()
+    elif base.endswith(".toml"):
+        start = _appearance_file(path.parent / base, (*chain, path.resolve()))
+    else:
+        raise ValueError(
+            f"{path}: appearance.preset must be one of {sorted(PRESETS)} or a .toml file, got {base!r}"
+        )
     start.update(table)
-    return AppearanceParams.from_mapping(start, where=f"{path}: appearance")
+    return start

@@ -9,7 +9,7 @@ from typing import Any
 
 from edge.toml_config import read_toml
 from train.model.config import BACKBONES, ConfigError, check_unknown, positive, take
-from train.synth.appearance import load_appearance
+from train.synth.appearance import PRESETS, load_appearance
 
 # --------------------------------------------------------------------------------------------
 # The paper's numbers
@@ -103,7 +103,8 @@ class DataSpec:
     box_noise: BoxNoise = field(default_factory=BoxNoise)
     appearance: str = "paper"
     """Appearance randomisation of the training sets D_sb / D_sp and D_r (a preset of
-    train.synth.appearance.PRESETS or a TOML file; "paper": none, the paper's images)."""
+    train.synth.appearance.PRESETS or a TOML file, relative to the study file; "paper": none, the
+    paper's images)."""
     test_appearance: str = "paper"
     """The same for the test set D_t_S (default "paper": the paper's test images)."""
 
@@ -146,7 +147,15 @@ def _counts(t: Mapping[str, Any], key: str, where: str) -> tuple[int, ...]:
     return tuple(v)
 
 
-def _parse_data(t: Mapping[str, Any]) -> DataSpec:
+def _appearance_spec(value: str, study_dir: Path) -> str:
+    """A preset name as it is; a TOML file's path resolved against the study file's folder."""
+    if value in PRESETS:
+        return value
+    path = Path(value)
+    return str(path if path.is_absolute() else (study_dir / path).resolve())
+
+
+def _parse_data(t: Mapping[str, Any], study_dir: Path) -> DataSpec:
     w = "data"
     ints = (
         "n_train",
@@ -172,7 +181,7 @@ def _parse_data(t: Mapping[str, Any]) -> DataSpec:
         miss_prob=take(bn, "miss_prob", f"{w}.box_noise", float, 0.05),
     )
     for key in ("appearance", "test_appearance"):
-        kw[key] = take(t, key, w, str, "paper")
+        kw[key] = _appearance_spec(take(t, key, w, str, "paper"), study_dir)
         try:
             load_appearance(kw[key])
         except (ValueError, OSError) as exc:
@@ -205,7 +214,7 @@ def parse_study(doc: Mapping[str, Any], *, source: Path) -> StudySpec:
         name=take(doc, "name", "", str, source.stem),
         source=source,
         base_config=base,
-        data=_parse_data(take(doc, "data", "", dict, ...)),
+        data=_parse_data(take(doc, "data", "", dict, ...), source.parent),
         backbones=backbones,
         steps=take(rows, "steps", "rows", int, ...),
         stage1_steps=take(rows, "stage1_steps", "rows", int, ...),
