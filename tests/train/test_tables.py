@@ -253,3 +253,17 @@ def test_a_study_can_randomise_the_training_appearance(tmp_path: Path) -> None:
     rand = (tmp_path / "rand" / "annotations.json").read_text()
     paper = (tmp_path / "paper" / "annotations.json").read_text()
     assert '"appearance"' in rand and '"appearance"' not in paper
+
+
+def test_every_shipped_study_file_loads() -> None:
+    """configs/tables_*/ study files (those with a [rows] table) parse, their appearance files
+    found relative to them: a moved or renamed file fails here, not an hour into a study."""
+    from train.synth.appearance import PRESETS
+
+    root = Path(__file__).parents[2] / "configs"
+    studies = [p for p in sorted(root.glob("tables_*/*.toml")) if "[rows]" in p.read_text()]
+    assert {"edge.toml", "randomised.toml", "study.toml"} <= {p.name for p in studies}
+    for path in studies:
+        spec = load_study(path)
+        for look in (spec.data.appearance, spec.data.test_appearance):
+            assert look in PRESETS or Path(look).is_file(), (path, look)
