@@ -63,8 +63,8 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="region proposals kept after the RPN's NMS for the box head (default: the training "
-        "config's model.rpn_post_nms_top_n_test); more lets plants in dense clusters each get one, "
-        "at a box-head cost per proposal",
+        "config's model.rpn_post_nms_top_n_test); each costs a box-head pass; evaluate the file: "
+        "on the cart model, 100 instead of 50 found more plants and as many more false ones",
     )
     p.add_argument(
         "--input-size",
@@ -115,18 +115,14 @@ def with_inference_limits(loaded: Any, detections: int | None, score_thresh: flo
 
 def with_rpn_proposals(loaded: Any, proposals: int | None) -> Any:
     """``loaded`` with the proposals kept after the RPN's NMS at inference changed, in the model,
-    its config and the recorded config (at least as many as the pre-NMS candidates per level)."""
+    its config and the recorded config. The candidates before NMS (``rpn_pre_nms_top_n_test``,
+    per feature level) are left as trained."""
     if proposals is None:
         return loaded
-    pre = loaded.config.model.rpn_pre_nms_top_n_test
     if not 1 <= proposals <= 1000:
         raise ValueError(f"--rpn-proposals: in [1, 1000], got {proposals}")
-    changes: dict[str, Any] = {"rpn_post_nms_top_n_test": proposals}
-    if pre < proposals:
-        changes["rpn_pre_nms_top_n_test"] = proposals
-        loaded.model.rpn._pre_nms_top_n["testing"] = proposals
     loaded.model.rpn._post_nms_top_n["testing"] = proposals
-    return with_model_settings(loaded, changes)
+    return with_model_settings(loaded, {"rpn_post_nms_top_n_test": proposals})
 
 
 def with_model_settings(loaded: Any, changes: dict[str, Any]) -> Any:

@@ -274,6 +274,6 @@ def test_the_seen_region_is_the_swept_footprint_cut_to_the_bar_and_a_lost_corner
     lost[1] = np.nan
     assert footprint_extent_m(lost) == ((0.3, 0.8), (-0.33, 0.36))
     region = seen_region(cart_x_first_m=0.0, cart_x_last_m=1.0, footprint_cart_m=lost, bar_y_range_m=(-1, 1))
-    assert np.isfinite(region.x_range_m).all() and region.y_range_m == pytest.approx((-0.33, 0.36))
+    assert region.x_range_m == pytest.approx((0.3, 1.8)) and region.y_range_m == pytest.approx((-0.33, 0.36))
     with pytest.raises(ValueError, match="no corner"):
         footprint_extent_m(np.full((4, 2), np.nan))

@@ -128,12 +128,14 @@ def test_the_rpn_proposals_can_be_set_for_inference(
     from export.scenes import scene_frame
 
     frame = scene_frame((96, 128), seed=1, n_plants=6).rgb
-    found = {}
+    found, digest = {}, {}
     for n in (2, 40):
         out = tmp_path / f"p{n}.onnx"
         argv = [str(run_dir), "--out", str(out), "--rpn-proposals", str(n), "--detections-per-img", "20"]
         assert main([*argv, "--box-score-thresh", "0.0"]) == 0, capsys.readouterr().err
-        found[n] = len(InferenceEngine(model_path=out, threads=1, score_threshold=0.0).infer(frame).instances)
+        engine = InferenceEngine(model_path=out, threads=1, score_threshold=0.0)
+        found[n], digest[n] = len(engine.infer(frame).instances), engine.contract.config_digest
     assert 1 <= found[2] <= 2 < found[40]
+    assert digest[2] != digest[40]  # the recorded config follows the flag
     assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--rpn-proposals", "0"]) == 1
     assert "--rpn-proposals: in [1, 1000]" in capsys.readouterr().err

@@ -159,8 +159,13 @@ def test_an_appearance_file_can_start_from_another_file(tmp_path: Path) -> None:
     child.write_text('[appearance]\npreset = "../base.toml"\nnoise_sigma = [1.0, 2.0]\n')
     got = load_appearance(str(child))
     assert got == replace(PRESETS["randomised"], gain=(0.9, 1.1), noise_sigma=(1.0, 2.0))
+    (tmp_path / "base.toml").write_text('[appearance]\npreset = "randomised"\ngian = [0.9, 1.1]\n')
+    with pytest.raises(ValueError, match=r"base\.toml: appearance.*gian"):  # the file that holds the typo
+        load_appearance(str(child))
     (tmp_path / "base.toml").write_text('[appearance]\npreset = "sub/child.toml"\n')
-    with pytest.raises(ValueError, match="round in a circle"):
+    with pytest.raises(
+        ValueError, match=r"base\.toml: appearance\.preset goes round in a circle: .*child\.toml"
+    ):
         load_appearance(str(child))
     child.write_text('[appearance]\npreset = "gone.toml"\n')
     with pytest.raises(ValueError, match=r"child\.toml: appearance\.preset: .*gone\.toml"):

@@ -246,6 +246,9 @@ def test_a_study_can_randomise_the_training_appearance(tmp_path: Path) -> None:
     study.write_text(text.replace("workers = 1\n", 'workers = 1\ntest_appearance = "looks/none.toml"\n'))
     with pytest.raises(ConfigError, match=r"data\.test_appearance"):
         load_study(study)
+    study.write_text(text.replace("workers = 1\n", 'workers = 1\nappearance = "glossy"\n'))
+    with pytest.raises(ConfigError, match=r"data\.appearance: .*'glossy' is neither"):  # as written
+        load_study(study)
     lib = tmp_path / "lib"
     build_library(lib, n_templates=3, n_backgrounds=1, seed=0, patch_px=128)
     for name, preset in (("rand", spec.data.appearance), ("paper", spec.data.test_appearance)):
@@ -261,7 +264,7 @@ def test_every_shipped_study_file_loads() -> None:
     from train.synth.appearance import PRESETS
 
     root = Path(__file__).parents[2] / "configs"
-    studies = [p for p in sorted(root.glob("tables_*/*.toml")) if "[rows]" in p.read_text()]
+    studies = [p for p in sorted(root.glob("tables_*/*.toml")) if "rows" in tomllib.loads(p.read_text())]
     assert {"edge.toml", "randomised.toml", "study.toml"} <= {p.name for p in studies}
     for path in studies:
         spec = load_study(path)

@@ -352,7 +352,8 @@ def _appearance_file(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         where = f"{chain[-1]}: appearance.preset" if chain else "--appearance"
         raise ValueError(f"{where}: {str(path)!r} is neither a preset {sorted(PRESETS)} nor a TOML file")
     if path.resolve() in chain:
-        raise ValueError(f"{path}: appearance.preset goes round in a circle: {[str(c) for c in chain]}")
+        loop = " -> ".join(str(c) for c in (*chain, path.resolve()))
+        raise ValueError(f"{chain[-1]}: appearance.preset goes round in a circle: {loop}")
     try:
         doc = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -370,4 +371,5 @@ def _appearance_file(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
             f"{path}: appearance.preset must be one of {sorted(PRESETS)} or a .toml file, got {base!r}"
         )
     start.update(table)
+    AppearanceParams.from_mapping(start, where=f"{path}: appearance")  # a bad key names its own file
     return start

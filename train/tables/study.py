@@ -149,7 +149,7 @@ def _counts(t: Mapping[str, Any], key: str, where: str) -> tuple[int, ...]:
 
 def _appearance_spec(value: str, study_dir: Path) -> str:
     """A preset name as it is; a TOML file's path resolved against the study file's folder."""
-    if value in PRESETS:
+    if value in PRESETS or not value.endswith(".toml"):
         return value
     path = Path(value)
     return str(path if path.is_absolute() else (study_dir / path).resolve())
