@@ -341,11 +341,12 @@ def load_appearance(spec: str) -> AppearanceParams | None:
     such file, relative to this one: say only what differs); "paper" gives None (nothing drawn)."""
     if spec in PRESETS:
         return None if spec == "paper" else PRESETS[spec]
-    return AppearanceParams.from_mapping(_appearance_file(Path(spec), ()), where=f"{spec}: appearance")
+    return _appearance_file(Path(spec), ())
 
 
-def _appearance_file(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
-    """The ranges of one appearance TOML over those of its ``preset`` (a preset or a file)."""
+def _appearance_file(path: Path, chain: tuple[Path, ...]) -> AppearanceParams:
+    """The ranges of one appearance TOML over those of its ``preset`` (a preset or a file); a bad
+    key is named in the file that holds it."""
     import tomllib
 
     if not path.is_file():
@@ -365,11 +366,10 @@ def _appearance_file(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     if base in PRESETS:
         start = PRESETS[base].to_dict()
     elif base.endswith(".toml"):
-        start = _appearance_file(path.parent / base, (*chain, path.resolve()))
+        start = _appearance_file(path.parent / base, (*chain, path.resolve())).to_dict()
     else:
         raise ValueError(
             f"{path}: appearance.preset must be one of {sorted(PRESETS)} or a .toml file, got {base!r}"
         )
     start.update(table)
-    AppearanceParams.from_mapping(start, where=f"{path}: appearance")  # a bad key names its own file
-    return start
+    return AppearanceParams.from_mapping(start, where=f"{path}: appearance")

@@ -9,7 +9,7 @@ from typing import Any
 
 from edge.toml_config import read_toml
 from train.model.config import BACKBONES, ConfigError, check_unknown, positive, take
-from train.synth.appearance import PRESETS, load_appearance
+from train.synth.appearance import load_appearance
 
 # --------------------------------------------------------------------------------------------
 # The paper's numbers
@@ -148,8 +148,9 @@ def _counts(t: Mapping[str, Any], key: str, where: str) -> tuple[int, ...]:
 
 
 def _appearance_spec(value: str, study_dir: Path) -> str:
-    """A preset name as it is; a TOML file's path resolved against the study file's folder."""
-    if value in PRESETS or not value.endswith(".toml"):
+    """A preset name (or any value not naming a .toml file) as it is; a TOML file's path resolved
+    against the study file's folder."""
+    if not value.endswith(".toml"):
         return value
     path = Path(value)
     return str(path if path.is_absolute() else (study_dir / path).resolve())
