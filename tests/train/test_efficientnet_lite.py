@@ -165,6 +165,64 @@ def test_the_s16_backbone_drops_the_stride_8_level_and_takes_the_same_weights() 
     assert mean == LITE_MEAN and std == LITE_STD
 
 
+def test_the_d8_backbone_adds_a_stride_8_detail_map_for_the_mask_head_only() -> None:
+    torch.manual_seed(0)
+    bb = build_backbone(name="efficientnet_lite0_fpn_s16_d8", norm="batch", fpn_channels=32)
+    s16 = build_backbone(name="efficientnet_lite0_fpn_s16", norm="batch", fpn_channels=32)
+    # The RPN and the box head read what they read on s16; the mask head the detail map alone.
+    assert (bb.level_names, bb.roi_level_names, bb.strides_px) == (
+        s16.level_names,
+        s16.roi_level_names,
+        s16.strides_px,
+    )
+    assert bb.mask_level_names == ("detail",) and s16.mask_level_names == ()
+    # Every s16 tensor has its place: an s16 checkpoint loads with the detail layers left new.
+    new = {k for k in bb.module.state_dict() if k not in s16.module.state_dict()}
+    assert new and all(k.startswith("detail_") for k in new)
+    assert set(s16.module.state_dict()) <= set(bb.module.state_dict())
+    with torch.no_grad():
+        out = bb.module.eval()(torch.rand(1, 3, 96, 128))
+    assert tuple(out["detail"].shape) == (1, 32, 12, 16)
+    # A new projection is zero: the detail map starts as P4 resampled to stride 8.
+    up = torch.nn.functional.interpolate(out["0"], size=(12, 16), mode="bilinear", align_corners=False)
+    torch.testing.assert_close(out["detail"], up)
+
+
+def test_a_d8_detector_from_an_s16_checkpoint_finds_the_same_boxes_and_its_masks_read_the_detail_map(
+    tmp_path: Path,
+) -> None:
+    from train.model.weights import load_initial_weights
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(
+        backbone="efficientnet_lite0_fpn_s16",
+        fpn_channels=32,
+        input_width_px=128,
+        input_height_px=96,
+        box_score_thresh=0.0,
+        detections_per_img=5,
+        centre_head=True,
+    )
+    s16 = build_model(cfg).eval()
+    path = tmp_path / "s16.pt"
+    torch.save(s16.state_dict(), path)
+    d8 = build_model(dataclasses.replace(cfg, backbone="efficientnet_lite0_fpn_s16_d8")).eval()
+    with pytest.raises(InitWeightsError, match=r"backbone\.detail"):
+        load_initial_weights(d8, path)
+    report = load_initial_weights(d8, path, ignore_prefixes=("backbone.detail",))
+    assert all(k.startswith("backbone.detail") for k in report.missing_allowed)
+    x = [torch.rand(3, 96, 128)]
+    with torch.no_grad():
+        a, b = s16(x)[0], d8(x)[0]
+        assert len(a["boxes"]) == 5
+        torch.testing.assert_close(b["boxes"], a["boxes"])
+        torch.testing.assert_close(b["scores"], a["scores"])
+        d8.backbone.detail_pw.weight.normal_(0.0, 0.5)
+        c = d8(x)[0]
+    torch.testing.assert_close(c["boxes"], a["boxes"])  # the box path never reads the detail map
+    assert not torch.allclose(c["masks"], b["masks"])  # the mask head does
+
+
 def test_the_detector_normalises_as_lite_does() -> None:
     cfg = ModelConfig(
         backbone="efficientnet_lite0_fpn", fpn_channels=32, input_width_px=128, input_height_px=96

@@ -56,7 +56,9 @@ def _write(model: torch.nn.Module, cfg: RunConfig, out: Path) -> Path:
     return out
 
 
-@pytest.mark.parametrize("backbone", ["efficientnet_lite0_fpn_s16", "mobilenet_v3_large_fpn"])
+@pytest.mark.parametrize(
+    "backbone", ["efficientnet_lite0_fpn_s16", "efficientnet_lite0_fpn_s16_d8", "mobilenet_v3_large_fpn"]
+)
 def test_weights_recovered_from_onnx_export_to_the_same_outputs(tmp_path: Path, backbone: str) -> None:
     torch.set_num_threads(1)
     cfg = _cfg(backbone, detections_per_img=5, box_score_thresh=0.0, centre_head=True)

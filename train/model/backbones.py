@@ -4,7 +4,8 @@ Trainable batch norm or GroupNorm everywhere: torchvision's default FrozenBatchN
 weights is a fixed affine map (mean 0, var 1), i.e. no normalisation at all (DESIGN.md).
 The feature levels are counted from a real forward pass, so the anchor generator and the RoI
 poolers always match what the backbone gives (ResNet-FPN: 4 maps + pool = 5 levels;
-MobileNetV3-FPN here: strides 16, 32, 32 + pool = 4 levels).
+MobileNetV3-FPN here: strides 16, 32, 32 + pool = 4 levels). ``efficientnet_lite0_fpn_s16_d8``
+adds a stride-8 ``detail`` map that only the mask (and centre) head reads (:class:`BodyWithFPNAndDetail`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torchvision.models import mobilenet_v3_large, resnet18, resnet50, resnet101
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
@@ -38,10 +40,13 @@ class BuiltBackbone:
     module: nn.Module
     """Image batch -> OrderedDict of FPN maps; has ``out_channels`` (what torchvision's heads read)."""
     level_names: tuple[str, ...]
-    """Every output level (anchors need one size tuple per level)."""
+    """The levels the RPN reads (anchors need one size tuple per level): every output but ``detail``."""
     roi_level_names: tuple[str, ...]
-    """The levels the RoI poolers read (all but the extra max-pool level)."""
+    """The levels the box head's RoI pooler reads (the RPN's but the extra max-pool level)."""
     strides_px: tuple[int, ...]
+    """Of ``level_names``."""
+    mask_level_names: tuple[str, ...] = ()
+    """The levels the mask head's RoI pooler reads; () = ``roi_level_names``."""
 
 
 class BodyWithFPN(nn.Module):
@@ -64,6 +69,55 @@ class BodyWithFPN(nn.Module):
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         out: dict[str, torch.Tensor] = self.fpn(self.body(x))
+        return out
+
+
+DETAIL = "detail"
+"""The output key of the stride-8 map that only the mask head reads."""
+
+
+class BodyWithFPNAndDetail(nn.Module):
+    """``efficientnet_lite0_fpn_s16``'s FPN (strides 16 / 32 + pool, the same keys and weights)
+    and a stride-8 ``detail`` map for the mask and centre heads only: P4 upsampled ×2 plus a
+    depthwise 3 × 3 and a pointwise projection of the stride-8 block (40 channels).
+
+    The projection starts at zero, so a model started from an s16 checkpoint starts as that
+    model (its mask head reads P4, bilinearly resampled) and learns what the finer map adds:
+    crowded plants share stride-16 cells, the leaves of two touching plants do not share
+    stride-8 ones. The RPN and the box head never see it, so it costs a 3 × 3 depthwise and a
+    1 × 1 convolution at stride 8, not an FPN level with anchors (the stride-8 level of
+    ``efficientnet_lite0_fpn`` cost 1.67× the v1 model's latency)."""
+
+    def __init__(
+        self,
+        body: nn.Module,
+        in_channels: list[int],
+        out_channels: int,
+        norm_layer: Callable[[int], nn.Module] | None,
+    ) -> None:
+        super().__init__()
+        if len(in_channels) != 3:
+            raise ValueError(
+                f"BodyWithFPNAndDetail needs 3 body maps (strides 8, 16, 32), got {len(in_channels)}"
+            )
+        self.body = body
+        self.fpn = FeaturePyramidNetwork(
+            in_channels[1:], out_channels, extra_blocks=LastLevelMaxPool(), norm_layer=norm_layer
+        )
+        fine = in_channels[0]
+        self.detail_dw = nn.Conv2d(fine, fine, 3, padding=1, groups=fine)
+        self.detail_pw = nn.Conv2d(fine, out_channels, 1)
+        assert self.detail_pw.bias is not None
+        nn.init.zeros_(self.detail_pw.weight)
+        nn.init.zeros_(self.detail_pw.bias)
+        self.out_channels = out_channels
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        maps = self.body(x)
+        fine = maps["0"]
+        out: dict[str, torch.Tensor] = self.fpn({"0": maps["1"], "1": maps["2"]})
+        p4 = F.interpolate(out["0"], size=fine.shape[-2:], mode="bilinear", align_corners=False)
+        out[DETAIL] = p4 + self.detail_pw(F.relu(self.detail_dw(fine)))
         return out
 
 
@@ -130,19 +184,24 @@ def build_backbone(*, name: str, norm: str, fpn_channels: int) -> BuiltBackbone:
             norm_layer=fpn_norm,
         )
     elif name in LITE0_BACKBONES:
-        blocks = FPN_BLOCKS if name == "efficientnet_lite0_fpn" else FPN_BLOCKS_S16
+        blocks = FPN_BLOCKS_S16 if name == "efficientnet_lite0_fpn_s16" else FPN_BLOCKS
         # Lite0's own BN constants, so that its ImageNet statistics mean what they meant.
         body = Lite0Body(norm=norm_factory(norm, eps=BN_EPS, momentum=BN_MOMENTUM), return_blocks=blocks)
         in_channels = [EfficientNetLite0.block_channels(b) for b in blocks]
-        module = BodyWithFPN(body, in_channels, fpn_channels, fpn_norm)
+        if name == "efficientnet_lite0_fpn_s16_d8":
+            module = BodyWithFPNAndDetail(body, in_channels, fpn_channels, fpn_norm)
+        else:
+            module = BodyWithFPN(body, in_channels, fpn_channels, fpn_norm)
     else:
         raise ConfigError(f"model.backbone: must be one of {BACKBONES}, got {name!r}")
     names, strides = _probe_levels(module)
+    rpn_levels = [(n, s) for n, s in zip(names, strides, strict=True) if n != DETAIL]
     return BuiltBackbone(
         module=module,
-        level_names=names,
-        roi_level_names=tuple(n for n in names if n != "pool"),
-        strides_px=strides,
+        level_names=tuple(n for n, _ in rpn_levels),
+        roi_level_names=tuple(n for n, _ in rpn_levels if n != "pool"),
+        strides_px=tuple(s for _, s in rpn_levels),
+        mask_level_names=(DETAIL,) if DETAIL in names else (),
     )
 
 

@@ -21,7 +21,7 @@ from torchvision.models.detection import FasterRCNN, MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
-from torchvision.models.detection.rpn import RPNHead
+from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
@@ -112,7 +112,7 @@ def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
     if cfg.has_mask:
         half = cfg.mask_resolution // 2
         mask_pool = MultiScaleRoIAlign(
-            featmap_names=list(bb.roi_level_names), output_size=half, sampling_ratio=2
+            featmap_names=list(bb.mask_level_names or bb.roi_level_names), output_size=half, sampling_ratio=2
         )
         mask_head = MaskRCNNHeads(c, list(cfg.mask_head_channels), 1)
         mask_predictor = MaskRCNNPredictor(
@@ -128,12 +128,43 @@ def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
         )
     else:
         model = FasterRCNN(bb.module, num_classes=None, **common)
+    if bb.mask_level_names:
+        model.rpn = RPNOnLevels(model.rpn, bb.level_names)
     mean, std = input_normalisation(cfg.backbone)
     model.transform = FixedSizeTransform(
         width_px=cfg.input_width_px, height_px=cfg.input_height_px, mean=mean, std=std
     )
     model.roi_heads = _swap_roi_heads(model.roi_heads, cfg)
     return model
+
+
+class RPNOnLevels(RegionProposalNetwork):
+    """torchvision's RPN reading only the named feature levels: a backbone's ``detail`` map is
+    the mask head's alone (no anchors, no RPN head pass over it). Same submodules and state_dict
+    keys as the RPN it is built from."""
+
+    def __init__(self, rpn: RegionProposalNetwork, levels: tuple[str, ...]) -> None:
+        super().__init__(
+            rpn.anchor_generator,
+            rpn.head,
+            rpn.proposal_matcher.high_threshold,
+            rpn.proposal_matcher.low_threshold,
+            rpn.fg_bg_sampler.batch_size_per_image,
+            rpn.fg_bg_sampler.positive_fraction,
+            dict(rpn._pre_nms_top_n),
+            dict(rpn._post_nms_top_n),
+            rpn.nms_thresh,
+            rpn.score_thresh,
+        )
+        self.levels = levels
+
+    def forward(
+        self,
+        images: Any,
+        features: dict[str, torch.Tensor],
+        targets: list[dict[str, torch.Tensor]] | None = None,
+    ) -> tuple[list[torch.Tensor], dict[str, torch.Tensor]]:
+        return super().forward(images, {k: features[k] for k in self.levels}, targets)
 
 
 def input_normalisation(backbone: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

@@ -22,12 +22,18 @@ Backbone = Literal[
     "mobilenet_v3_large_fpn",
     "efficientnet_lite0_fpn",
     "efficientnet_lite0_fpn_s16",
+    "efficientnet_lite0_fpn_s16_d8",
 ]
 BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
 """resnet50/101 are the paper's (section IV); mobilenet_v3_large and efficientnet_lite0 (ImageNet
 weights through ``[init] backbone_weights_path``) are the cart's; resnet18 is for tests.
-``efficientnet_lite0_fpn`` reads strides 8 / 16 / 32, ``..._s16`` strides 16 / 32 only."""
-LITE0_BACKBONES: tuple[Backbone, ...] = ("efficientnet_lite0_fpn", "efficientnet_lite0_fpn_s16")
+``efficientnet_lite0_fpn`` reads strides 8 / 16 / 32, ``..._s16`` strides 16 / 32 only, ``..._s16_d8``
+strides 16 / 32 for the RPN and the box head and a stride-8 detail map for the mask and centre heads."""
+LITE0_BACKBONES: tuple[Backbone, ...] = (
+    "efficientnet_lite0_fpn",
+    "efficientnet_lite0_fpn_s16",
+    "efficientnet_lite0_fpn_s16_d8",
+)
 """The backbones whose body takes Lite0's ImageNet weights and Lite's [-1, 1] input."""
 Architecture = Literal["mask_rcnn", "faster_rcnn"]
 ARCHITECTURES: tuple[Architecture, ...] = get_args(Architecture)
