@@ -10,4 +10,4 @@ scripts/train_stage9.sh  # its data, and stage 9 itself (the start) unless DATA_
 DATA_ONLY=1 scripts/train_stage10.sh  # the sets stage 10 adds (not stage 10 itself)
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
 . scripts/_train_or_resume.sh
-train configs/edge_v4_stage11.toml runs/edge-v4a
+train configs/edge_v4_stage11.toml runs/edge-v4b

@@ -94,3 +94,18 @@ def test_sigma_comes_from_the_library_unless_the_config_sets_it(tmp_path: Path) 
     assert load_config(cfg).train.sigma_px == 12.0  # nothing recorded: the paper's default
     resolved = load_config(tmp_path / "c.toml")
     assert config_from_dict(resolved.to_dict()) == resolved
+
+
+def test_lr_mult_by_prefix_reads_as_a_table_and_bad_entries_name_their_key() -> None:
+    doc = _doc()
+    stages = doc["stages"]
+    assert isinstance(stages, list)
+    stages[0]["lr_mult_by_prefix"] = {"backbone.detail": 10}
+    cfg = parse_config(doc, base_dir=CONFIGS)
+    assert cfg.stages[0].lr_mult_by_prefix == {"backbone.detail": 10.0}
+    assert cfg.stages[1].lr_mult_by_prefix == {}
+    assert config_from_dict(cfg.to_dict()) == cfg
+    for bad in (10.0, {"backbone.detail": -1.0}, {"backbone.detail": "x"}, {"": 2.0}):
+        stages[0]["lr_mult_by_prefix"] = bad
+        with pytest.raises(ConfigError, match=r"stages\[0\]\.lr_mult_by_prefix"):
+            parse_config(doc, base_dir=CONFIGS)

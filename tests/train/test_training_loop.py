@@ -156,3 +156,36 @@ def test_a_non_finite_loss_stops_before_the_step_and_names_the_last_good_checkpo
     assert "no weight was changed" in str(err.value) and "--resume" in str(err.value)
     saved = load_checkpoint(last)["model"]
     assert all(torch.isfinite(v).all() for v in saved.values() if v.is_floating_point())
+
+
+def test_lr_mult_by_prefix_gives_those_parameters_their_own_lr_and_a_typo_is_refused(tmp_path: Path) -> None:
+    import dataclasses
+
+    from train.training.step import TrainingError, make_optimizer
+
+    cfg = tiny_run(tmp_path)
+    model = build_model(cfg.model)
+    stage = dataclasses.replace(
+        cfg.stages[0], lr=1e-3, backbone_lr_mult=0.5, lr_mult_by_prefix={"rpn.head": 4.0}
+    )
+    opt, _ = make_optimizer(model, stage, total_steps=10)
+    lr_of = {id(p): g["lr"] for g in opt.param_groups for p in g["params"]}
+    for name, p in model.named_parameters():
+        want = 4e-3 if name.startswith("rpn.head") else 5e-4 if name.startswith("backbone.") else 1e-3
+        assert lr_of[id(p)] == pytest.approx(want), name
+    with pytest.raises(TrainingError, match=r"\['rpn.haed'\]"):
+        make_optimizer(model, dataclasses.replace(stage, lr_mult_by_prefix={"rpn.haed": 4.0}), total_steps=10)
+
+
+def test_a_run_saved_before_a_setting_existed_still_resumes(tmp_path: Path) -> None:
+    cfg = tiny_run(tmp_path)
+    run = tmp_path / "run"
+    train_run(cfg, run, progress=False, stop_after_steps=1)
+    ckpt = latest_checkpoint(run)
+    assert ckpt is not None
+    payload = torch.load(ckpt, map_location="cpu", weights_only=False)
+    for s in payload["config"]["stages"]:
+        del s["lr_mult_by_prefix"]  # as written before the key was added
+    torch.save(payload, ckpt)
+    rest = train_run(cfg, run, progress=False, resume=True)
+    assert not rest.interrupted and rest.position.global_step > 1

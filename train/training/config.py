@@ -89,6 +89,10 @@ class StageConfig:
     warmup_steps: int = 0
     backbone_lr_mult: float = 1.0
     """lr multiplier for the backbone (stage 2 fine-tunes it gently)."""
+    lr_mult_by_prefix: dict[str, float] = field(default_factory=dict)
+    """lr multipliers for the parameters whose names start with a prefix (the first matching
+    prefix wins over ``backbone_lr_mult``): e.g. ``{"backbone.detail" = 10.0}`` for layers new
+    to a model started from a checkpoint (``init.ignore_prefixes``), which start at zero."""
     train_parts: tuple[Part, ...] = PARTS
     """Parts updated in this stage; the others are frozen and their losses left out of the total
     (stage 1 of III-B.3: backbone, rpn, box_head)."""
@@ -161,7 +165,7 @@ def _parse_stage(t: Mapping[str, Any], i: int, base: Path) -> StageConfig:
         return tuple(v if Path(v).is_absolute() else str(base / v) for v in vals)
 
     d = StageConfig(name="", train_json=("",))
-    scalar = names - {"name", "train_json", "val_json", "train_parts"}
+    scalar = names - {"name", "train_json", "val_json", "train_parts", "lr_mult_by_prefix"}
     kw: dict[str, Any] = {n: take(t, n, w, type(getattr(d, n)), getattr(d, n)) for n in scalar}
     parts = tuple(one_of(p, PARTS, f"{w}.train_parts") for p in _str_list(t, "train_parts", w, PARTS))
     if not parts:
@@ -171,6 +175,7 @@ def _parse_stage(t: Mapping[str, Any], i: int, base: Path) -> StageConfig:
         train_json=paths("train_json", True),
         val_json=paths("val_json", False),
         train_parts=parts,
+        lr_mult_by_prefix=_lr_mults(t.get("lr_mult_by_prefix", {}), f"{w}.lr_mult_by_prefix"),
         **kw,
     )
     positive(cfg.epochs, f"{w}.epochs")
@@ -180,6 +185,20 @@ def _parse_stage(t: Mapping[str, Any], i: int, base: Path) -> StageConfig:
         positive(getattr(cfg, n), f"{w}.{n}", allow_zero=True)
     one_of(cfg.optimizer, OPTIMIZERS, f"{w}.optimizer")
     return cfg
+
+
+def _lr_mults(v: Any, where: str) -> dict[str, float]:
+    """A table of parameter-name prefix -> lr multiplier (>= 0)."""
+    if not isinstance(v, Mapping):
+        raise ConfigError(
+            f'{where}: must be a table of prefix = multiplier, e.g. {{ "backbone.detail" = 10.0 }}'
+        )
+    out: dict[str, float] = {}
+    for k, m in v.items():
+        if not k or isinstance(m, bool) or not isinstance(m, (int, float)) or m < 0:
+            raise ConfigError(f"{where}.{k!r}: must be a non-empty prefix with a number >= 0, got {m!r}")
+        out[str(k)] = float(m)
+    return out
 
 
 def dataset_sigma_px(stages: tuple[StageConfig, ...]) -> float | None:

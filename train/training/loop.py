@@ -43,7 +43,7 @@ from train.training.checkpoint import (
     latest_checkpoint,
     load_checkpoint,
 )
-from train.training.config import RunConfig
+from train.training.config import ConfigError, RunConfig, config_from_dict
 from train.training.data import data_digest
 from train.training.distributed import DistContext
 from train.training.progress import truncate_jsonl_after_step
@@ -148,12 +148,22 @@ def _resumed(
     if ckpt is None:
         return RunState(pos=Position(), payload=None)
     payload = load_checkpoint(ckpt)
-    if payload["config"] != config_dict:
+    if _with_defaults(payload["config"]) != config_dict:
         raise CheckpointError(
             f"{ckpt}: saved with a different config; resume with the same config or start a new run folder"
         )
     model.load_state_dict(payload["model"])
     return RunState(pos=Position(**payload["position"]), payload=payload)
+
+
+def _with_defaults(saved: dict[str, Any]) -> dict[str, Any] | None:
+    """A checkpoint's config as this code writes it: keys added since (with their defaults)
+    filled in, so that a run saved before a new setting existed still resumes; None when it no
+    longer parses."""
+    try:
+        return config_from_dict(saved).to_dict()
+    except (ConfigError, TypeError, ValueError):
+        return None
 
 
 def train_run(

@@ -82,15 +82,31 @@ def set_trainable(model: nn.Module, parts: tuple[str, ...]) -> None:
 def make_optimizer(
     model: nn.Module, stage: StageConfig, total_steps: int
 ) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
-    """AdamW or SGD with the backbone at ``lr × backbone_lr_mult``; linear warm-up then cosine."""
-    groups = parameter_groups(model)
-    backbone = [p for p in groups["backbone"] if p.requires_grad]
-    rest = [p for k, ps in groups.items() if k != "backbone" for p in ps if p.requires_grad]
-    param_groups: list[dict[str, Any]] = []
-    if backbone:
-        param_groups.append({"params": backbone, "lr": stage.lr * stage.backbone_lr_mult})
-    if rest:
-        param_groups.append({"params": rest, "lr": stage.lr})
+    """AdamW or SGD with the backbone at ``lr × backbone_lr_mult`` and the parameters under each
+    of ``lr_mult_by_prefix`` at ``lr × `` its multiplier; linear warm-up then cosine."""
+    in_backbone = {id(p) for p in parameter_groups(model)["backbone"]}
+    # Groups in a fixed order (backbone, rest, then each prefix) so that a resumed optimizer's
+    # state lines up with the run that saved it.
+    keyed: dict[str, list[nn.Parameter]] = {
+        "backbone": [],
+        "rest": [],
+        **{k: [] for k in stage.lr_mult_by_prefix},
+    }
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        prefix = next((k for k in stage.lr_mult_by_prefix if name.startswith(k)), None)
+        keyed[prefix if prefix is not None else "backbone" if id(p) in in_backbone else "rest"].append(p)
+    unmatched = [k for k in stage.lr_mult_by_prefix if not keyed[k]]
+    if unmatched:
+        raise TrainingError(
+            f"stage {stage.name!r}: lr_mult_by_prefix {unmatched} match(es) no trainable parameter "
+            "(parameter names start with backbone., rpn. or roi_heads.; check the spelling and train_parts)"
+        )
+    mults = {"backbone": stage.backbone_lr_mult, "rest": 1.0, **stage.lr_mult_by_prefix}
+    param_groups: list[dict[str, Any]] = [
+        {"params": ps, "lr": stage.lr * mults[k]} for k, ps in keyed.items() if ps
+    ]
     if not param_groups:
         raise TrainingError(
             f"stage {stage.name!r}: no trainable parameters (train_parts = {stage.train_parts})"
