@@ -76,7 +76,7 @@ DETAIL = "detail"
 """The output key of the stride-8 map that only the mask head reads."""
 
 
-class BodyWithFPNAndDetail(nn.Module):
+class BodyWithFPNAndDetail(BodyWithFPN):
     """``efficientnet_lite0_fpn_s16``'s FPN (strides 16 / 32 + pool, the same keys and weights)
     and a stride-8 ``detail`` map for the mask and centre heads only: P4 upsampled ×2 plus a
     depthwise 3 × 3 and a pointwise projection of the stride-8 block (40 channels).
@@ -95,22 +95,17 @@ class BodyWithFPNAndDetail(nn.Module):
         out_channels: int,
         norm_layer: Callable[[int], nn.Module] | None,
     ) -> None:
-        super().__init__()
         if len(in_channels) != 3:
             raise ValueError(
                 f"BodyWithFPNAndDetail needs 3 body maps (strides 8, 16, 32), got {len(in_channels)}"
             )
-        self.body = body
-        self.fpn = FeaturePyramidNetwork(
-            in_channels[1:], out_channels, extra_blocks=LastLevelMaxPool(), norm_layer=norm_layer
-        )
+        super().__init__(body, in_channels[1:], out_channels, norm_layer)
         fine = in_channels[0]
         self.detail_dw = nn.Conv2d(fine, fine, 3, padding=1, groups=fine)
         self.detail_pw = nn.Conv2d(fine, out_channels, 1)
         assert self.detail_pw.bias is not None
         nn.init.zeros_(self.detail_pw.weight)
         nn.init.zeros_(self.detail_pw.bias)
-        self.out_channels = out_channels
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         maps = self.body(x)
