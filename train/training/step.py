@@ -84,19 +84,20 @@ def make_optimizer(
 ) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
     """AdamW or SGD with the backbone at ``lr × backbone_lr_mult`` and the parameters under each
     of ``lr_mult_by_prefix`` at ``lr × `` its multiplier; linear warm-up then cosine."""
-    in_backbone = {id(p) for p in parameter_groups(model)["backbone"]}
-    # Groups in a fixed order (backbone, rest, then each prefix) so that a resumed optimizer's
-    # state lines up with the run that saved it.
+    name_of = {id(p): n for n, p in model.named_parameters()}
+    # Groups in a fixed order (backbone, rest, then each prefix), each in parameter_groups'
+    # order, so that a resumed optimizer's state lines up with the run that saved it.
     keyed: dict[str, list[nn.Parameter]] = {
         "backbone": [],
         "rest": [],
         **{k: [] for k in stage.lr_mult_by_prefix},
     }
-    for name, p in model.named_parameters():
-        if not p.requires_grad:
-            continue
-        prefix = next((k for k in stage.lr_mult_by_prefix if name.startswith(k)), None)
-        keyed[prefix if prefix is not None else "backbone" if id(p) in in_backbone else "rest"].append(p)
+    for part, params in parameter_groups(model).items():
+        for p in params:
+            if not p.requires_grad:
+                continue
+            prefix = next((k for k in stage.lr_mult_by_prefix if name_of[id(p)].startswith(k)), None)
+            keyed[prefix if prefix is not None else "backbone" if part == "backbone" else "rest"].append(p)
     unmatched = [k for k in stage.lr_mult_by_prefix if not keyed[k]]
     if unmatched:
         raise TrainingError(
