@@ -18,6 +18,14 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from edge.centre_map import (
+    CentreMapError,
+    CentreMapSpec,
+    centre_map_peaks,
+    check_centre_map,
+    claimed_peak,
+    parse_centre_map_spec,
+)
 from edge.model_contract import INPUT_NAME, ModelContract, ModelContractError, parse_metadata
 from edge.skeleton import box_map_from_roi
 
@@ -197,6 +205,8 @@ class ModelHealth:
 class InferenceResult:
     instances: tuple[Instance, ...]
     timings_ms: dict[str, float] = field(default_factory=dict)
+    peaks_uv_px: npt.NDArray[np.float64] | None = None
+    """Plant centres of the model's centre map (frame px, [K, 2]); None for a model without one."""
 
 
 def letterbox_scale(frame_wh: tuple[int, int], input_hw: tuple[int, int]) -> float:
@@ -220,10 +230,20 @@ def letterbox(
     return canvas, s
 
 
-def mask_nms(instances: list[Instance], *, iou_thresh: float, prob_thresh: float) -> list[Instance]:
+def mask_nms(
+    instances: list[Instance],
+    *,
+    iou_thresh: float,
+    prob_thresh: float,
+    peaks_uv_px: npt.NDArray[np.float64] | None = None,
+) -> list[Instance]:
     """Drop an instance whose mask (P_o > prob_thresh) overlaps a higher-scoring one's by more
     than ``iou_thresh`` IoU. Box NMS alone at 0.5 would also drop overlapping plants; masks of
     two plants overlap far less than their boxes, duplicates of one plant almost entirely.
+
+    With the centre map's peaks (frame px), an overlapping instance is kept when its box holds a
+    peak (:func:`edge.centre_map.claimed_peak`) that no kept instance holds: a second plant, not
+    the first one twice.
 
     Each mask lives on its own box; a pair is compared only where the two boxes overlap
     (|A ∩ B| there, |A ∪ B| = |A| + |B| - |A ∩ B|), and pairs whose boxes do not overlap are not
@@ -233,11 +253,17 @@ def mask_nms(instances: list[Instance], *, iou_thresh: float, prob_thresh: float
     area = [int(np.count_nonzero(m)) for m in on]
     order = sorted(range(len(instances)), key=lambda k: -instances[k].score)
     kept: list[int] = []
+    held: set[int] = set()
     for k in order:
-        if not any(
+        peak = -1 if peaks_uv_px is None else claimed_peak(instances[k].box_xyxy_px, peaks_uv_px)
+        overlaps = any(
             _mask_iou(instances[k], on[k], area[k], instances[j], on[j], area[j]) > iou_thresh for j in kept
-        ):
-            kept.append(k)
+        )
+        if overlaps and (peak < 0 or peak in held):
+            continue
+        kept.append(k)
+        if peak >= 0:
+            held.add(peak)
     return [instances[k] for k in sorted(kept)]
 
 
@@ -273,6 +299,8 @@ class Detector:
     score_threshold: float
     mask_threshold: float = 0.5
     mask_nms_iou: float | None = None
+    centre_map: CentreMapSpec | None = None
+    """Set when the model has a centre map: its peaks keep crowded plants in :func:`mask_nms`."""
     runtime_name: str = "runtime"
 
     def run(self, x: npt.NDArray[np.float32]) -> dict[str, npt.NDArray[np.floating]]:
@@ -323,15 +351,25 @@ class Detector:
                     centre_px=centre,
                 )
             )
+        peaks = None
+        if self.centre_map is not None and "centre_map" in out:
+            cmap = check_centre_map(
+                out["centre_map"], input_hw=self.input_hw, stride_px=self.centre_map.stride_px
+            )
+            peaks, _ = centre_map_peaks(
+                cmap, threshold=self.centre_map.peak_threshold, stride_px=self.centre_map.stride_px, scale=s
+            )
         if masks is not None and self.mask_nms_iou is not None:
-            instances = mask_nms(instances, iou_thresh=self.mask_nms_iou, prob_thresh=self.mask_threshold)
+            instances = mask_nms(
+                instances, iou_thresh=self.mask_nms_iou, prob_thresh=self.mask_threshold, peaks_uv_px=peaks
+            )
         t3 = time.perf_counter()
         timings = {
             "preprocess": (t1 - t0) * 1e3,
             self.runtime_name: (t2 - t1) * 1e3,
             "paste": (t3 - t2) * 1e3,
         }
-        return InferenceResult(instances=tuple(instances), timings_ms=timings)
+        return InferenceResult(instances=tuple(instances), timings_ms=timings, peaks_uv_px=peaks)
 
 
 class InferenceEngine(Detector):
@@ -376,11 +414,20 @@ class InferenceEngine(Detector):
         for name in ("boxes", "scores"):
             if name not in outputs:
                 raise ModelError(f"{path}: the graph has no output {name!r} (has {outputs})")
-        self.output_names = [n for n in ("boxes", "scores", "mask_probs", "centres") if n in outputs]
+        self.output_names = [
+            n for n in ("boxes", "scores", "mask_probs", "centres", "centre_map") if n in outputs
+        ]
         self.path = path
         self.input_hw = self.contract.input_hw
         self.mask_threshold = self.contract.mask_threshold
         self.mask_nms_iou = _postprocess_mask_nms(self.contract.extra, where=str(path))
+        self.centre_map = _postprocess_centre_map(self.contract.extra, where=str(path))
+        if (self.centre_map is not None) != ("centre_map" in outputs):
+            raise ModelError(
+                f"{path}: the metadata {'names' if self.centre_map else 'does not name'} a centre map "
+                f"(nutsedge.postprocess.centre_map) but the graph {'lacks' if self.centre_map else 'has'} "
+                "the output 'centre_map'; re-export the checkpoint with `nutsedge export`"
+            )
         self.score_threshold = self.contract.score_threshold if score_threshold is None else score_threshold
 
     @property
@@ -389,6 +436,22 @@ class InferenceEngine(Detector):
 
     def run(self, x: npt.NDArray[np.float32]) -> dict[str, npt.NDArray[np.floating]]:
         return dict(zip(self.output_names, self.session.run(self.output_names, {INPUT_NAME: x}), strict=True))
+
+
+def _postprocess_centre_map(extra: dict[str, str], *, where: str) -> CentreMapSpec | None:
+    """``nutsedge.postprocess``'s ``centre_map`` {"stride_px": 8, "peak_threshold": 0.4}, or None."""
+    raw = extra.get("nutsedge.postprocess")
+    if raw is None:
+        return None
+    try:
+        doc = json.loads(raw)
+        if not isinstance(doc, dict):
+            raise ValueError("not an object")
+        return parse_centre_map_spec(doc)
+    except CentreMapError as exc:
+        raise ModelError(f"{where}: metadata nutsedge.postprocess: {exc}") from exc
+    except ValueError as exc:
+        raise ModelError(f"{where}: metadata nutsedge.postprocess is not a JSON object: {raw!r}") from exc
 
 
 def _postprocess_mask_nms(extra: dict[str, str], *, where: str) -> float | None:

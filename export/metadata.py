@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from edge.model_contract import ModelContract
+from train.model.centre_map import STRIDE_PX as CENTRE_MAP_STRIDE_PX
 from train.training.config import RunConfig
 
 CLASS_NAMES = ("background", "nutsedge")
@@ -54,13 +55,18 @@ def build_contract(
     if score_threshold is None:
         score_threshold = float(evaluation.get("score_threshold", DEFAULT_SCORE_THRESHOLD))
     day = (today or datetime.date.today()).strftime("%Y%m%d")
-    postprocess = {
+    postprocess: dict[str, Any] = {
         "box_nms_iou": m.box_nms_thresh,
         "mask_nms_iou": m.mask_nms_thresh,
         "in_graph": ["box_score_thresh", "box_nms", "top_k"],
         "box_score_thresh_in_graph": m.box_score_thresh,
         "detections_per_img": m.detections_per_img,
     }
+    if m.centre_map:
+        postprocess["centre_map"] = {
+            "stride_px": CENTRE_MAP_STRIDE_PX,
+            "peak_threshold": m.centre_map_peak_threshold,
+        }
     meta_extra = {
         "nutsedge.architecture": m.architecture,
         "nutsedge.mask_loss": m.mask_loss,

@@ -83,7 +83,8 @@ def export_onnx(
     h, w = input_hw
     example = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(0))
     module.eval()
-    dynamic: dict[str, Any] = {name: {0: "detections"} for name in output_names}
+    # One row per detection, except the whole-image centre map (fixed [1, h, w]).
+    dynamic: dict[str, Any] = {name: {0: "detections"} for name in output_names if name != "centre_map"}
     try:
         with torch.no_grad(), warnings.catch_warnings(), _merge_levels_by_gather():
             warnings.simplefilter("ignore")  # tracer warnings about shapes as constants: intended here

@@ -182,6 +182,10 @@ def compare_outputs(
             centre_d = float(np.abs(np.asarray(ref["centres"])[ii] - np.asarray(got["centres"])[jj]).max())
         if centre_d > tol.box_px:
             failures.append(f"plant centre differs by {centre_d:.3g} px > {tol.box_px}")
+    if "centre_map" in ref:
+        map_d = float(np.abs(np.asarray(ref["centre_map"]) - np.asarray(got["centre_map"])).max())
+        if map_d > tol.mask:
+            failures.append(f"centre map differs by {map_d:.3g} > {tol.mask}")
     if score_d > tol.score:
         failures.append(f"score differs by {score_d:.3g} > {tol.score}")
     if mask_d > tol.mask:

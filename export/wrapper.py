@@ -11,6 +11,8 @@ trained model's own inference runs, minus three things:
   logits of the predicted class, eq. (6)'s P_o before pasting); edge/inference.py pastes them;
 - with the centre head (train/model/centre_head.py), a fifth output ``centres`` FloatTensor[N, 2]
   (u, v input px): each box's plant centre;
+- with the centre map (train/model/centre_map.py), an output ``centre_map`` FloatTensor[1, h, w]
+  (the whole image's plant-centre probabilities, stride 8), after the per-detection ones;
 - no mask-IoU suppression (train/model/suppression.py): it is data dependent; box NMS stays in
   the graph (NonMaxSuppression) and the mask-aware step is left to the edge, named in the
   metadata key ``nutsedge.postprocess``.
@@ -55,7 +57,7 @@ def _unfreeze_norms(module: nn.Module) -> None:
 
 
 class EdgeExportModule(nn.Module):
-    """``module(image) -> (boxes, scores, labels[, mask_probs[, centres]])`` for a torchvision-style detector.
+    """``module(image) -> (boxes, scores, labels[, mask_probs[, centres]][, centre_map])`` for a torchvision-style detector.
 
     image: FloatTensor[1, 3, H, W] RGB in [0, 1], H×W = ``input_hw``.
     Returns boxes FloatTensor[N, 4] (x0 y0 x1 y1, input px), scores FloatTensor[N],
@@ -83,6 +85,7 @@ class EdgeExportModule(nn.Module):
         self.roi_heads = inner.roi_heads
         self.has_mask = bool(inner.roi_heads.has_mask())
         self.has_centres = self.has_mask and getattr(inner.roi_heads, "centre_predictor", None) is not None
+        self.has_centre_map = getattr(inner.roi_heads, "centre_map_head", None) is not None
         self.input_hw = (int(input_hw[0]), int(input_hw[1]))
         mean = torch.tensor(inner.transform.image_mean, dtype=torch.float32).view(1, 3, 1, 1)
         std = torch.tensor(inner.transform.image_std, dtype=torch.float32).view(1, 3, 1, 1)
@@ -105,6 +108,8 @@ class EdgeExportModule(nn.Module):
             outs.append(("mask_probs", "masks"))
         if self.has_centres:
             outs.append(("centres", "centres"))
+        if self.has_centre_map:
+            outs.append(("centre_map", "centre_map"))
         return tuple(outs)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -25,11 +25,12 @@ from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops import MultiScaleRoIAlign
 
-from train.model.backbones import build_backbone, default_anchor_sizes_px
+from train.model.backbones import DETAIL, build_backbone, default_anchor_sizes_px
 from train.model.centre_head import CentrePredictor
+from train.model.centre_map import CentreMapHead
 from train.model.config import LITE0_BACKBONES, ConfigError, ModelConfig
 from train.model.efficientnet_lite import LITE_MEAN, LITE_STD
-from train.model.roi_heads import NutsedgeRoIHeads
+from train.model.roi_heads import CENTRE_MAP_PREFIX, NutsedgeRoIHeads
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -134,6 +135,11 @@ def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
     model.transform = FixedSizeTransform(
         width_px=cfg.input_width_px, height_px=cfg.input_height_px, mean=mean, std=std
     )
+    if cfg.centre_map and DETAIL not in bb.mask_level_names:
+        raise ConfigError(
+            f"model.centre_map: needs a backbone with the stride-8 detail map (e.g. "
+            f"efficientnet_lite0_fpn_s16_d8), {cfg.backbone!r} has levels {list(bb.level_names)}"
+        )
     model.roi_heads = _swap_roi_heads(model.roi_heads, cfg)
     return model
 
@@ -200,6 +206,8 @@ def _swap_roi_heads(old: Any, cfg: ModelConfig) -> NutsedgeRoIHeads:
             else None
         ),
         centre_loss_weight=cfg.centre_loss_weight,
+        centre_map_head=CentreMapHead(cfg.fpn_channels) if cfg.centre_map else None,
+        centre_map_loss_weight=cfg.centre_map_loss_weight,
     )
     return heads
 
@@ -224,10 +232,19 @@ def build_faster_rcnn(cfg: ModelConfig) -> FasterRCNN:
 
 
 def parameter_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
-    """Trainable parameters by part: backbone (incl. FPN), rpn, box_head, mask_head (with the centre head)."""
-    groups: dict[str, list[nn.Parameter]] = {"backbone": [], "rpn": [], "box_head": [], "mask_head": []}
+    """Trainable parameters by part: backbone (incl. FPN), rpn, box_head, mask_head (with the
+    centre head) and centre_map (the whole-image centre map, empty without one)."""
+    groups: dict[str, list[nn.Parameter]] = {
+        "backbone": [],
+        "rpn": [],
+        "box_head": [],
+        "mask_head": [],
+        "centre_map": [],
+    }
     for name, p in model.named_parameters():
-        if name.startswith("backbone."):
+        if name.startswith(CENTRE_MAP_PREFIX):
+            groups["centre_map"].append(p)
+        elif name.startswith("backbone."):
             groups["backbone"].append(p)
         elif name.startswith("rpn."):
             groups["rpn"].append(p)

@@ -133,6 +133,13 @@ class ModelConfig:
     """Add the plant-centre head (train/model/centre_head.py) on the mask head's features."""
     centre_loss_weight: float = 0.2
     """Weight of its loss (a spatial cross entropy, ~2-7 nats) against the mask loss (~0.2)."""
+    centre_map: bool = False
+    """Add the whole-image plant-centre map (train/model/centre_map.py) on the backbone's
+    stride-8 ``detail`` map: its peaks keep true neighbours through duplicate removal."""
+    centre_map_loss_weight: float = 1.0
+    centre_map_peak_threshold: float = 0.4
+    """A cell of the centre map at least this probable and no lower than its 8 neighbours is a
+    plant centre (exported in ``nutsedge.postprocess``; the edge applies it)."""
 
     def __post_init__(self) -> None:
         w = "model"
@@ -165,6 +172,16 @@ class ModelConfig:
             )
         if self.centre_head and not self.has_mask:
             raise ConfigError(f"{w}.centre_head: needs architecture 'mask_rcnn' (it sits on the mask head)")
+        if self.centre_map and not self.has_mask:
+            raise ConfigError(f"{w}.centre_map: needs architecture 'mask_rcnn' (its peaks act on the masks)")
+        if not 0.0 < self.centre_map_loss_weight <= 100.0:
+            raise ConfigError(
+                f"{w}.centre_map_loss_weight: must be in (0, 100], got {self.centre_map_loss_weight}"
+            )
+        if not 0.0 < self.centre_map_peak_threshold < 1.0:
+            raise ConfigError(
+                f"{w}.centre_map_peak_threshold: must be in (0, 1), got {self.centre_map_peak_threshold}"
+            )
         if not 0.0 < self.centre_loss_weight <= 100.0:
             raise ConfigError(f"{w}.centre_loss_weight: must be in (0, 100], got {self.centre_loss_weight}")
         if self.mask_resolution < 4 or self.mask_resolution % 2:

@@ -10,7 +10,9 @@ the image has one, else the binary ``masks``; (3) at inference an optional mask-
 runs after box NMS (train/model/suppression.py). With a ``centre_predictor``
 (train/model/centre_head.py) the mask head's features also give each RoI a plant centre: a
 ``loss_centre`` in training (images whose target has ``centres``), ``centres`` [N, 2] image px
-at inference.
+at inference. With a ``centre_map_head`` (train/model/centre_map.py) the backbone's ``detail``
+map also gives the whole-image plant-centre map: ``loss_centre_map`` in training (images whose
+target has ``centres``), ``centre_map`` [1, h, w] (probabilities) per image at inference.
 """
 
 from __future__ import annotations
@@ -21,9 +23,14 @@ import torch
 from torch import nn
 from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss, maskrcnn_inference
 
+from train.model.backbones import DETAIL
 from train.model.centre_head import centre_loss, centres_from_logits
+from train.model.centre_map import CentreMapHead, centre_map_loss, centre_map_target
 from train.model.losses import ce_mask_loss, kl_mask_loss
 from train.model.suppression import mask_nms
+
+CENTRE_MAP_PREFIX = "roi_heads.centre_map_head."
+"""Names of the centre map's parameters (its own training part, ``centre_map``)."""
 
 
 class MaskTargetError(ValueError):
@@ -40,7 +47,8 @@ def image_has_mask(target: dict[str, torch.Tensor]) -> bool:
 
 class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any to mypy
     """torchvision RoIHeads plus ``mask_loss`` ("kl" | "ce"), ``mask_nms_thresh`` (or None) and
-    an optional ``centre_predictor`` whose loss is weighted by ``centre_loss_weight``."""
+    an optional ``centre_predictor`` whose loss is weighted by ``centre_loss_weight`` and an
+    optional ``centre_map_head`` (weight ``centre_map_loss_weight``)."""
 
     def __init__(
         self,
@@ -49,6 +57,8 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         mask_nms_thresh: float | None = None,
         centre_predictor: nn.Module | None = None,
         centre_loss_weight: float = 0.2,
+        centre_map_head: CentreMapHead | None = None,
+        centre_map_loss_weight: float = 1.0,
         **kwargs: Any,
     ):
         super().__init__(*args, **kwargs)
@@ -58,6 +68,8 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         self.mask_nms_thresh = mask_nms_thresh
         self.centre_predictor = centre_predictor
         self.centre_loss_weight = centre_loss_weight
+        self.centre_map_head = centre_map_head
+        self.centre_map_loss_weight = centre_map_loss_weight
 
     def check_targets(self, targets: list[dict[str, torch.Tensor]] | None) -> None:
         if targets is None:
@@ -122,6 +134,9 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
             for b, s, lab in zip(boxes, scores, det_labels, strict=True):
                 result.append({"boxes": b, "labels": lab, "scores": s})
 
+        if self.centre_map_head is not None:
+            self._centre_map(features, targets, result, losses)
+
         if not self.has_mask():
             return result, losses
 
@@ -172,6 +187,29 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
                 for k in keys:
                     r[k] = r[k][keep]
         return result, losses
+
+    def _centre_map(
+        self,
+        features: dict[str, torch.Tensor],
+        targets: list[dict[str, torch.Tensor]] | None,
+        result: list[dict[str, torch.Tensor]],
+        losses: dict[str, torch.Tensor],
+    ) -> None:
+        """The centre map's loss (training) or each image's ``centre_map`` [1, h, w] (inference)."""
+        assert self.centre_map_head is not None
+        logits = self.centre_map_head(features[DETAIL])
+        if self.training:
+            assert targets is not None
+            stride = self.centre_map_head.stride_px
+            hw = (int(logits.shape[-2]), int(logits.shape[-1]))
+            maps = torch.stack(
+                [centre_map_target(_centres_or_nan(t), t["boxes"], hw, stride) for t in targets]
+            )
+            losses["loss_centre_map"] = self.centre_map_loss_weight * centre_map_loss(logits, maps)
+        else:
+            probs = torch.sigmoid(logits.float())
+            for i, r in enumerate(result):
+                r["centre_map"] = probs[i : i + 1]
 
 
 def _centres_or_nan(t: dict[str, torch.Tensor]) -> torch.Tensor:

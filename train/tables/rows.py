@@ -198,6 +198,8 @@ class TorchDetector(Detector):
             out["mask_probs"] = d["masks"].float().cpu().numpy()
         if "centres" in d:
             out["centres"] = d["centres"].float().cpu().numpy()
+        if "centre_map" in d:
+            out["centre_map"] = d["centre_map"].float().cpu().numpy()
         return out
 
 

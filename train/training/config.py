@@ -36,7 +36,7 @@ Precision = Literal["auto", "fp32", "bf16", "fp16"]
 PRECISIONS: tuple[Precision, ...] = get_args(Precision)
 Optimizer = Literal["adamw", "sgd"]
 OPTIMIZERS: tuple[Optimizer, ...] = get_args(Optimizer)
-Part = Literal["backbone", "rpn", "box_head", "mask_head"]
+Part = Literal["backbone", "rpn", "box_head", "mask_head", "centre_map"]
 """A part of the network a stage trains (``train_parts``); its losses count only while it does."""
 PARTS: tuple[Part, ...] = get_args(Part)
 

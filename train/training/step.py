@@ -25,6 +25,7 @@ LOSS_PART = {
     "loss_box_reg": "box_head",
     "loss_mask": "mask_head",
     "loss_centre": "mask_head",
+    "loss_centre_map": "centre_map",
 }
 
 

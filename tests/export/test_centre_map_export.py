@@ -1,0 +1,82 @@
+"""A model with the centre map exports it as a fixed-size output named in the contract; the edge
+reads it, finds its peaks, and refuses a file whose graph and metadata disagree about it."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from helpers.tiny_model import tiny_config
+
+from edge.inference import InferenceEngine, ModelError
+from export.pipeline import export_model
+from train.model.builders import build_model
+
+
+@pytest.fixture(scope="module")
+def exported_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    cfg = tiny_config(
+        detections_per_img=10,
+        mask_nms_thresh=0.5,
+        centre_head=True,
+        centre_map=True,
+        centre_map_peak_threshold=0.3,
+    )
+    cfg = dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
+    )
+    model = build_model(cfg.model).eval()
+    with torch.no_grad():  # a map with peaks: raise the prior so some cells pass 0.3
+        model.roi_heads.centre_map_head.logits.bias.fill_(0.0)
+    out = tmp_path_factory.mktemp("cmap") / "cmap.onnx"
+    result = export_model(
+        model=model, config=cfg, config_dict=cfg.to_dict(), out=out, evaluation={}, code_version="test"
+    )
+    assert result.parity.ok, result.parity.summary()
+    return out
+
+
+def test_the_graph_gives_the_map_and_the_contract_names_its_stride_and_threshold(exported_map: Path) -> None:
+    proto = onnx.load(str(exported_map))
+    assert [o.name for o in proto.graph.output][-1] == "centre_map"
+    eng = InferenceEngine(model_path=exported_map, threads=1)
+    out = eng.run(np.zeros((1, 3, 128, 128), np.float32))
+    assert out["centre_map"].shape == (1, 128 // 8, 128 // 8)  # the whole image, not per detection
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert json.loads(meta["nutsedge.postprocess"])["centre_map"] == {"stride_px": 8, "peak_threshold": 0.3}
+
+
+def test_the_engine_reads_the_map_and_reports_its_peaks(exported_map: Path) -> None:
+    eng = InferenceEngine(model_path=exported_map, threads=1)
+    assert eng.centre_map is not None and eng.centre_map.peak_threshold == 0.3
+    frame = (np.random.default_rng(0).random((200, 200, 3)) * 255).astype(np.uint8)
+    res = eng.infer(frame)
+    assert res.peaks_uv_px is not None and res.peaks_uv_px.ndim == 2 and res.peaks_uv_px.shape[1] == 2
+    assert len(res.peaks_uv_px) > 0
+    assert (res.peaks_uv_px >= 0).all() and (res.peaks_uv_px <= 200).all()  # frame px, not input px
+
+
+def test_a_file_whose_metadata_and_graph_disagree_is_refused(exported_map: Path, tmp_path: Path) -> None:
+    proto = onnx.load(str(exported_map))
+    for p in proto.metadata_props:
+        if p.key == "nutsedge.postprocess":
+            doc = json.loads(p.value)
+            doc.pop("centre_map")
+            p.value = json.dumps(doc)
+    path = tmp_path / "no_spec.onnx"
+    onnx.save(proto, str(path))
+    with pytest.raises(ModelError, match="centre_map"):
+        InferenceEngine(model_path=path, threads=1)
+    for p in proto.metadata_props:
+        if p.key == "nutsedge.postprocess":
+            p.value = json.dumps({**json.loads(p.value), "centre_map": {"stride_px": 8, "peak_threshold": 2}})
+    onnx.save(proto, str(path))
+    with pytest.raises(ModelError, match="peak_threshold"):
+        InferenceEngine(model_path=path, threads=1)
