@@ -343,6 +343,7 @@ class Daemon:
                 skeletons_px=[plant.segments_px for plant in plants],
                 centres_px=centres_px,
                 track_ids=track_ids,
+                peaks_px=result.peaks_uv_px,
             ),
             targets=TargetMarks(
                 targets_cart_m=np.array(sent.xy_cart_m, np.float64).reshape(-1, 2),

@@ -28,6 +28,8 @@ Entity paths (stable, DESIGN.md):
     camera/masks        LineStrips2D: outline of each instance's mask / P_o at half its peak
     camera/skeletons    LineStrips2D: the decoded leaf segments (paper III-B.4)
     camera/centres      Points2D: plant centres (spray points)
+    camera/peaks        Points2D: the centre map's peaks, the plants the model counts (a model
+                        with a centre map only; they keep crowded plants in duplicate removal)
     world               ViewCoordinates FRD (cart frame: x forward, y right, z down, metres)
     world/footprint     LineStrips3D: the image's outline on the ground, when given
     world/targets       Points3D on the ground plane z = ground_z_cart_m, radius = spray radius,
@@ -81,6 +83,7 @@ from edge.recording.entities import (
     PATH_LINK,
     PATH_LOG,
     PATH_MASKS,
+    PATH_PEAKS,
     PATH_RECORDER,
     PATH_SKELETONS,
     PATH_TARGETS,
@@ -148,6 +151,7 @@ __all__ = [
     "PATH_LINK",
     "PATH_LOG",
     "PATH_MASKS",
+    "PATH_PEAKS",
     "PATH_RECORDER",
     "PATH_SKELETONS",
     "PATH_TARGETS",

@@ -29,6 +29,7 @@ from edge.recording.entities import (
     PATH_LINK,
     PATH_LOG,
     PATH_MASKS,
+    PATH_PEAKS,
     PATH_RECORDER,
     PATH_SKELETONS,
     PATH_TARGETS,
@@ -38,6 +39,7 @@ from edge.recording.entities import (
 )
 from edge.recording.overlays import (
     NUTSEDGE_RGB,
+    PEAK_RGB,
     FloatArray,
     MapTargets,
     encode_jpeg,
@@ -266,6 +268,8 @@ class Drawer:
             uv = scale_uv_px(d.centres_px, s)
             colours = owner_colours(np.arange(len(uv)), tracks)
             rec.log(PATH_CENTRES, rr.Points2D(uv, radii=3.0, colors=colours))
+        if d.peaks_px is not None:
+            rec.log(PATH_PEAKS, rr.Points2D(scale_uv_px(d.peaks_px, s), radii=1.5, colors=PEAK_RGB))
 
     def log_targets(self, rec: rr.RecordingStream, t: TargetMarks, cart_odom_m: float | None) -> None:
         """world/targets on the ground plane, and (with the odometry and the ids) the map's targets."""

@@ -118,6 +118,8 @@ def plant_colours(indices: npt.ArrayLike) -> npt.NDArray[np.uint8]:
 _NO_TRACK_RGB = np.array([160, 160, 160], np.uint8)
 NUTSEDGE_RGB = (50, 205, 50)
 """The class colour in the annotation context (instances take their track's colour)."""
+PEAK_RGB = (255, 0, 255)
+"""Centre-map peaks (camera/peaks): one colour for all, small points under the plants' centres."""
 
 
 def owner_colours(owner: npt.ArrayLike, track_ids: npt.NDArray[np.int64] | None) -> npt.NDArray[np.uint8]:

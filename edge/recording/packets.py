@@ -70,6 +70,7 @@ class Detections:
     skeletons_px: per plant, leaf segments [K, 4] (u1, v1, u2, v2) frame px (paper III-B.4).
     centres_px [N, 2]: plant centres (u, v) frame px.
     track_ids [N]: the track (target) id of each detection, -1 when it has none: its colour and label.
+    peaks_px [K, 2]: the centre map's peaks (u, v) frame px, when the model has a centre map.
     """
 
     boxes_xyxy_px: npt.ArrayLike | None = None
@@ -79,6 +80,7 @@ class Detections:
     skeletons_px: Sequence[npt.ArrayLike] | None = None
     centres_px: npt.ArrayLike | None = None
     track_ids: npt.ArrayLike | None = None
+    peaks_px: npt.ArrayLike | None = None
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

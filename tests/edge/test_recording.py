@@ -29,6 +29,7 @@ from edge.recording import (
     PATH_LINK,
     PATH_LOG,
     PATH_MASKS,
+    PATH_PEAKS,
     PATH_SKELETONS,
     PATH_TARGETS,
     Detections,
@@ -104,6 +105,7 @@ def frame_kwargs(i: int, rng: np.random.Generator, *, n_targets: int = 2) -> dic
             masks=[(prob, (10, 10)), (prob[:, :50], (100, 50))],
             skeletons_px=[np.array([[50.0, 40, 70, 20], [50, 40, 30, 60]]), np.zeros((0, 4))],
             centres_px=np.array([[50.0, 40], [125, 80]]),
+            peaks_px=np.array([[51.0, 41], [124, 79], [300, 200]]),
         ),
         "targets": TargetMarks(
             targets_cart_m=rng.uniform(-0.2, 0.2, (n_targets, 2)),
@@ -245,6 +247,7 @@ def test_saved_recording_verifies_and_reads_back(tmp_path: Path) -> None:
         PATH_MASKS,
         PATH_SKELETONS,
         PATH_CENTRES,
+        PATH_PEAKS,
         PATH_TARGETS,
         PATH_CAMERA_3D,
         f"{PATH_LATENCY}/infer",
