@@ -13,6 +13,10 @@ Graph:
                            model); pasting into the frame happens outside the graph.
     output ``centres``     float32 [N, 2], optional: each box's plant centre (u, v input px)
                            from the centre head; without it the decoder's centre is used.
+    output ``centre_map``  float32 [1, H/s, W/s], optional: the whole image's plant-centre
+                           probabilities (stride s = ``nutsedge.postprocess``'s
+                           ``centre_map.stride_px``); its peaks over ``centre_map.peak_threshold``
+                           keep crowded plants through duplicate removal (edge/centre_map.py).
 
 ``metadata_props`` keys (all strings; JSON where noted): see :data:`REQUIRED_KEYS`.
 """
@@ -28,6 +32,8 @@ INPUT_NAME = "image"
 OUTPUT_NAMES = ("boxes", "scores", "labels", "mask_probs")
 CENTRES_OUTPUT = "centres"
 """The optional fifth output (a model trained with the centre head)."""
+CENTRE_MAP_OUTPUT = "centre_map"
+"""The optional whole-image output (a model trained with ``model.centre_map``)."""
 
 REQUIRED_KEYS = {
     "nutsedge.contract": "contract version this file follows (int)",

@@ -67,6 +67,14 @@ def _parser() -> argparse.ArgumentParser:
         "on the cart model, 100 instead of 50 found more plants and as many more false ones",
     )
     p.add_argument(
+        "--peak-threshold",
+        type=float,
+        default=None,
+        help="for a model with a centre map: the probability at which a map cell is a plant centre "
+        "(default: the training config's model.centre_map_peak_threshold, 0.4); lower keeps more "
+        "crowded plants and more duplicates",
+    )
+    p.add_argument(
         "--input-size",
         default=None,
         metavar="WxH",
@@ -137,6 +145,18 @@ def with_model_settings(loaded: Any, changes: dict[str, Any]) -> Any:
     return dataclasses.replace(loaded, config=config, config_dict=config_dict)
 
 
+def with_peak_threshold(loaded: Any, threshold: float | None) -> Any:
+    """``loaded`` with the centre map's peak threshold changed in its config (the contract's
+    ``nutsedge.postprocess`` follows; the graph is the same)."""
+    if threshold is None:
+        return loaded
+    if not loaded.config.model.centre_map:
+        raise ValueError("--peak-threshold: this model has no centre map (model.centre_map = false)")
+    if not 0 < threshold < 1:
+        raise ValueError(f"--peak-threshold: in (0, 1), got {threshold}")
+    return with_model_settings(loaded, {"centre_map_peak_threshold": threshold})
+
+
 def parse_input_size(text: str) -> tuple[int, int]:
     """``"WxH"`` -> (width_px, height_px), each in [64, 4096] px."""
     parts = text.lower().split("x")
@@ -185,7 +205,9 @@ def main(argv: list[str]) -> int:
         trained = with_inference_limits(
             load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
         )
-        loaded = with_input_size(with_rpn_proposals(trained, args.rpn_proposals), size)
+        loaded = with_peak_threshold(
+            with_input_size(with_rpn_proposals(trained, args.rpn_proposals), size), args.peak_threshold
+        )
         extra = {}
         if size is not None:
             m = trained.config.model

@@ -63,6 +63,33 @@ def test_the_engine_reads_the_map_and_reports_its_peaks(exported_map: Path) -> N
     assert (res.peaks_uv_px >= 0).all() and (res.peaks_uv_px <= 200).all()  # frame px, not input px
 
 
+def test_the_cli_sets_the_peak_threshold_in_the_contract(exported_map: Path, tmp_path: Path) -> None:
+    import dataclasses as dc
+
+    from export.checkpoint_io import LoadedModel
+    from export.cli import with_peak_threshold
+
+    torch.manual_seed(0)
+    cfg = tiny_config(centre_head=True, centre_map=True)
+    cfg = dc.replace(
+        cfg, model=dc.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
+    )
+    loaded = LoadedModel(
+        model=build_model(cfg.model).eval(),
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        code_version="test",
+        evaluation={},
+        source=tmp_path / "x.pt",
+    )
+    changed = with_peak_threshold(loaded, 0.55)
+    assert changed.config.model.centre_map_peak_threshold == 0.55
+    assert changed.config_dict["model"]["centre_map_peak_threshold"] == 0.55
+    assert with_peak_threshold(loaded, None) is loaded
+    with pytest.raises(ValueError, match=r"in \(0, 1\)"):
+        with_peak_threshold(loaded, 1.0)
+
+
 def test_a_file_whose_metadata_and_graph_disagree_is_refused(exported_map: Path, tmp_path: Path) -> None:
     proto = onnx.load(str(exported_map))
     for p in proto.metadata_props:

@@ -139,3 +139,11 @@ def test_the_rpn_proposals_can_be_set_for_inference(
     assert digest[2] != digest[40]  # the recorded config follows the flag
     assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--rpn-proposals", "0"]) == 1
     assert "--rpn-proposals: in [1, 1000]" in capsys.readouterr().err
+
+
+def test_the_peak_threshold_is_refused_for_a_model_without_a_centre_map(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--peak-threshold needs a centre map (tests/export/test_centre_map_export.py sets one)."""
+    assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--peak-threshold", "0.5"]) == 1
+    assert "has no centre map" in capsys.readouterr().err

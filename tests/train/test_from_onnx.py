@@ -61,7 +61,8 @@ def _write(model: torch.nn.Module, cfg: RunConfig, out: Path) -> Path:
 )
 def test_weights_recovered_from_onnx_export_to_the_same_outputs(tmp_path: Path, backbone: str) -> None:
     torch.set_num_threads(1)
-    cfg = _cfg(backbone, detections_per_img=5, box_score_thresh=0.0, centre_head=True)
+    with_map = backbone.endswith("_d8")  # the centre map needs the detail map
+    cfg = _cfg(backbone, detections_per_img=5, box_score_thresh=0.0, centre_head=True, centre_map=with_map)
     original = _export(cfg, tmp_path / "original.onnx", seed=0)
     frozen = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, norm="frozen"))
     model = build_model(frozen.model)
@@ -72,7 +73,9 @@ def test_weights_recovered_from_onnx_export_to_the_same_outputs(tmp_path: Path, 
     x = np.random.default_rng(1).random((1, 3, 128, 192), dtype=np.float32)
     out_a, out_b = a.run(x), b.run(x)
     assert len(out_a["boxes"]) == 5
-    for name in ("boxes", "scores", "mask_probs", "centres"):
+    names = ("boxes", "scores", "mask_probs", "centres") + (("centre_map",) if with_map else ())
+    assert ("centre_map" in out_a) == with_map
+    for name in names:
         np.testing.assert_allclose(out_b[name], out_a[name], rtol=1e-4, atol=1e-4, err_msg=name)
     # The frozen norms were exported folded into their convolutions again: the same graph.
     import onnx
