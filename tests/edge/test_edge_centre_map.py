@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers.instances import blob
 
 from edge.centre_map import (
     CentreMapError,
@@ -13,14 +14,7 @@ from edge.centre_map import (
     claimed_peak,
     parse_centre_map_spec,
 )
-from edge.inference import Instance, ModelOutputError, mask_nms
-
-
-def _blob(score: float, box: tuple[int, int, int, int]) -> Instance:
-    x0, y0, w, h = box
-    yy, xx = np.mgrid[0:h, 0:w]
-    prob = ((((xx + 0.5) / w - 0.5) ** 2 + ((yy + 0.5) / h - 0.5) ** 2) < 0.25).astype(np.float32)
-    return Instance(box_xyxy_px=(x0, y0, x0 + w, y0 + h), score=score, prob_box=prob, offset_uv_px=(x0, y0))
+from edge.inference import ModelOutputError, mask_nms
 
 
 def test_peaks_are_local_maxima_over_the_threshold_at_their_sub_cell_mean() -> None:
@@ -55,9 +49,9 @@ def test_a_box_holds_the_peak_inside_it_nearest_its_centre() -> None:
 
 
 def test_duplicate_removal_keeps_a_crowded_neighbour_the_map_counts_and_drops_a_copy() -> None:
-    plant = _blob(0.9, (100, 100, 80, 60))
-    neighbour = _blob(0.8, (118, 104, 80, 60))  # its mask overlaps the plant's by IoU > 0.5
-    copy = _blob(0.6, (102, 101, 80, 60))
+    plant = blob(0.9, (100, 100, 80, 60))
+    neighbour = blob(0.8, (118, 104, 80, 60))  # its mask overlaps the plant's by IoU > 0.5
+    copy = blob(0.6, (102, 101, 80, 60))
     kept = mask_nms([plant, neighbour, copy], iou_thresh=0.5, prob_thresh=0.5)
     assert [id(i) for i in kept] == [id(plant)]  # without the map, the neighbour goes too
     peaks = np.array([[140.0, 130.0], [158.0, 134.0]])  # one at each true centre

@@ -4,6 +4,7 @@ as drawing both masks on one canvas, computed only where two boxes overlap."""
 from __future__ import annotations
 
 import numpy as np
+from helpers.instances import blob
 
 from edge.inference import Instance, mask_nms
 
@@ -34,19 +35,11 @@ def _reference(instances: list[Instance], iou_thresh: float, prob_thresh: float)
     return sorted(kept)
 
 
-def _blob(score: float, box: tuple[int, int, int, int]) -> Instance:
-    """A plant-like solid ellipse filling its box."""
-    x0, y0, w, h = box
-    yy, xx = np.mgrid[0:h, 0:w]
-    prob = ((((xx + 0.5) / w - 0.5) ** 2 + ((yy + 0.5) / h - 0.5) ** 2) < 0.25).astype(np.float32)
-    return Instance(box_xyxy_px=(x0, y0, x0 + w, y0 + h), score=score, prob_box=prob, offset_uv_px=(x0, y0))
-
-
 def test_a_copy_of_a_plant_is_dropped_and_its_overlapping_neighbour_kept() -> None:
-    plant = _blob(0.9, (100, 100, 80, 60))
-    copy = _blob(0.6, (103, 102, 80, 60))
-    neighbour = _blob(0.7, (150, 120, 80, 60))  # its box overlaps the plant's, its mask little
-    far = _blob(0.5, (400, 300, 50, 50))
+    plant = blob(0.9, (100, 100, 80, 60))
+    copy = blob(0.6, (103, 102, 80, 60))
+    neighbour = blob(0.7, (150, 120, 80, 60))  # its box overlaps the plant's, its mask little
+    far = blob(0.5, (400, 300, 50, 50))
     kept = mask_nms([plant, copy, neighbour, far], iou_thresh=0.5, prob_thresh=0.5)
     assert [id(i) for i in kept] == [id(plant), id(neighbour), id(far)]
 
