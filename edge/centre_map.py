@@ -83,8 +83,8 @@ def centre_map_peaks(
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float32]]:
     """Plant centres the map finds: (uv [K, 2] in frame px, probability [K]), strongest first.
 
-    A peak is a cell at least ``threshold`` that no 8-neighbour exceeds (a plateau gives one
-    peak, its first cell in row-major order); its position is the probability-weighted mean of
+    A peak is a cell at least ``threshold`` that no 8-neighbour exceeds (a plateau, however
+    wide, gives one peak: its first cell in row-major order); its position is the probability-weighted mean of
     the 3 × 3 cells around it (sub-cell), cell (i, j) centred at ((j + 0.5) s, (i + 0.5) s)
     input px; ``scale`` is the letterbox factor (input px per frame px).
     """
@@ -93,17 +93,15 @@ def centre_map_peaks(
         return np.zeros((0, 2)), np.zeros(0, np.float32)
     dilated = cv2.dilate(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
     cand = (m >= threshold) & (m >= dilated)
+    # Two 8-adjacent local maxima are equal, so a connected set of candidates is one plateau:
+    # one peak each (its first cell in row-major order), however wide.
+    n_comp, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
     ys, xs = np.nonzero(cand)
-    # A plateau (equal neighbours) would give several peaks: keep the first of each 3 × 3 block.
-    keep: list[int] = []
-    taken = np.zeros(m.shape, bool)
-    order = np.lexsort((xs, ys, -m[ys, xs]))
-    for k in order:
-        y, x = ys[k], xs[k]
-        if taken[y, x]:
-            continue
-        keep.append(int(k))
-        taken[max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2] = True
+    first: dict[int, int] = {}
+    for k, lab in enumerate(labels[ys, xs].tolist()):
+        first.setdefault(lab, k)
+    keep = sorted(first.values(), key=lambda k: (-float(m[ys[k], xs[k]]), int(ys[k]), int(xs[k])))
+    assert len(keep) == n_comp - 1
     uv = np.zeros((len(keep), 2))
     probs = np.zeros(len(keep), np.float32)
     h, w = m.shape
@@ -122,6 +120,8 @@ def centre_map_peaks(
 
 def claimed_peak(box_xyxy_px: tuple[float, float, float, float], peaks_uv_px: npt.NDArray[np.float64]) -> int:
     """The peak a box holds: of the peaks inside it, the one nearest its centre; -1 when none.
+    One peak a box, taken or not: a box whose nearest peak a stronger box holds is a duplicate
+    even if another, free peak lies inside it too (that one is usually the neighbour's own).
 
     Nearest the box's centre, not the centre head's point: in a crowd the head's point drifts to
     the neighbour (session 16: 36 of 67 own-set centres > 30 px off lay nearer the neighbour's),

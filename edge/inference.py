@@ -241,9 +241,9 @@ def mask_nms(
     than ``iou_thresh`` IoU. Box NMS alone at 0.5 would also drop overlapping plants; masks of
     two plants overlap far less than their boxes, duplicates of one plant almost entirely.
 
-    With the centre map's peaks (frame px), an overlapping instance is kept when its box holds a
-    peak (:func:`edge.centre_map.claimed_peak`) that no kept instance holds: a second plant, not
-    the first one twice.
+    With the centre map's peaks (frame px), an overlapping instance is kept when the peak its box
+    holds (:func:`edge.centre_map.claimed_peak`: the one nearest its centre) is held by no kept
+    instance: a second plant, not the first one twice.
 
     Each mask lives on its own box; a pair is compared only where the two boxes overlap
     (|A ∩ B| there, |A ∪ B| = |A| + |B| - |A ∩ B|), and pairs whose boxes do not overlap are not
@@ -352,7 +352,11 @@ class Detector:
                 )
             )
         peaks = None
-        if self.centre_map is not None and "centre_map" in out:
+        if self.centre_map is not None:
+            if "centre_map" not in out:
+                raise ModelOutputError(
+                    "wrong_shape", "the contract names a centre map but the model gave no 'centre_map' output"
+                )
             cmap = check_centre_map(
                 out["centre_map"], input_hw=self.input_hw, stride_px=self.centre_map.stride_px
             )

@@ -31,11 +31,13 @@ def test_peaks_are_local_maxima_over_the_threshold_at_their_sub_cell_mean() -> N
     assert uv[1].tolist() == pytest.approx([9.5 * 16, 7.5 * 16])
 
 
-def test_a_plateau_is_one_peak_and_an_empty_map_none() -> None:
-    m = np.zeros((6, 6), np.float32)
-    m[2, 2] = m[2, 3] = 0.8
-    uv, _ = centre_map_peaks(m, threshold=0.5, stride_px=8, scale=1.0)
-    assert len(uv) == 1
+def test_a_plateau_is_one_peak_however_wide_and_an_empty_map_none() -> None:
+    m = np.zeros((8, 10), np.float32)
+    m[1, 1] = m[1, 2] = 0.8
+    m[4, 2:7] = 0.7  # a 1 x 5 plateau
+    m[5:8, 7:10] = 0.9  # a saturated 3 x 3 block at the border
+    uv, p = centre_map_peaks(m, threshold=0.5, stride_px=8, scale=1.0)
+    assert len(uv) == 3 and p.tolist() == pytest.approx([0.9, 0.8, 0.7])
     uv, p = centre_map_peaks(np.zeros((6, 6), np.float32), threshold=0.5, stride_px=8, scale=1.0)
     assert uv.shape == (0, 2) and p.shape == (0,)
 

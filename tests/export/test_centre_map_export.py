@@ -13,6 +13,7 @@ import pytest
 import torch
 from helpers.tiny_model import tiny_config
 
+from edge.centre_map import centre_map_peaks
 from edge.inference import InferenceEngine, ModelError
 from export.pipeline import export_model
 from train.model.builders import build_model
@@ -56,11 +57,14 @@ def test_the_graph_gives_the_map_and_the_contract_names_its_stride_and_threshold
 def test_the_engine_reads_the_map_and_reports_its_peaks(exported_map: Path) -> None:
     eng = InferenceEngine(model_path=exported_map, threads=1)
     assert eng.centre_map is not None and eng.centre_map.peak_threshold == 0.3
-    frame = (np.random.default_rng(0).random((200, 200, 3)) * 255).astype(np.uint8)
+    frame = (np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8)  # input 128: scale 2
     res = eng.infer(frame)
-    assert res.peaks_uv_px is not None and res.peaks_uv_px.ndim == 2 and res.peaks_uv_px.shape[1] == 2
-    assert len(res.peaks_uv_px) > 0
-    assert (res.peaks_uv_px >= 0).all() and (res.peaks_uv_px <= 200).all()  # frame px, not input px
+    assert res.peaks_uv_px is not None and len(res.peaks_uv_px) > 0
+    x, s = eng.prepare(frame)
+    raw = eng.run(x)["centre_map"][0]
+    want, _ = centre_map_peaks(raw, threshold=0.3, stride_px=8, scale=s)
+    np.testing.assert_allclose(res.peaks_uv_px, want)
+    assert s == 2.0 and (res.peaks_uv_px <= 64).all()  # frame px: input px / 2
 
 
 def test_the_cli_sets_the_peak_threshold_in_the_contract(exported_map: Path, tmp_path: Path) -> None:
@@ -107,3 +111,28 @@ def test_a_file_whose_metadata_and_graph_disagree_is_refused(exported_map: Path,
     onnx.save(proto, str(path))
     with pytest.raises(ModelError, match="peak_threshold"):
         InferenceEngine(model_path=path, threads=1)
+
+
+def test_the_map_follows_an_input_that_is_no_multiple_of_32(tmp_path: Path) -> None:
+    """The transform pads the input to a multiple of 32; the map's padding cells are cut off, so
+    a 100 x 100 input gives a 13 x 13 map (ceil(100 / 8)) that the edge accepts."""
+    torch.manual_seed(0)
+    cfg = tiny_config(
+        detections_per_img=10, centre_head=True, centre_map=True, input_width_px=100, input_height_px=100
+    )
+    cfg = dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
+    )
+    out = tmp_path / "odd.onnx"
+    result = export_model(
+        model=build_model(cfg.model).eval(),
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=out,
+        code_version="test",
+    )
+    assert result.parity.ok, result.parity.summary()
+    eng = InferenceEngine(model_path=out, threads=1)
+    assert eng.run(np.zeros((1, 3, 100, 100), np.float32))["centre_map"].shape == (1, 13, 13)
+    frame = np.zeros((100, 100, 3), np.uint8)
+    assert eng.infer(frame).peaks_uv_px is not None

@@ -132,3 +132,28 @@ def test_training_the_centre_map_alone_changes_nothing_else(tmp_path: Path) -> N
     assert report.missing_allowed and all(
         k.startswith("roi_heads.centre_map_head") for k in report.missing_allowed
     )
+
+
+def test_an_image_with_a_plant_of_unknown_centre_gives_the_map_no_loss() -> None:
+    torch.manual_seed(0)
+    model = build_model(_cfg()).train()
+    unknown = _targets()
+    unknown[0]["centres"] = torch.tensor([[35.0, 40.0], [float("nan"), float("nan")]])
+    losses = model([torch.rand(3, 96, 128)], unknown)
+    assert float(losses["loss_centre_map"].detach()) == 0.0
+    losses = model([torch.rand(3, 96, 128)], _targets())
+    assert float(losses["loss_centre_map"].detach()) > 0.0
+
+
+def test_old_configs_that_list_every_part_read_as_every_part_and_a_map_only_stage_needs_a_map() -> None:
+    from train.training.config import PARTS, PARTS_BEFORE_CENTRE_MAP, config_from_dict, parse_config
+
+    stage = {"name": "s", "train_json": "x.json", "train_parts": list(PARTS_BEFORE_CENTRE_MAP)}
+    old_faster = {"model": {"architecture": "faster_rcnn", "backbone": "resnet18_fpn"}, "stages": [stage]}
+    cfg = config_from_dict(old_faster)  # saved before the centre map existed: still loads
+    assert cfg.stages[0].train_parts == PARTS
+    with pytest.raises(ConfigError, match="model has none"):
+        parse_config(
+            {"model": {"backbone": "resnet18_fpn"}, "stages": [{**stage, "train_parts": ["centre_map"]}]},
+            base_dir=Path("."),
+        )

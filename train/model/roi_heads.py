@@ -12,7 +12,7 @@ runs after box NMS (train/model/suppression.py). With a ``centre_predictor``
 ``loss_centre`` in training (images whose target has ``centres``), ``centres`` [N, 2] image px
 at inference. With a ``centre_map_head`` (train/model/centre_map.py) the backbone's ``detail``
 map also gives the whole-image plant-centre map: ``loss_centre_map`` in training (images whose
-target has ``centres``), ``centre_map`` [1, h, w] (probabilities) per image at inference.
+plants all have known ``centres``), ``centre_map`` [1, h, w] (probabilities) per image at inference.
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
                 result.append({"boxes": b, "labels": lab, "scores": s})
 
         if self.centre_map_head is not None:
-            self._centre_map(features, targets, result, losses)
+            self._centre_map(features, image_shapes, targets, result, losses)
 
         if not self.has_mask():
             return result, losses
@@ -191,21 +191,32 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
     def _centre_map(
         self,
         features: dict[str, torch.Tensor],
+        image_shapes: list[tuple[int, int]],
         targets: list[dict[str, torch.Tensor]] | None,
         result: list[dict[str, torch.Tensor]],
         losses: dict[str, torch.Tensor],
     ) -> None:
-        """The centre map's loss (training) or each image's ``centre_map`` [1, h, w] (inference)."""
+        """The centre map's loss (training) or each image's ``centre_map`` [1, h, w] (inference),
+        h × w = the input's size / stride rounded up: the cells of the transform's padding (to a
+        multiple of 32) are cut off, so the map's size follows the input alone."""
         assert self.centre_map_head is not None
-        logits = self.centre_map_head(features[DETAIL])
+        stride = self.centre_map_head.stride_px
+        h = -(-max(hw[0] for hw in image_shapes) // stride)
+        w = -(-max(hw[1] for hw in image_shapes) // stride)
+        logits = self.centre_map_head(features[DETAIL])[:, :h, :w]
         if self.training:
             assert targets is not None
-            stride = self.centre_map_head.stride_px
-            hw = (int(logits.shape[-2]), int(logits.shape[-1]))
+            centres = [_centres_or_nan(t) for t in targets]
+            # An image with a plant of unknown centre would teach that plant's cells as
+            # background: such images give the map no loss (box-only and real-photo sets).
+            known = [i for i, c in enumerate(centres) if bool(torch.isfinite(c).all())]
+            if not known:
+                losses["loss_centre_map"] = logits.sum() * 0
+                return
             maps = torch.stack(
-                [centre_map_target(_centres_or_nan(t), t["boxes"], hw, stride) for t in targets]
+                [centre_map_target(centres[i], targets[i]["boxes"], (h, w), stride) for i in known]
             )
-            losses["loss_centre_map"] = self.centre_map_loss_weight * centre_map_loss(logits, maps)
+            losses["loss_centre_map"] = self.centre_map_loss_weight * centre_map_loss(logits[known], maps)
         else:
             probs = torch.sigmoid(logits.float())
             for i, r in enumerate(result):

@@ -170,7 +170,8 @@ class TorchDetector(Detector):
     come in input pixels and ``masks`` stay per RoI (FloatTensor[N, 1, M, M], the sigmoid of
     the predicted class's mask logits, eq. (6)'s P_o) — the outputs of the export contract. The
     RoI heads' own mask-IoU suppression (model.mask_nms_thresh) runs inside, so the Detector's
-    is off. train may not import export; this is the few lines of EdgeExportModule it needs.
+    is off; it does not use a centre map's peaks (``centre_map`` is passed on, unused): evaluate
+    a model with a map through its ONNX export, as the edge runs it. train may not import export; this is the few lines of EdgeExportModule it needs.
     """
 
     runtime_name = "torch"

@@ -39,6 +39,9 @@ OPTIMIZERS: tuple[Optimizer, ...] = get_args(Optimizer)
 Part = Literal["backbone", "rpn", "box_head", "mask_head", "centre_map"]
 """A part of the network a stage trains (``train_parts``); its losses count only while it does."""
 PARTS: tuple[Part, ...] = get_args(Part)
+PARTS_BEFORE_CENTRE_MAP: tuple[Part, ...] = ("backbone", "rpn", "box_head", "mask_head")
+"""Every part as configs and checkpoints written before the centre map existed spell it: read as
+:data:`PARTS` (a model saved then has no centre map, so nothing trains differently)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -168,6 +171,8 @@ def _parse_stage(t: Mapping[str, Any], i: int, base: Path) -> StageConfig:
     scalar = names - {"name", "train_json", "val_json", "train_parts", "lr_mult_by_prefix"}
     kw: dict[str, Any] = {n: take(t, n, w, type(getattr(d, n)), getattr(d, n)) for n in scalar}
     parts = tuple(one_of(p, PARTS, f"{w}.train_parts") for p in _str_list(t, "train_parts", w, PARTS))
+    if parts == PARTS_BEFORE_CENTRE_MAP:
+        parts = PARTS
     if not parts:
         raise ConfigError(f"{w}.train_parts: must name at least one of {PARTS}")
     cfg = StageConfig(
@@ -241,6 +246,13 @@ def parse_config(doc: Mapping[str, Any], *, base_dir: Path) -> RunConfig:
         for i, s in enumerate(stages):
             if "mask_head" in s.train_parts and s.train_parts != PARTS:
                 raise ConfigError(f"stages[{i}].train_parts: faster_rcnn has no mask_head")
+    if not model.centre_map:
+        for i, s in enumerate(stages):
+            if s.train_parts == ("centre_map",):
+                raise ConfigError(
+                    f"stages[{i}].train_parts: only 'centre_map', but the model has none; set "
+                    "[model] centre_map = true (on the efficientnet_lite0_fpn_s16_d8 backbone)"
+                )
     return RunConfig(
         seed=take(doc, "seed", "", int, 0),
         model=model,
