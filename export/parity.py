@@ -67,6 +67,8 @@ class FrameParity:
     failures: tuple[str, ...]
     max_centre_diff_px: float | None = None
     """Of the centre head's output, None for a model without one."""
+    max_centre_map_diff: float | None = None
+    """Of the centre map (probabilities), None for a model without one."""
 
     @property
     def ok(self) -> bool:
@@ -87,6 +89,7 @@ class ParityReport:
             f"{f.boundary_swaps} boundary swaps, max |Δbox| {f.max_box_diff_px:.2e} px, "
             f"|Δscore| {f.max_score_diff:.2e}, |Δmask| {f.max_mask_diff:.2e}"
             + ("" if f.max_centre_diff_px is None else f", |Δcentre| {f.max_centre_diff_px:.2e} px")
+            + ("" if f.max_centre_map_diff is None else f", |Δcentre map| {f.max_centre_map_diff:.2e}")
             + ("" if f.ok else " FAIL: " + "; ".join(f.failures))
             for f in self.frames
         ]
@@ -111,6 +114,11 @@ class ParityReport:
                     "max_score_diff": f.max_score_diff,
                     "max_mask_diff": f.max_mask_diff,
                     "max_centre_diff_px": f.max_centre_diff_px,
+                    **(
+                        {}
+                        if f.max_centre_map_diff is None
+                        else {"max_centre_map_diff": f.max_centre_map_diff}
+                    ),
                 }
                 for f in self.frames
             ],
@@ -182,6 +190,7 @@ def compare_outputs(
             centre_d = float(np.abs(np.asarray(ref["centres"])[ii] - np.asarray(got["centres"])[jj]).max())
         if centre_d > tol.box_px:
             failures.append(f"plant centre differs by {centre_d:.3g} px > {tol.box_px}")
+    map_d: float | None = None
     if "centre_map" in ref:
         map_d = float(np.abs(np.asarray(ref["centre_map"]) - np.asarray(got["centre_map"])).max())
         if map_d > tol.mask:
@@ -215,6 +224,7 @@ def compare_outputs(
         max_mask_diff=mask_d,
         failures=tuple(failures),
         max_centre_diff_px=centre_d,
+        max_centre_map_diff=map_d,
     )
 
 

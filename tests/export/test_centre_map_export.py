@@ -41,6 +41,9 @@ def exported_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
         model=model, config=cfg, config_dict=cfg.to_dict(), out=out, evaluation={}, code_version="test"
     )
     assert result.parity.ok, result.parity.summary()
+    diffs = [f.max_centre_map_diff for f in result.parity.frames]
+    assert all(d is not None and d <= 1e-3 for d in diffs), diffs  # the map was compared, and agrees
+    assert "|Δcentre map|" in result.parity.summary()
     return out
 
 
