@@ -26,6 +26,7 @@ PER_FRAME = (
     "/camera/masks",
     "/camera/skeletons",
     "/camera/centres",
+    "/camera/peaks",  # the shipped model has a centre map
     "/world/targets",
     "/metrics/fps",
     "/metrics/latency_ms/onnxruntime",
