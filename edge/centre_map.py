@@ -9,7 +9,6 @@ boxes hold different peaks: two crowded plants, not one plant twice.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import cv2
@@ -47,10 +46,6 @@ def parse_centre_map_spec(postprocess: dict[str, object]) -> CentreMapSpec | Non
     if not isinstance(thr, int | float) or isinstance(thr, bool) or not 0 < thr < 1:
         raise CentreMapError(f"centre_map.peak_threshold must be in (0, 1), got {thr!r}")
     return CentreMapSpec(stride_px=stride, peak_threshold=float(thr))
-
-
-def spec_json(spec: CentreMapSpec) -> str:
-    return json.dumps({"stride_px": spec.stride_px, "peak_threshold": spec.peak_threshold})
 
 
 def check_centre_map(

@@ -13,6 +13,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -424,8 +425,9 @@ class InferenceEngine(Detector):
         self.path = path
         self.input_hw = self.contract.input_hw
         self.mask_threshold = self.contract.mask_threshold
-        self.mask_nms_iou = _postprocess_mask_nms(self.contract.extra, where=str(path))
-        self.centre_map = _postprocess_centre_map(self.contract.extra, where=str(path))
+        postprocess = _postprocess(self.contract.extra, where=str(path))
+        self.mask_nms_iou = _postprocess_mask_nms(postprocess, where=str(path))
+        self.centre_map = _postprocess_centre_map(postprocess, where=str(path))
         if (self.centre_map is not None) != ("centre_map" in outputs):
             raise ModelError(
                 f"{path}: the metadata {'names' if self.centre_map else 'does not name'} a centre map "
@@ -442,31 +444,32 @@ class InferenceEngine(Detector):
         return dict(zip(self.output_names, self.session.run(self.output_names, {INPUT_NAME: x}), strict=True))
 
 
-def _postprocess_centre_map(extra: dict[str, str], *, where: str) -> CentreMapSpec | None:
-    """``nutsedge.postprocess``'s ``centre_map`` {"stride_px": 8, "peak_threshold": 0.4}, or None."""
+def _postprocess(extra: dict[str, str], *, where: str) -> dict[str, Any]:
+    """``nutsedge.postprocess``, the post-processing the graph leaves to the edge, parsed once:
+    {} when the file has none; ModelError when it is not a JSON object."""
     raw = extra.get("nutsedge.postprocess")
     if raw is None:
-        return None
+        return {}
     try:
         doc = json.loads(raw)
-        if not isinstance(doc, dict):
-            raise ValueError("not an object")
-        return parse_centre_map_spec(doc)
+    except ValueError:
+        doc = None
+    if not isinstance(doc, dict):
+        raise ModelError(f"{where}: metadata nutsedge.postprocess is not a JSON object: {raw!r}")
+    return doc
+
+
+def _postprocess_centre_map(postprocess: dict[str, Any], *, where: str) -> CentreMapSpec | None:
+    """Its ``centre_map`` {"stride_px": 8, "peak_threshold": 0.4}, or None."""
+    try:
+        return parse_centre_map_spec(postprocess)
     except CentreMapError as exc:
         raise ModelError(f"{where}: metadata nutsedge.postprocess: {exc}") from exc
-    except ValueError as exc:
-        raise ModelError(f"{where}: metadata nutsedge.postprocess is not a JSON object: {raw!r}") from exc
 
 
-def _postprocess_mask_nms(extra: dict[str, str], *, where: str) -> float | None:
-    """``nutsedge.postprocess`` = JSON {"mask_nms_iou": 0.5}: duplicate removal left to the edge."""
-    raw = extra.get("nutsedge.postprocess")
-    if raw is None:
-        return None
-    try:
-        value = json.loads(raw).get("mask_nms_iou")
-    except (ValueError, AttributeError) as exc:
-        raise ModelError(f"{where}: metadata nutsedge.postprocess is not a JSON object: {raw!r}") from exc
+def _postprocess_mask_nms(postprocess: dict[str, Any], *, where: str) -> float | None:
+    """Its ``mask_nms_iou`` (e.g. 0.5): duplicate removal left to the edge."""
+    value = postprocess.get("mask_nms_iou")
     if value is None:
         return None
     if not isinstance(value, int | float) or not 0 < value <= 1:

@@ -32,8 +32,6 @@ INPUT_NAME = "image"
 OUTPUT_NAMES = ("boxes", "scores", "labels", "mask_probs")
 CENTRES_OUTPUT = "centres"
 """The optional fifth output (a model trained with the centre head)."""
-CENTRE_MAP_OUTPUT = "centre_map"
-"""The optional whole-image output (a model trained with ``model.centre_map``)."""
 
 REQUIRED_KEYS = {
     "nutsedge.contract": "contract version this file follows (int)",

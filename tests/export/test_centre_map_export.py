@@ -17,22 +17,23 @@ from edge.centre_map import centre_map_peaks
 from edge.inference import InferenceEngine, ModelError
 from export.pipeline import export_model
 from train.model.builders import build_model
+from train.training.config import RunConfig
+
+
+def _map_config(**model_changes: object) -> RunConfig:
+    """The tiny test model on the d8 backbone (frozen norms, as the cart's) with the centre head
+    and the centre map, then ``model_changes``."""
+    cfg = tiny_config(centre_head=True, centre_map=True, **model_changes)
+    return dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
+    )
 
 
 @pytest.fixture(scope="module")
 def exported_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    cfg = tiny_config(
-        detections_per_img=10,
-        mask_nms_thresh=0.5,
-        centre_head=True,
-        centre_map=True,
-        centre_map_peak_threshold=0.3,
-    )
-    cfg = dataclasses.replace(
-        cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
-    )
+    cfg = _map_config(detections_per_img=10, mask_nms_thresh=0.5, centre_map_peak_threshold=0.3)
     model = build_model(cfg.model).eval()
     with torch.no_grad():  # a map with peaks: raise the prior so some cells pass 0.3
         model.roi_heads.centre_map_head.logits.bias.fill_(0.0)
@@ -70,17 +71,12 @@ def test_the_engine_reads_the_map_and_reports_its_peaks(exported_map: Path) -> N
     assert s == 2.0 and (res.peaks_uv_px <= 64).all()  # frame px: input px / 2
 
 
-def test_the_cli_sets_the_peak_threshold_in_the_contract(exported_map: Path, tmp_path: Path) -> None:
-    import dataclasses as dc
-
+def test_the_cli_sets_the_peak_threshold_in_the_contract(tmp_path: Path) -> None:
     from export.checkpoint_io import LoadedModel
     from export.cli import with_peak_threshold
 
     torch.manual_seed(0)
-    cfg = tiny_config(centre_head=True, centre_map=True)
-    cfg = dc.replace(
-        cfg, model=dc.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
-    )
+    cfg = _map_config()
     loaded = LoadedModel(
         model=build_model(cfg.model).eval(),
         config=cfg,
@@ -120,12 +116,7 @@ def test_the_map_follows_an_input_that_is_no_multiple_of_32(tmp_path: Path) -> N
     """The transform pads the input to a multiple of 32; the map's padding cells are cut off, so
     a 100 x 100 input gives a 13 x 13 map (ceil(100 / 8)) that the edge accepts."""
     torch.manual_seed(0)
-    cfg = tiny_config(
-        detections_per_img=10, centre_head=True, centre_map=True, input_width_px=100, input_height_px=100
-    )
-    cfg = dataclasses.replace(
-        cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
-    )
+    cfg = _map_config(detections_per_img=10, input_width_px=100, input_height_px=100)
     out = tmp_path / "odd.onnx"
     result = export_model(
         model=build_model(cfg.model).eval(),

@@ -3,8 +3,10 @@ a stage that trains it alone on frozen features."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -17,22 +19,24 @@ from train.training.step import LOSS_PART, set_trainable
 torch.set_num_threads(1)
 
 
-def _cfg(**changes: object) -> ModelConfig:
-    base: dict[str, object] = dict(
-        backbone="efficientnet_lite0_fpn_s16_d8",
-        norm="frozen",
-        fpn_channels=32,
-        input_width_px=128,
-        input_height_px=96,
-        box_score_thresh=0.0,
-        detections_per_img=5,
-        mask_head_channels=(16, 16),
-        mask_predictor_channels=16,
-        centre_head=True,
-        centre_map=True,
-    )
-    base.update(changes)
-    return ModelConfig(**base)  # type: ignore[arg-type]
+BASE = ModelConfig(
+    backbone="efficientnet_lite0_fpn_s16_d8",
+    norm="frozen",
+    fpn_channels=32,
+    input_width_px=128,
+    input_height_px=96,
+    box_score_thresh=0.0,
+    detections_per_img=5,
+    mask_head_channels=(16, 16),
+    mask_predictor_channels=16,
+    centre_head=True,
+    centre_map=True,
+)
+"""A tiny d8 detector with the centre head and the centre map."""
+
+
+def _cfg(**changes: Any) -> ModelConfig:
+    return dataclasses.replace(BASE, **changes)
 
 
 def _targets() -> list[dict[str, torch.Tensor]]:

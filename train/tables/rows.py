@@ -170,8 +170,9 @@ class TorchDetector(Detector):
     come in input pixels and ``masks`` stay per RoI (FloatTensor[N, 1, M, M], the sigmoid of
     the predicted class's mask logits, eq. (6)'s P_o) — the outputs of the export contract. The
     RoI heads' own mask-IoU suppression (model.mask_nms_thresh) runs inside, so the Detector's
-    is off; it does not use a centre map's peaks (``centre_map`` is passed on, unused): evaluate
-    a model with a map through its ONNX export, as the edge runs it. train may not import export; this is the few lines of EdgeExportModule it needs.
+    is off; it does not use a centre map's peaks: evaluate a model with a map through its ONNX
+    export, as the edge runs it. train may not import export; this is the few lines of
+    EdgeExportModule it needs.
     """
 
     runtime_name = "torch"
@@ -199,8 +200,6 @@ class TorchDetector(Detector):
             out["mask_probs"] = d["masks"].float().cpu().numpy()
         if "centres" in d:
             out["centres"] = d["centres"].float().cpu().numpy()
-        if "centre_map" in d:
-            out["centre_map"] = d["centre_map"].float().cpu().numpy()
         return out
 
 
