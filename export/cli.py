@@ -58,6 +58,14 @@ def _parser() -> argparse.ArgumentParser:
         "config's model.box_score_thresh); keep it below the edge's score threshold",
     )
     p.add_argument(
+        "--box-nms-thresh",
+        type=float,
+        default=None,
+        help="class-wise box NMS IoU inside the graph (default: the training config's "
+        "model.box_nms_thresh); higher leaves more overlapping boxes to the edge's peak-aware "
+        "duplicate removal, which tells two crowded plants from one plant twice",
+    )
+    p.add_argument(
         "--rpn-proposals",
         type=int,
         default=None,
@@ -73,6 +81,22 @@ def _parser() -> argparse.ArgumentParser:
         help="for a model with a centre map: the probability at which a map cell is a plant centre "
         "(default: the training config's model.centre_map_peak_threshold, 0.4); lower keeps more "
         "crowded plants and more duplicates",
+    )
+    p.add_argument(
+        "--seed-peaks",
+        type=int,
+        default=None,
+        metavar="K",
+        help="for a model with a centre map: its K strongest peaks also become proposals for the "
+        "box head (default: the training config's model.centre_map_seeds, 0 = none); finds plants "
+        "the RPN gave no good box; each peak costs a box-head pass a side",
+    )
+    p.add_argument(
+        "--seed-threshold",
+        type=float,
+        default=None,
+        help="with --seed-peaks: the map probability a seed peak needs (default: the training "
+        "config's model.centre_map_seed_threshold, 0.2)",
     )
     p.add_argument(
         "--input-size",
@@ -104,10 +128,18 @@ def _read_eval(path: Path | None) -> dict[str, Any] | None:
     return doc
 
 
-def with_inference_limits(loaded: Any, detections: int | None, score_thresh: float | None) -> Any:
-    """``loaded`` (export.checkpoint_io.LoadedModel) with the detection cap and the mask head's
-    score floor changed for inference, in the model, its config and the recorded config."""
+def with_inference_limits(
+    loaded: Any, detections: int | None, score_thresh: float | None, nms_thresh: float | None = None
+) -> Any:
+    """``loaded`` (export.checkpoint_io.LoadedModel) with the detection cap, the mask head's
+    score floor and the box NMS IoU changed for inference, in the model, its config and the
+    recorded config."""
     changes: dict[str, Any] = {}
+    if nms_thresh is not None:
+        if not 0 < nms_thresh <= 1:
+            raise ValueError(f"--box-nms-thresh: in (0, 1], got {nms_thresh}")
+        loaded.model.roi_heads.nms_thresh = nms_thresh
+        changes["box_nms_thresh"] = nms_thresh
     if detections is not None:
         if not 1 <= detections <= 100:
             raise ValueError(f"--detections-per-img: in [1, 100], got {detections}")
@@ -157,6 +189,29 @@ def with_peak_threshold(loaded: Any, threshold: float | None) -> Any:
     return with_model_settings(loaded, {"centre_map_peak_threshold": threshold})
 
 
+def with_seed_peaks(loaded: Any, count: int | None, threshold: float | None) -> Any:
+    """``loaded`` with the centre map's seed proposals (count, threshold) changed, in the model,
+    its config and the recorded config."""
+    changes: dict[str, Any] = {}
+    if count is None and threshold is None:
+        return loaded
+    if not loaded.config.model.centre_map:
+        raise ValueError(
+            "--seed-peaks/--seed-threshold: this model has no centre map (model.centre_map = false)"
+        )
+    if count is not None:
+        if not 0 <= count <= 200:
+            raise ValueError(f"--seed-peaks: in [0, 200], got {count}")
+        loaded.model.roi_heads.seed_count = count
+        changes["centre_map_seeds"] = count
+    if threshold is not None:
+        if not 0 < threshold < 1:
+            raise ValueError(f"--seed-threshold: in (0, 1), got {threshold}")
+        loaded.model.roi_heads.seed_threshold = threshold
+        changes["centre_map_seed_threshold"] = threshold
+    return with_model_settings(loaded, changes)
+
+
 def parse_input_size(text: str) -> tuple[int, int]:
     """``"WxH"`` -> (width_px, height_px), each in [64, 4096] px."""
     parts = text.lower().split("x")
@@ -203,10 +258,14 @@ def main(argv: list[str]) -> int:
         evaluation = _read_eval(args.eval_json)
         size = parse_input_size(args.input_size) if args.input_size is not None else None
         trained = with_inference_limits(
-            load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh
+            load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh, args.box_nms_thresh
         )
-        loaded = with_peak_threshold(
-            with_input_size(with_rpn_proposals(trained, args.rpn_proposals), size), args.peak_threshold
+        loaded = with_seed_peaks(
+            with_peak_threshold(
+                with_input_size(with_rpn_proposals(trained, args.rpn_proposals), size), args.peak_threshold
+            ),
+            args.seed_peaks,
+            args.seed_threshold,
         )
         extra = {}
         if size is not None:

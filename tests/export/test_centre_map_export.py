@@ -130,3 +130,60 @@ def test_the_map_follows_an_input_that_is_no_multiple_of_32(tmp_path: Path) -> N
     assert eng.run(np.zeros((1, 3, 100, 100), np.float32))["centre_map"].shape == (1, 13, 13)
     frame = np.zeros((100, 100, 3), np.uint8)
     assert eng.infer(frame).peaks_uv_px is not None
+
+
+def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: Path) -> None:
+    """A graph with seed proposals agrees with torch (parity over the seeded boxes); the CLI's
+    helpers change the seeds and the box NMS in the model, its config and the recorded config."""
+    from export.checkpoint_io import LoadedModel
+    from export.cli import with_inference_limits, with_seed_peaks
+
+    torch.manual_seed(0)
+    cfg = _map_config(detections_per_img=10)
+    model = build_model(cfg.model).eval()
+    with torch.no_grad():
+        model.roi_heads.centre_map_head.logits.bias.fill_(0.0)
+    loaded = LoadedModel(
+        model=model,
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        code_version="test",
+        evaluation={},
+        source=tmp_path / "x.pt",
+    )
+    seeded = with_inference_limits(with_seed_peaks(loaded, 6, 0.3), None, None, 0.8)
+    assert model.roi_heads.seed_count == 6 and model.roi_heads.seed_threshold == 0.3
+    assert model.roi_heads.nms_thresh == 0.8
+    assert seeded.config.model.centre_map_seeds == 6 and seeded.config_dict["model"]["centre_map_seeds"] == 6
+    assert seeded.config_dict["model"]["box_nms_thresh"] == 0.8
+    assert with_seed_peaks(loaded, None, None) is loaded
+    with pytest.raises(ValueError, match="--seed-peaks"):
+        with_seed_peaks(loaded, 201, None)
+    with pytest.raises(ValueError, match="--box-nms-thresh"):
+        with_inference_limits(loaded, None, None, 0.0)
+    out = tmp_path / "seeded.onnx"
+    result = export_model(
+        model=seeded.model, config=seeded.config, config_dict=seeded.config_dict, out=out, code_version="test"
+    )
+    assert result.parity.ok, result.parity.summary()
+    digest = {p.key: p.value for p in onnx.load(str(out)).metadata_props}["nutsedge.config_digest"]
+    out0 = tmp_path / "unseeded.onnx"
+    model.roi_heads.seed_count, model.roi_heads.nms_thresh = 0, cfg.model.box_nms_thresh
+    export_model(model=loaded.model, config=cfg, config_dict=cfg.to_dict(), out=out0, code_version="test")
+    assert {p.key: p.value for p in onnx.load(str(out0)).metadata_props}["nutsedge.config_digest"] != digest
+
+    def max_pools(path: Path) -> int:  # the seeds' 3 x 3 peak test is one more MaxPool in the graph
+        return sum(n.op_type == "MaxPool" for n in onnx.load(str(path)).graph.node)
+
+    assert max_pools(out) == max_pools(out0) + 1
+    no_map = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, centre_map=False))
+    plain = LoadedModel(
+        model=build_model(no_map.model).eval(),
+        config=no_map,
+        config_dict=no_map.to_dict(),
+        code_version="test",
+        evaluation={},
+        source=tmp_path / "y.pt",
+    )
+    with pytest.raises(ValueError, match="no centre map"):
+        with_seed_peaks(plain, 4, None)

@@ -12,7 +12,13 @@ import pytest
 import torch
 
 from train.model.builders import build_model, parameter_groups
-from train.model.centre_map import STRIDE_PX, CentreMapHead, centre_map_loss, centre_map_target
+from train.model.centre_map import (
+    STRIDE_PX,
+    CentreMapHead,
+    centre_map_loss,
+    centre_map_target,
+    seed_proposals,
+)
 from train.model.config import ConfigError, ModelConfig
 from train.training.step import LOSS_PART, set_trainable
 
@@ -161,3 +167,64 @@ def test_old_configs_that_list_every_part_read_as_every_part_and_a_map_only_stag
             {"model": {"backbone": "resnet18_fpn"}, "stages": [{**stage, "train_parts": ["centre_map"]}]},
             base_dir=Path("."),
         )
+
+
+def test_seed_proposals_are_squares_on_the_strongest_peaks_clipped_to_the_image() -> None:
+    probs = torch.zeros(1, 12, 16)
+    probs[0, 2, 3] = 0.9  # cell centre (28, 20) input px
+    probs[0, 8, 12] = 0.5  # (100, 68)
+    probs[0, 8, 13] = 0.3  # beside the 0.5 peak: not a peak itself
+    probs[0, 5, 8] = 0.1  # below the threshold
+    seeds = seed_proposals(probs, [(96, 128)], stride_px=8, count=5, threshold=0.2, sides_px=(20, 60))
+    assert len(seeds) == 1 and seeds[0].shape == (4, 4)
+    centres = ((seeds[0][:, :2] + seeds[0][:, 2:]) / 2).tolist()
+    assert centres[0] == [28.0, 20.0] and centres[1] == [100.0, 68.0]
+    assert seeds[0][0].tolist() == [18.0, 10.0, 38.0, 30.0]
+    assert seeds[0][2].tolist() == [0.0, 0.0, 58.0, 50.0]  # the 60 px square, clipped at 0
+    one = seed_proposals(probs, [(96, 128)], stride_px=8, count=1, threshold=0.2, sides_px=(20,))
+    assert one[0].tolist() == [[18.0, 10.0, 38.0, 30.0]]  # the strongest peak first
+    none = seed_proposals(probs, [(96, 128)], stride_px=8, count=5, threshold=0.95, sides_px=(20,))
+    assert none[0].shape == (0, 4)
+
+
+def test_at_inference_the_box_head_also_sees_the_seed_proposals() -> None:
+    torch.manual_seed(0)
+    model = build_model(
+        _cfg(centre_map_seeds=4, centre_map_seed_threshold=0.05, centre_map_seed_sides_px=(16, 48))
+    )
+    model.eval()
+    with torch.no_grad():
+        model.roi_heads.centre_map_head.logits.bias.fill_(0.0)  # every local maximum passes 0.05
+    seen: list[int] = []
+    hook = model.roi_heads.box_roi_pool.register_forward_pre_hook(
+        lambda _m, args: seen.append(int(args[1][0].shape[0]))
+    )
+    image = torch.rand(3, 96, 128)
+    with torch.no_grad():
+        model([image])
+    model.roi_heads.seed_count = 0
+    with torch.no_grad():
+        model([image])
+    assert seen[0] - seen[1] == 4 * 2  # four peaks, two squares each, beside the RPN's own
+    model.train()
+    model.roi_heads.seed_count = 4
+    hook.remove()
+    losses = model([torch.rand(3, 96, 128)], _targets())  # training samples proposals as before
+    assert torch.isfinite(losses["loss_classifier"])
+
+
+def test_seed_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match=r"centre_map_seeds: needs model\.centre_map"):
+        _cfg(centre_map=False, centre_map_seeds=8)
+    with pytest.raises(ConfigError, match="centre_map_seeds: must be in"):
+        _cfg(centre_map_seeds=500)
+    with pytest.raises(ConfigError, match="centre_map_seed_threshold"):
+        _cfg(centre_map_seed_threshold=0.0)
+    with pytest.raises(ConfigError, match="centre_map_seed_sides_px"):
+        _cfg(centre_map_seed_sides_px=())
+    cfg = ModelConfig.from_table(
+        {"centre_map": True, "centre_map_seeds": 8, "centre_map_seed_sides_px": [32, 96]}
+    )
+    assert cfg.centre_map_seed_sides_px == (32, 96)
+    with pytest.raises(ConfigError, match="centre_map_seed_sides_px"):
+        ModelConfig.from_table({"centre_map": True, "centre_map_seed_sides_px": [32.5]})

@@ -208,6 +208,9 @@ def _swap_roi_heads(old: Any, cfg: ModelConfig) -> NutsedgeRoIHeads:
         centre_loss_weight=cfg.centre_loss_weight,
         centre_map_head=CentreMapHead(cfg.fpn_channels) if cfg.centre_map else None,
         centre_map_loss_weight=cfg.centre_map_loss_weight,
+        seed_count=cfg.centre_map_seeds,
+        seed_threshold=cfg.centre_map_seed_threshold,
+        seed_sides_px=cfg.centre_map_seed_sides_px,
     )
     return heads
 

@@ -9,7 +9,8 @@ on the stride-8 ``detail`` map (train/model/backbones.py), three convolutions gi
 cell; the target is a Gaussian at each plant centre whose peak cell is 1, and the loss is
 CenterNet's penalty-reduced focal loss. It reads the features only: the boxes, masks and
 centres of the detector are unchanged, so it can be trained alone on a trained detector's
-frozen features (``train_parts = ["centre_map"]``).
+frozen features (``train_parts = ["centre_map"]``). At inference its peaks can also seed the
+box head with proposals (:func:`seed_proposals`, ``model.centre_map_seeds``).
 """
 
 from __future__ import annotations
@@ -46,6 +47,45 @@ class CentreMapHead(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.logits(F.relu(self.conv2(F.relu(self.conv1(x)))))[:, 0]
+
+
+def seed_proposals(
+    probs: torch.Tensor,
+    image_shapes: list[tuple[int, int]],
+    *,
+    stride_px: int,
+    count: int,
+    threshold: float,
+    sides_px: tuple[int, ...],
+) -> list[torch.Tensor]:
+    """Proposals grown from the map's peaks: a list (one per image) of FloatTensor[M, 4] xyxy
+    input px.
+
+    probs: [B, h, w] map probabilities. A peak is a cell at least ``threshold`` and no lower than
+    its 8 neighbours; the ``count`` strongest of them each give one square of each side in
+    ``sides_px`` centred on the cell's centre, clipped to the image. The box head scores and
+    refines them like the RPN's own proposals, so a plant the RPN gave no good box (small,
+    occluded, under a neighbour's box) still reaches the box and mask heads.
+    """
+    pooled = F.max_pool2d(probs[:, None], 3, stride=1, padding=1)[:, 0]
+    peak = torch.where((probs >= pooled) & (probs >= threshold), probs, torch.zeros_like(probs))
+    flat = peak.flatten(1)
+    k = min(count, int(flat.shape[1]))
+    score, idx = flat.topk(k, dim=1)
+    w = probs.shape[2]
+    u = (idx % w).float() * stride_px + stride_px / 2
+    v = torch.div(idx, w, rounding_mode="floor").float() * stride_px + stride_px / 2
+    out: list[torch.Tensor] = []
+    for i, (img_h, img_w) in enumerate(image_shapes):
+        keep = score[i] > 0
+        ui, vi = u[i][keep], v[i][keep]
+        boxes = torch.cat(
+            [torch.stack([ui - s / 2, vi - s / 2, ui + s / 2, vi + s / 2], dim=1) for s in sides_px]
+        )
+        boxes[:, 0::2] = boxes[:, 0::2].clamp(0, img_w)
+        boxes[:, 1::2] = boxes[:, 1::2].clamp(0, img_h)
+        out.append(boxes)
+    return out
 
 
 def centre_map_target(

@@ -140,6 +140,12 @@ class ModelConfig:
     centre_map_peak_threshold: float = 0.4
     """A cell of the centre map at least this probable and no lower than its 8 neighbours is a
     plant centre (exported in ``nutsedge.postprocess``; the edge applies it)."""
+    centre_map_seeds: int = 0
+    """At inference, the map's this many strongest peaks (at least ``centre_map_seed_threshold``)
+    also become proposals, one square of each of ``centre_map_seed_sides_px`` (input px) centred
+    on each (train/model/centre_map.py ``seed_proposals``); 0 = the RPN's proposals only."""
+    centre_map_seed_threshold: float = 0.2
+    centre_map_seed_sides_px: tuple[int, ...] = (64, 104, 160)
 
     def __post_init__(self) -> None:
         w = "model"
@@ -182,6 +188,18 @@ class ModelConfig:
             raise ConfigError(
                 f"{w}.centre_map_peak_threshold: must be in (0, 1), got {self.centre_map_peak_threshold}"
             )
+        if not 0 <= self.centre_map_seeds <= 200:
+            raise ConfigError(f"{w}.centre_map_seeds: must be in [0, 200], got {self.centre_map_seeds}")
+        if self.centre_map_seeds and not self.centre_map:
+            raise ConfigError(
+                f"{w}.centre_map_seeds: needs model.centre_map = true (the seeds are its peaks)"
+            )
+        if not 0.0 < self.centre_map_seed_threshold < 1.0:
+            raise ConfigError(
+                f"{w}.centre_map_seed_threshold: must be in (0, 1), got {self.centre_map_seed_threshold}"
+            )
+        if not self.centre_map_seed_sides_px or any(v <= 0 for v in self.centre_map_seed_sides_px):
+            raise ConfigError(f"{w}.centre_map_seed_sides_px: must be a non-empty list of px > 0")
         if not 0.0 < self.centre_loss_weight <= 100.0:
             raise ConfigError(f"{w}.centre_loss_weight: must be in (0, 100], got {self.centre_loss_weight}")
         if self.mask_resolution < 4 or self.mask_resolution % 2:
@@ -224,7 +242,7 @@ class ModelConfig:
                         f"{path}: must be a list of lists of ints, e.g. [[32], [64]], got {v!r}"
                     )
                 kw[f.name] = tuple(tuple(lvl) for lvl in v)
-            elif f.name in ("anchor_aspect_ratios", "mask_head_channels"):
+            elif f.name in ("anchor_aspect_ratios", "mask_head_channels", "centre_map_seed_sides_px"):
                 item = float if f.name == "anchor_aspect_ratios" else int
                 if not isinstance(v, list) or not all(
                     isinstance(x, (int, float)) and not isinstance(x, bool) for x in v

@@ -12,7 +12,9 @@ runs after box NMS (train/model/suppression.py). With a ``centre_predictor``
 ``loss_centre`` in training (images whose target has ``centres``), ``centres`` [N, 2] image px
 at inference. With a ``centre_map_head`` (train/model/centre_map.py) the backbone's ``detail``
 map also gives the whole-image plant-centre map: ``loss_centre_map`` in training (images whose
-plants all have known ``centres``), ``centre_map`` [1, h, w] (probabilities) per image at inference.
+plants all have known ``centres``), ``centre_map`` [1, h, w] (probabilities) per image at inference;
+with ``seed_count`` > 0 its strongest peaks also become proposals for the box head at inference
+(``seed_proposals``), so a plant the RPN gave no good box still reaches the box and mask heads.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss, mask
 
 from train.model.backbones import DETAIL
 from train.model.centre_head import centre_loss, centres_from_logits
-from train.model.centre_map import CentreMapHead, centre_map_loss, centre_map_target
+from train.model.centre_map import CentreMapHead, centre_map_loss, centre_map_target, seed_proposals
 from train.model.losses import ce_mask_loss, kl_mask_loss
 from train.model.suppression import mask_nms
 
@@ -59,6 +61,9 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         centre_loss_weight: float = 0.2,
         centre_map_head: CentreMapHead | None = None,
         centre_map_loss_weight: float = 1.0,
+        seed_count: int = 0,
+        seed_threshold: float = 0.2,
+        seed_sides_px: tuple[int, ...] = (),
         **kwargs: Any,
     ):
         super().__init__(*args, **kwargs)
@@ -70,6 +75,9 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         self.centre_loss_weight = centre_loss_weight
         self.centre_map_head = centre_map_head
         self.centre_map_loss_weight = centre_map_loss_weight
+        self.seed_count = seed_count
+        self.seed_threshold = seed_threshold
+        self.seed_sides_px = seed_sides_px
 
     def check_targets(self, targets: list[dict[str, torch.Tensor]] | None) -> None:
         if targets is None:
@@ -115,6 +123,22 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
             regression_targets = None
             matched_idxs = None
 
+        map_logits = None
+        if self.centre_map_head is not None:
+            map_logits = self._centre_map_logits(features, image_shapes)
+        if map_logits is not None and not self.training and self.seed_count > 0 and self.seed_sides_px:
+            assert self.centre_map_head is not None
+            # Proposals grown from the map's peaks, beside the RPN's (train/model/centre_map.py).
+            seeds = seed_proposals(
+                torch.sigmoid(map_logits.float()),
+                image_shapes,
+                stride_px=self.centre_map_head.stride_px,
+                count=self.seed_count,
+                threshold=self.seed_threshold,
+                sides_px=self.seed_sides_px,
+            )
+            proposals = [torch.cat([p, sd.to(p.dtype)]) for p, sd in zip(proposals, seeds, strict=True)]
+
         box_features = self.box_roi_pool(features, proposals, image_shapes)
         box_features = self.box_head(box_features)
         class_logits, box_regression = self.box_predictor(box_features)
@@ -134,8 +158,8 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
             for b, s, lab in zip(boxes, scores, det_labels, strict=True):
                 result.append({"boxes": b, "labels": lab, "scores": s})
 
-        if self.centre_map_head is not None:
-            self._centre_map(features, image_shapes, targets, result, losses)
+        if map_logits is not None:
+            self._centre_map(map_logits, targets, result, losses)
 
         if not self.has_mask():
             return result, losses
@@ -188,22 +212,29 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
                     r[k] = r[k][keep]
         return result, losses
 
-    def _centre_map(
-        self,
-        features: dict[str, torch.Tensor],
-        image_shapes: list[tuple[int, int]],
-        targets: list[dict[str, torch.Tensor]] | None,
-        result: list[dict[str, torch.Tensor]],
-        losses: dict[str, torch.Tensor],
-    ) -> None:
-        """The centre map's loss (training) or each image's ``centre_map`` [1, h, w] (inference),
-        h × w = the input's size / stride rounded up: the cells of the transform's padding (to a
-        multiple of 32) are cut off, so the map's size follows the input alone."""
+    def _centre_map_logits(
+        self, features: dict[str, torch.Tensor], image_shapes: list[tuple[int, int]]
+    ) -> torch.Tensor:
+        """The centre map's logits [B, h, w], h × w = the input's size / stride rounded up: the
+        cells of the transform's padding (to a multiple of 32) are cut off, so the map's size
+        follows the input alone."""
         assert self.centre_map_head is not None
         stride = self.centre_map_head.stride_px
         h = -(-max(hw[0] for hw in image_shapes) // stride)
         w = -(-max(hw[1] for hw in image_shapes) // stride)
-        logits = self.centre_map_head(features[DETAIL])[:, :h, :w]
+        return self.centre_map_head(features[DETAIL])[:, :h, :w]
+
+    def _centre_map(
+        self,
+        logits: torch.Tensor,
+        targets: list[dict[str, torch.Tensor]] | None,
+        result: list[dict[str, torch.Tensor]],
+        losses: dict[str, torch.Tensor],
+    ) -> None:
+        """The centre map's loss (training) or each image's ``centre_map`` [1, h, w] (inference)."""
+        assert self.centre_map_head is not None
+        stride = self.centre_map_head.stride_px
+        h, w = int(logits.shape[1]), int(logits.shape[2])
         if self.training:
             assert targets is not None
             centres = [_centres_or_nan(t) for t in targets]
