@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Stage 15 of the cart model (configs/edge_v4_stage15.toml): stage 14 (runs/edge-v4e, made by
+# scripts/train_stage14.sh when it is missing) trained whole on stage 12's sets plus a fresh
+# crowded set (a tenth procedural library, seed 43). Re-running resumes every step.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+scripts/train_stage14.sh  # its data, and stage 14 itself (the start) unless DATA_ONLY=1
+[ -f data/lib-train10/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train10 --templates 60 --backgrounds 24 --seed 43
+[ -f data/ds-v12-train/coco_sp.json ] || $BIN/nutsedge synth images --library data/lib-train10 --out data/ds-v12-train -n 1200 \
+    --seed 43 --background-pool 8 --appearance configs/appearance/edge.toml --density 8,30
+[ "${DATA_ONLY:-0}" = 1 ] && exit 0
+. scripts/_train_or_resume.sh
+train configs/edge_v4_stage15.toml runs/edge-v4f
