@@ -135,19 +135,19 @@ def with_inference_limits(
     score floor and the box NMS IoU changed for inference, in the model, its config and the
     recorded config."""
     changes: dict[str, Any] = {}
+    if nms_thresh is not None and not 0 < nms_thresh <= 1:
+        raise ValueError(f"--box-nms-thresh: in (0, 1], got {nms_thresh}")
+    if detections is not None and not 1 <= detections <= 100:
+        raise ValueError(f"--detections-per-img: in [1, 100], got {detections}")
+    if score_thresh is not None and not 0 <= score_thresh < 1:
+        raise ValueError(f"--box-score-thresh: in [0, 1), got {score_thresh}")
     if nms_thresh is not None:
-        if not 0 < nms_thresh <= 1:
-            raise ValueError(f"--box-nms-thresh: in (0, 1], got {nms_thresh}")
         loaded.model.roi_heads.nms_thresh = nms_thresh
         changes["box_nms_thresh"] = nms_thresh
     if detections is not None:
-        if not 1 <= detections <= 100:
-            raise ValueError(f"--detections-per-img: in [1, 100], got {detections}")
         loaded.model.roi_heads.detections_per_img = detections
         changes["detections_per_img"] = detections
     if score_thresh is not None:
-        if not 0 <= score_thresh < 1:
-            raise ValueError(f"--box-score-thresh: in [0, 1), got {score_thresh}")
         loaded.model.roi_heads.score_thresh = score_thresh
         changes["box_score_thresh"] = score_thresh
     return with_model_settings(loaded, changes)
@@ -199,14 +199,19 @@ def with_seed_peaks(loaded: Any, count: int | None, threshold: float | None) -> 
         raise ValueError(
             "--seed-peaks/--seed-threshold: this model has no centre map (model.centre_map = false)"
         )
-    if count is not None:
-        if not 0 <= count <= 200:
-            raise ValueError(f"--seed-peaks: in [0, 200], got {count}")
-        loaded.model.roi_heads.seed_count = count
-        changes["centre_map_seeds"] = count
+    if count is not None and not 0 <= count <= 200:
+        raise ValueError(f"--seed-peaks: in [0, 200], got {count}")
     if threshold is not None:
         if not 0 < threshold < 1:
             raise ValueError(f"--seed-threshold: in (0, 1), got {threshold}")
+        if (count if count is not None else loaded.config.model.centre_map_seeds) == 0:
+            raise ValueError(
+                "--seed-threshold: needs --seed-peaks K > 0 (this model's model.centre_map_seeds is 0)"
+            )
+    if count is not None:
+        loaded.model.roi_heads.seed_count = count
+        changes["centre_map_seeds"] = count
+    if threshold is not None:
         loaded.model.roi_heads.seed_threshold = threshold
         changes["centre_map_seed_threshold"] = threshold
     return with_model_settings(loaded, changes)

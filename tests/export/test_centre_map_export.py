@@ -157,6 +157,8 @@ def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: P
     assert seeded.config.model.centre_map_seeds == 6 and seeded.config_dict["model"]["centre_map_seeds"] == 6
     assert seeded.config_dict["model"]["box_nms_thresh"] == 0.8
     assert with_seed_peaks(loaded, None, None) is loaded
+    with pytest.raises(ValueError, match="--seed-threshold: needs --seed-peaks"):
+        with_seed_peaks(loaded, None, 0.3)  # the model's own centre_map_seeds is 0
     with pytest.raises(ValueError, match="--seed-peaks"):
         with_seed_peaks(loaded, 201, None)
     with pytest.raises(ValueError, match="--box-nms-thresh"):
@@ -176,6 +178,11 @@ def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: P
         return sum(n.op_type == "MaxPool" for n in onnx.load(str(path)).graph.node)
 
     assert max_pools(out) == max_pools(out0) + 1
+    model.roi_heads.seed_count, model.roi_heads.seed_threshold = 6, 0.999  # no peak is that high
+    none = export_model(
+        model=model, config=cfg, config_dict=cfg.to_dict(), out=tmp_path / "none.onnx", code_version="test"
+    )
+    assert none.parity.ok, none.parity.summary()  # zero seeds: an empty concatenation in the graph
     no_map = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, centre_map=False))
     plain = LoadedModel(
         model=build_model(no_map.model).eval(),

@@ -65,7 +65,10 @@ def seed_proposals(
     its 8 neighbours; the ``count`` strongest of them each give one square of each side in
     ``sides_px`` centred on the cell's centre, clipped to the image. The box head scores and
     refines them like the RPN's own proposals, so a plant the RPN gave no good box (small,
-    occluded, under a neighbour's box) still reaches the box and mask heads.
+    occluded, under a neighbour's box) still reaches the box and mask heads. Every cell of a
+    plateau is a peak here (the edge's :func:`edge.centre_map.centre_map_peaks` makes one of it):
+    extra proposals on one plant, which box NMS merges. Squares that clipping leaves empty (a
+    peak in a smaller image's padding, in a batch of unequal sizes) are dropped.
     """
     pooled = F.max_pool2d(probs[:, None], 3, stride=1, padding=1)[:, 0]
     peak = torch.where((probs >= pooled) & (probs >= threshold), probs, torch.zeros_like(probs))
@@ -84,7 +87,7 @@ def seed_proposals(
         )
         boxes[:, 0::2] = boxes[:, 0::2].clamp(0, img_w)
         boxes[:, 1::2] = boxes[:, 1::2].clamp(0, img_h)
-        out.append(boxes)
+        out.append(boxes[(boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])])
     return out
 
 

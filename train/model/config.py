@@ -15,6 +15,10 @@ from typing import Any, Literal, TypeVar, get_args
 
 from edge.toml_config import ConfigError
 
+SEED_SIDES_PX = (64, 104, 160)
+"""Default sides of the centre map's seed squares (input px): about the 5th, 50th and 95th
+percentile box side of the validation sets' plants at the cart model's 576 x 384 input."""
+
 Backbone = Literal[
     "resnet18_fpn",
     "resnet50_fpn",
@@ -145,7 +149,7 @@ class ModelConfig:
     also become proposals, one square of each of ``centre_map_seed_sides_px`` (input px) centred
     on each (train/model/centre_map.py ``seed_proposals``); 0 = the RPN's proposals only."""
     centre_map_seed_threshold: float = 0.2
-    centre_map_seed_sides_px: tuple[int, ...] = (64, 104, 160)
+    centre_map_seed_sides_px: tuple[int, ...] = SEED_SIDES_PX
 
     def __post_init__(self) -> None:
         w = "model"

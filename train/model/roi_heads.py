@@ -27,7 +27,13 @@ from torchvision.models.detection.roi_heads import RoIHeads, fastrcnn_loss, mask
 
 from train.model.backbones import DETAIL
 from train.model.centre_head import centre_loss, centres_from_logits
-from train.model.centre_map import CentreMapHead, centre_map_loss, centre_map_target, seed_proposals
+from train.model.centre_map import (
+    CentreMapHead,
+    centre_map_loss,
+    centre_map_target,
+    seed_proposals,
+)
+from train.model.config import SEED_SIDES_PX
 from train.model.losses import ce_mask_loss, kl_mask_loss
 from train.model.suppression import mask_nms
 
@@ -63,7 +69,7 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         centre_map_loss_weight: float = 1.0,
         seed_count: int = 0,
         seed_threshold: float = 0.2,
-        seed_sides_px: tuple[int, ...] = (),
+        seed_sides_px: tuple[int, ...] = SEED_SIDES_PX,
         **kwargs: Any,
     ):
         super().__init__(*args, **kwargs)
@@ -126,7 +132,7 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         map_logits = None
         if self.centre_map_head is not None:
             map_logits = self._centre_map_logits(features, image_shapes)
-        if map_logits is not None and not self.training and self.seed_count > 0 and self.seed_sides_px:
+        if map_logits is not None and not self.training and self.seed_count > 0:
             assert self.centre_map_head is not None
             # Proposals grown from the map's peaks, beside the RPN's (train/model/centre_map.py).
             seeds = seed_proposals(

@@ -278,9 +278,9 @@ def config_from_dict(doc: Mapping[str, Any]) -> RunConfig:
     model = dict(d.get("model", {}))
     if model.get("anchor_sizes_px") is not None:
         model["anchor_sizes_px"] = [list(x) for x in model["anchor_sizes_px"]]
-    for k in ("anchor_aspect_ratios", "mask_head_channels"):
-        if k in model:
-            model[k] = list(model[k])
+    for k, v in model.items():  # to_dict keeps tuples (asdict); the TOML reader takes lists
+        if isinstance(v, tuple):
+            model[k] = [list(x) if isinstance(x, tuple) else x for x in v]
     if model.get("mask_nms_thresh") is None:
         model.pop("mask_nms_thresh", None)
     if model.get("anchor_sizes_px") is None:
