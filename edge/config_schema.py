@@ -82,8 +82,8 @@ centre_source = "mean"
 [targets]
 # A track is sent once one of its sightings scored at least this; detections between the
 # model's score threshold and this one still track a plant and place its centre, but send
-# nothing (shipped model v8: 0.95, kept on seven validation fields: hits minus false targets
-# at 1 m/s within 6 plant passes of 0.9's, with fewer false targets; edge/models/MODEL_CARD.md). At or under the score
+# nothing (shipped model v9: 0.95, kept on seven validation fields: 0.9 gave 9 more hits of
+# 5 373 plant passes at 1 m/s for 2 more false and 20 more second targets; edge/models/MODEL_CARD.md). At or under the score
 # threshold it does nothing.
 min_confidence = 0.95
 # A frame older than this when its targets are ready sends nothing (at most 10 000 ms).
