@@ -177,13 +177,18 @@ def with_model_settings(loaded: Any, changes: dict[str, Any]) -> Any:
     return dataclasses.replace(loaded, config=config, config_dict=config_dict)
 
 
+def _require_centre_map(loaded: Any, flags: str) -> None:
+    """ValueError naming ``flags`` unless ``loaded`` has the centre map they act on."""
+    if not loaded.config.model.centre_map:
+        raise ValueError(f"{flags}: this model has no centre map (model.centre_map = false)")
+
+
 def with_peak_threshold(loaded: Any, threshold: float | None) -> Any:
     """``loaded`` with the centre map's peak threshold changed in its config (the contract's
     ``nutsedge.postprocess`` follows; the graph is the same)."""
     if threshold is None:
         return loaded
-    if not loaded.config.model.centre_map:
-        raise ValueError("--peak-threshold: this model has no centre map (model.centre_map = false)")
+    _require_centre_map(loaded, "--peak-threshold")
     if not 0 < threshold < 1:
         raise ValueError(f"--peak-threshold: in (0, 1), got {threshold}")
     return with_model_settings(loaded, {"centre_map_peak_threshold": threshold})
@@ -192,13 +197,9 @@ def with_peak_threshold(loaded: Any, threshold: float | None) -> Any:
 def with_seed_peaks(loaded: Any, count: int | None, threshold: float | None) -> Any:
     """``loaded`` with the centre map's seed proposals (count, threshold) changed, in the model,
     its config and the recorded config."""
-    changes: dict[str, Any] = {}
     if count is None and threshold is None:
         return loaded
-    if not loaded.config.model.centre_map:
-        raise ValueError(
-            "--seed-peaks/--seed-threshold: this model has no centre map (model.centre_map = false)"
-        )
+    _require_centre_map(loaded, "--seed-peaks/--seed-threshold")
     if count is not None and not 0 <= count <= 200:
         raise ValueError(f"--seed-peaks: in [0, 200], got {count}")
     if threshold is not None:
@@ -208,6 +209,7 @@ def with_seed_peaks(loaded: Any, count: int | None, threshold: float | None) -> 
             raise ValueError(
                 "--seed-threshold: needs --seed-peaks K > 0 (this model's model.centre_map_seeds is 0)"
             )
+    changes: dict[str, Any] = {}
     if count is not None:
         loaded.model.roi_heads.seed_count = count
         changes["centre_map_seeds"] = count
@@ -265,13 +267,10 @@ def main(argv: list[str]) -> int:
         trained = with_inference_limits(
             load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh, args.box_nms_thresh
         )
-        loaded = with_seed_peaks(
-            with_peak_threshold(
-                with_input_size(with_rpn_proposals(trained, args.rpn_proposals), size), args.peak_threshold
-            ),
-            args.seed_peaks,
-            args.seed_threshold,
-        )
+        loaded = with_rpn_proposals(trained, args.rpn_proposals)
+        loaded = with_input_size(loaded, size)
+        loaded = with_peak_threshold(loaded, args.peak_threshold)
+        loaded = with_seed_peaks(loaded, args.seed_peaks, args.seed_threshold)
         extra = {}
         if size is not None:
             m = trained.config.model

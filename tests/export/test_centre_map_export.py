@@ -15,6 +15,7 @@ from helpers.tiny_model import tiny_config
 
 from edge.centre_map import centre_map_peaks
 from edge.inference import InferenceEngine, ModelError
+from export.checkpoint_io import LoadedModel
 from export.pipeline import export_model
 from train.model.builders import build_model
 from train.training.config import RunConfig
@@ -26,6 +27,13 @@ def _map_config(**model_changes: object) -> RunConfig:
     cfg = tiny_config(centre_head=True, centre_map=True, **model_changes)
     return dataclasses.replace(
         cfg, model=dataclasses.replace(cfg.model, backbone="efficientnet_lite0_fpn_s16_d8", norm="frozen")
+    )
+
+
+def _loaded(cfg: RunConfig, model: torch.nn.Module, source: Path) -> LoadedModel:
+    """``model`` (built from ``cfg``) as ``export.checkpoint_io.load_trained`` would give it."""
+    return LoadedModel(
+        model=model, config=cfg, config_dict=cfg.to_dict(), code_version="test", evaluation={}, source=source
     )
 
 
@@ -72,19 +80,11 @@ def test_the_engine_reads_the_map_and_reports_its_peaks(exported_map: Path) -> N
 
 
 def test_the_cli_sets_the_peak_threshold_in_the_contract(tmp_path: Path) -> None:
-    from export.checkpoint_io import LoadedModel
     from export.cli import with_peak_threshold
 
     torch.manual_seed(0)
     cfg = _map_config()
-    loaded = LoadedModel(
-        model=build_model(cfg.model).eval(),
-        config=cfg,
-        config_dict=cfg.to_dict(),
-        code_version="test",
-        evaluation={},
-        source=tmp_path / "x.pt",
-    )
+    loaded = _loaded(cfg, build_model(cfg.model).eval(), tmp_path / "x.pt")
     changed = with_peak_threshold(loaded, 0.55)
     assert changed.config.model.centre_map_peak_threshold == 0.55
     assert changed.config_dict["model"]["centre_map_peak_threshold"] == 0.55
@@ -135,7 +135,6 @@ def test_the_map_follows_an_input_that_is_no_multiple_of_32(tmp_path: Path) -> N
 def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: Path) -> None:
     """A graph with seed proposals agrees with torch (parity over the seeded boxes); the CLI's
     helpers change the seeds and the box NMS in the model, its config and the recorded config."""
-    from export.checkpoint_io import LoadedModel
     from export.cli import with_inference_limits, with_seed_peaks
 
     torch.manual_seed(0)
@@ -143,14 +142,7 @@ def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: P
     model = build_model(cfg.model).eval()
     with torch.no_grad():
         model.roi_heads.centre_map_head.logits.bias.fill_(0.0)
-    loaded = LoadedModel(
-        model=model,
-        config=cfg,
-        config_dict=cfg.to_dict(),
-        code_version="test",
-        evaluation={},
-        source=tmp_path / "x.pt",
-    )
+    loaded = _loaded(cfg, model, tmp_path / "x.pt")
     seeded = with_inference_limits(with_seed_peaks(loaded, 6, 0.3), None, None, 0.8)
     assert model.roi_heads.seed_count == 6 and model.roi_heads.seed_threshold == 0.3
     assert model.roi_heads.nms_thresh == 0.8
@@ -184,13 +176,6 @@ def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: P
     )
     assert none.parity.ok, none.parity.summary()  # zero seeds: an empty concatenation in the graph
     no_map = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, centre_map=False))
-    plain = LoadedModel(
-        model=build_model(no_map.model).eval(),
-        config=no_map,
-        config_dict=no_map.to_dict(),
-        code_version="test",
-        evaluation={},
-        source=tmp_path / "y.pt",
-    )
+    plain = _loaded(no_map, build_model(no_map.model).eval(), tmp_path / "y.pt")
     with pytest.raises(ValueError, match="no centre map"):
         with_seed_peaks(plain, 4, None)
