@@ -96,10 +96,15 @@ min_x_m = -0.02
 association_radius_m = 0.04
 # A plant is sent once confirmed: this many sightings, or one whole view whose centre lies in
 # the inner part of the image (off-centre below central_off_centre: 0 = image centre, 1 = a
-# corner), or once it is this close to the bar (cart x, m). 1 = send every first sighting.
+# corner), or once one frame step later it would be this close to the bar (cart x, m).
+# 1 = send every first sighting.
 confirm_hits = 2
 confirm_by_x_m = 0.06
 central_off_centre = 0.5
+# Also confirm a plant on the last view that can still send it in time: one frame step later it
+# would lie past the view's near edge, or too close to the bar for a target to arrive at the
+# cart's speed and the loop's recent capture-to-target latency (edge/targets.py).
+confirm_in_time = true
 # A new sighting this close (m) to a stronger sighting of the same frame is a piece of that
 # plant detected apart (the spray aimed at the stronger one covers it): it starts no track.
 # 0 = off. Keep it at most spray_radius_m, or close plants lose their own target.
@@ -204,6 +209,7 @@ class TargetsConfig:
     confirm_hits: int = 2
     confirm_by_x_m: float = 0.06
     central_off_centre: float = 0.5
+    confirm_in_time: bool = True
     same_frame_merge_m: float = 0.03
     cut_margin_m: float = 0.04
     fallback_speed_mps: float = 1.0

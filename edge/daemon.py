@@ -17,7 +17,9 @@ closing the parts (edge.parts), the target rules (edge.targets), sending (edge.s
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
+import math
 import signal
 import threading
 import time
@@ -47,9 +49,18 @@ from edge.run_stats import RunStats
 from edge.sdnotify import Notifier
 from edge.send import TargetSender
 from edge.skeleton import DecodedPlant, decode_instance
-from edge.targets import Associator, Odometer, grounded_sightings, plant_centres_px, spray_point_px
+from edge.targets import (
+    Associator,
+    Odometer,
+    grounded_sightings,
+    plant_centres_px,
+    send_by_x_m,
+    spray_point_px,
+)
 
 LOG = logging.getLogger("nutsedge.daemon")
+LATENCY_FRAMES = 8
+"""Frames whose longest capture-to-target latency places ``send_by_x_m``."""
 
 
 class Daemon:
@@ -93,6 +104,8 @@ class Daemon:
         self._rejects_logged = 0
         self._cut_margin_px = 0.0
         """targets.cut_margin_m in frame px at the camera's sampling (set once the camera is open)."""
+        self._view_near_x_m = -math.inf
+        """The near edge of the camera's view on the ground, cart x (m; set once the camera is open)."""
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -106,6 +119,8 @@ class Daemon:
         assert p.journal and p.link and p.recorder and p.grabber and p.camera
         self.sender = TargetSender(journal=p.journal, link=p.link, relay=p.relay, rules=cfg.targets)
         self._cut_margin_px = cfg.targets.cut_margin_m / p.camera.m_per_px_at_centre()
+        near_x_m = np.nanmin(p.camera.footprint_cart_m()[:, 0])
+        self._view_near_x_m = float(near_x_m) if np.isfinite(near_x_m) else -math.inf
         # The Python log lines (this loop, the link, the camera) go to the recording's log view too.
         self._log_handler = RecorderLogHandler(p.recorder)
         logging.getLogger().addHandler(self._log_handler)
@@ -251,6 +266,23 @@ class Daemon:
         motion = self.parts.link.motion()
         return motion.ground_speed_mps if motion is not None else self.cfg.targets.fallback_speed_mps
 
+    def _send_by_x_m(self, frame: Frame) -> float:
+        """Where a held plant must be sent from (edge/targets.py ``send_by_x_m``): the view's near
+        edge, or the spray radius plus the cart's travel over the loop's latency (the longest of the
+        last few frames': a slow next frame must still be in time; else this frame's so far);
+        -inf when targets.confirm_in_time is off."""
+        t = self.cfg.targets
+        if not t.confirm_in_time:
+            return -math.inf
+        recent = list(itertools.islice(reversed(self.stats.latency_ms), LATENCY_FRAMES))
+        latency_ms = max(recent) if recent else (time.monotonic_ns() - frame.t_mono_ns) / 1e6
+        return send_by_x_m(
+            view_near_x_m=self._view_near_x_m,
+            spray_radius_m=t.spray_radius_m,
+            speed_mps=self._speed_mps(),
+            latency_s=latency_ms / 1e3,
+        )
+
     def _process(self, frame: Frame) -> None:
         """capture -> infer -> decode -> ground -> targets -> send -> record, for one frame."""
         p = self.parts
@@ -293,7 +325,7 @@ class Daemon:
             t_capture_ns=frame.t_mono_ns,
             cut_margin_px=self._cut_margin_px,
         )
-        updates = self.associator.update(sightings, s_capture)
+        updates = self.associator.update(sightings, s_capture, send_by_x_m=self._send_by_x_m(frame))
         # Each detection's track (target) id, -1 for one not on the ground: its colour in Rerun.
         track_ids = np.full(len(result.instances), -1, np.int64)
         for u in updates:

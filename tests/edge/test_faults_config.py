@@ -75,6 +75,7 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "targets.confirm_hits": ["0", "11", "1.5"],
     "targets.confirm_by_x_m": ["-2", "1.5", '"near"'],
     "targets.central_off_centre": ["0", "1.2"],
+    "targets.confirm_in_time": ['"yes"', "1"],
     "targets.same_frame_merge_m": ["-0.01", '"near"'],
     "targets.cut_margin_m": ["-0.01", "0.5", '"edge"'],
     "targets.fallback_speed_mps": ["-1.0"],

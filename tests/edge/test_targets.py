@@ -6,6 +6,7 @@ from edge.targets import (
     Sighting,
     box_touches_edge,
     describe_centre_source,
+    send_by_x_m,
     spray_point_px,
     unseen_reach_m,
 )
@@ -189,6 +190,41 @@ def test_a_held_plant_about_to_reach_the_bar_is_sent() -> None:
     (far,) = a.update([v(0.20, 0.3, 0, off=0.9)], 0.0)
     (near,) = a.update([v(0.05, -0.3, 1, off=0.9)], 0.0)
     assert not far.send and near.send
+
+
+def test_a_held_plant_is_sent_on_the_last_view_that_can_still_be_in_time() -> None:
+    """Frames 0.2 m apart (2 m/s at 10 frames/s): a lone peripheral view at x 0.30 is held while
+    the next view (at 0.10) could still send it, and sent when that next view would lie below
+    the frame's send_by_x_m."""
+    held = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
+    held.update([], 0.0)
+    held.update([], 0.2)  # one step of 0.2 m
+    (u,) = held.update([v(0.30, 0.25, 2, off=0.8)], 0.4, send_by_x_m=0.08)
+    assert not u.send  # 0.30 - 0.2 = 0.10 > 0.08: the next view can still send it
+    late = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
+    late.update([], 0.0)
+    late.update([], 0.2)
+    (w,) = late.update([v(0.30, 0.25, 2, off=0.8)], 0.4, send_by_x_m=0.15)
+    assert w.send and w.track.confirmed  # its next view would come below 0.15: now or never
+    first = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
+    (f,) = first.update([v(0.30, 0.25, 0, off=0.8)], 0.0, send_by_x_m=0.15)
+    assert not f.send  # no step seen yet: only x <= send_by_x_m itself would send
+
+
+def test_the_step_to_the_next_view_is_the_longest_of_the_recent_ones() -> None:
+    a = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
+    for odo in (0.0, 0.25, 0.30, 0.35):  # steps 0.25, 0.05, 0.05
+        a.update([], odo)
+    (u,) = a.update([v(0.35, 0.25, 4, off=0.8)], 0.40, send_by_x_m=0.12)
+    assert u.send  # 0.35 - 0.25 <= 0.12, though the last step (0.05) alone would hold it
+
+
+def test_send_by_is_the_views_near_edge_or_the_travel_over_the_latency() -> None:
+    assert send_by_x_m(view_near_x_m=0.08, spray_radius_m=0.03, speed_mps=1.0, latency_s=0.03) == 0.08
+    assert send_by_x_m(
+        view_near_x_m=0.08, spray_radius_m=0.03, speed_mps=2.0, latency_s=0.08
+    ) == pytest.approx(0.19)
+    assert send_by_x_m(view_near_x_m=0.08, spray_radius_m=0.03, speed_mps=-1.0, latency_s=0.5) == 0.08
 
 
 def test_the_estimate_is_the_median_of_the_best_views() -> None:

@@ -213,7 +213,46 @@ def test_at_inference_the_box_head_also_sees_the_seed_proposals() -> None:
     assert torch.isfinite(losses["loss_classifier"])
 
 
+def test_seeds_in_training_are_sampled_with_the_rpns_proposals_only_when_asked() -> None:
+    torch.manual_seed(0)
+    model = build_model(
+        _cfg(
+            centre_map_seeds=4,
+            centre_map_seed_threshold=0.05,
+            centre_map_seed_sides_px=(16, 48),
+            centre_map_seeds_in_training=True,
+        )
+    )
+    model.train()
+    with torch.no_grad():
+        model.roi_heads.centre_map_head.logits.bias.fill_(0.0)  # every local maximum passes 0.05
+    heads = model.roi_heads
+    sampled = heads.select_training_samples
+    seen: list[torch.Tensor] = []
+
+    def spy(proposals: list[torch.Tensor], targets: Any) -> Any:
+        seen.append(proposals[0].detach().clone())
+        return sampled(proposals, targets)
+
+    heads.select_training_samples = spy  # type: ignore[method-assign]
+    image = torch.rand(3, 96, 128)
+    losses = model([image], _targets())
+    heads.seed_in_training = False
+    model([image], _targets())
+    assert seen[0].shape[0] - seen[1].shape[0] == 4 * 2  # the RPN's, then four peaks' two squares
+    assert torch.equal(seen[0][: seen[1].shape[0]], seen[1])
+    sides = (seen[0][-8:, 2:] - seen[0][-8:, :2]).flatten().tolist()
+    assert all(0 < side <= 48 for side in sides)  # the seed squares (clipped at the border)
+    assert all(torch.isfinite(v) for v in losses.values())
+    losses["loss_classifier"].backward()  # the seeds are cut from the graph: no map gradient here
+    assert (
+        heads.centre_map_head.logits.weight.grad is None or not heads.centre_map_head.logits.weight.grad.any()
+    )
+
+
 def test_seed_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match="centre_map_seeds_in_training: needs"):
+        _cfg(centre_map_seeds_in_training=True)
     with pytest.raises(ConfigError, match=r"centre_map_seeds: needs model\.centre_map"):
         _cfg(centre_map=False, centre_map_seeds=8)
     with pytest.raises(ConfigError, match="centre_map_seeds: must be in"):

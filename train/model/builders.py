@@ -211,6 +211,7 @@ def _swap_roi_heads(old: Any, cfg: ModelConfig) -> NutsedgeRoIHeads:
         seed_count=cfg.centre_map_seeds,
         seed_threshold=cfg.centre_map_seed_threshold,
         seed_sides_px=cfg.centre_map_seed_sides_px,
+        seed_in_training=cfg.centre_map_seeds_in_training,
     )
     return heads
 

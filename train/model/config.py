@@ -150,6 +150,10 @@ class ModelConfig:
     on each (train/model/centre_map.py ``seed_proposals``); 0 = the RPN's proposals only."""
     centre_map_seed_threshold: float = 0.2
     centre_map_seed_sides_px: tuple[int, ...] = SEED_SIDES_PX
+    centre_map_seeds_in_training: bool = False
+    """Hand the box head the seeds in training too (before the RoIs are sampled, so a seed square
+    overlapping a plant is a positive RoI), so it learns to score and refine what it is handed at
+    inference; False = seeds at inference only."""
 
     def __post_init__(self) -> None:
         w = "model"
@@ -197,6 +201,10 @@ class ModelConfig:
         if self.centre_map_seeds and not self.centre_map:
             raise ConfigError(
                 f"{w}.centre_map_seeds: needs model.centre_map = true (the seeds are its peaks)"
+            )
+        if self.centre_map_seeds_in_training and not self.centre_map_seeds:
+            raise ConfigError(
+                f"{w}.centre_map_seeds_in_training: needs model.centre_map_seeds > 0 (no seeds to train on)"
             )
         if not 0.0 < self.centre_map_seed_threshold < 1.0:
             raise ConfigError(

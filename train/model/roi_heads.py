@@ -14,7 +14,9 @@ at inference. With a ``centre_map_head`` (train/model/centre_map.py) the backbon
 map also gives the whole-image plant-centre map: ``loss_centre_map`` in training (images whose
 plants all have known ``centres``), ``centre_map`` [1, h, w] (probabilities) per image at inference;
 with ``seed_count`` > 0 its strongest peaks also become proposals for the box head at inference
-(``seed_proposals``), so a plant the RPN gave no good box still reaches the box and mask heads.
+(``seed_proposals``), so a plant the RPN gave no good box still reaches the box and mask heads;
+with ``seed_in_training`` also in training, before the RoIs are sampled (the box head then learns
+to score and refine the squares it will be handed at inference).
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         seed_count: int = 0,
         seed_threshold: float = 0.2,
         seed_sides_px: tuple[int, ...] = SEED_SIDES_PX,
+        seed_in_training: bool = False,
         **kwargs: Any,
     ):
         super().__init__(*args, **kwargs)
@@ -84,6 +87,7 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         self.seed_count = seed_count
         self.seed_threshold = seed_threshold
         self.seed_sides_px = seed_sides_px
+        self.seed_in_training = seed_in_training
 
     def check_targets(self, targets: list[dict[str, torch.Tensor]] | None) -> None:
         if targets is None:
@@ -120,6 +124,23 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
                 if t["labels"].dtype != torch.int64:
                     raise TypeError(f"target labels must be int64, got {t['labels'].dtype}")
 
+        map_logits = None
+        if self.centre_map_head is not None:
+            map_logits = self._centre_map_logits(features, image_shapes)
+        if map_logits is not None and self.seed_count > 0 and (not self.training or self.seed_in_training):
+            assert self.centre_map_head is not None
+            # Proposals grown from the map's peaks, beside the RPN's (train/model/centre_map.py);
+            # in training (``seed_in_training``) before sampling, so the box head learns them.
+            seeds = seed_proposals(
+                torch.sigmoid(map_logits.detach().float()),
+                image_shapes,
+                stride_px=self.centre_map_head.stride_px,
+                count=self.seed_count,
+                threshold=self.seed_threshold,
+                sides_px=self.seed_sides_px,
+            )
+            proposals = [torch.cat([p, sd.to(p.dtype)]) for p, sd in zip(proposals, seeds, strict=True)]
+
         if self.training:
             proposals, matched_idxs, labels, regression_targets = self.select_training_samples(
                 proposals, targets
@@ -128,22 +149,6 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
             labels = None
             regression_targets = None
             matched_idxs = None
-
-        map_logits = None
-        if self.centre_map_head is not None:
-            map_logits = self._centre_map_logits(features, image_shapes)
-        if map_logits is not None and not self.training and self.seed_count > 0:
-            assert self.centre_map_head is not None
-            # Proposals grown from the map's peaks, beside the RPN's (train/model/centre_map.py).
-            seeds = seed_proposals(
-                torch.sigmoid(map_logits.float()),
-                image_shapes,
-                stride_px=self.centre_map_head.stride_px,
-                count=self.seed_count,
-                threshold=self.seed_threshold,
-                sides_px=self.seed_sides_px,
-            )
-            proposals = [torch.cat([p, sd.to(p.dtype)]) for p, sd in zip(proposals, seeds, strict=True)]
 
         box_features = self.box_roi_pool(features, proposals, image_shapes)
         box_features = self.box_head(box_features)
