@@ -96,13 +96,12 @@ min_x_m = -0.02
 association_radius_m = 0.04
 # A plant is sent once confirmed: this many sightings, or one whole view whose centre lies in
 # the inner part of the image (off-centre below central_off_centre: 0 = image centre, 1 = a
-# corner), or once one frame step later it would be this close to the bar (cart x, m).
-# 1 = send every first sighting.
+# corner), or once it is this close to the bar (cart x, m). 1 = send every first sighting.
 confirm_hits = 2
 confirm_by_x_m = 0.06
 central_off_centre = 0.5
-# Also confirm a plant on the last view that can still send it in time: one frame step later it
-# would lie past the view's near edge, or too close to the bar for a target to arrive at the
+# Also confirm a plant on the last view that can still send it in time: by the next frame it
+# would be past the view's near edge, or too close to the bar for its target to arrive at the
 # cart's speed and the loop's recent capture-to-target latency (edge/targets.py).
 confirm_in_time = true
 # A new sighting this close (m) to a stronger sighting of the same frame is a piece of that

@@ -56,11 +56,12 @@ from edge.targets import (
     plant_centres_px,
     send_by_x_m,
     spray_point_px,
+    view_near_x_m,
 )
 
 LOG = logging.getLogger("nutsedge.daemon")
-LATENCY_FRAMES = 8
-"""Frames whose longest capture-to-target latency places ``send_by_x_m``."""
+RECENT_FRAMES = 8
+"""Frames whose longest capture-to-target latency and interval place ``send_by_x_m``."""
 
 
 class Daemon:
@@ -119,8 +120,7 @@ class Daemon:
         assert p.journal and p.link and p.recorder and p.grabber and p.camera
         self.sender = TargetSender(journal=p.journal, link=p.link, relay=p.relay, rules=cfg.targets)
         self._cut_margin_px = cfg.targets.cut_margin_m / p.camera.m_per_px_at_centre()
-        near_x_m = np.nanmin(p.camera.footprint_cart_m()[:, 0])
-        self._view_near_x_m = float(near_x_m) if np.isfinite(near_x_m) else -math.inf
+        self._view_near_x_m = view_near_x_m(p.camera.footprint_cart_m())
         # The Python log lines (this loop, the link, the camera) go to the recording's log view too.
         self._log_handler = RecorderLogHandler(p.recorder)
         logging.getLogger().addHandler(self._log_handler)
@@ -267,20 +267,26 @@ class Daemon:
         return motion.ground_speed_mps if motion is not None else self.cfg.targets.fallback_speed_mps
 
     def _send_by_x_m(self, frame: Frame) -> float:
-        """Where a held plant must be sent from (edge/targets.py ``send_by_x_m``): the view's near
-        edge, or the spray radius plus the cart's travel over the loop's latency (the longest of the
-        last few frames': a slow next frame must still be in time; else this frame's so far);
-        -inf when targets.confirm_in_time is off."""
+        """Where a held plant must be sent from (edge/targets.py ``send_by_x_m``) at the cart's
+        speed now, with the longest capture-to-target latency (capped at the latency budget: an
+        older frame sends nothing anyway) and the longest interval between frames of the last
+        few frames (a slow next frame must still be in time); -inf when targets.confirm_in_time
+        is off."""
         t = self.cfg.targets
         if not t.confirm_in_time:
             return -math.inf
-        recent = list(itertools.islice(reversed(self.stats.latency_ms), LATENCY_FRAMES))
+        recent = list(itertools.islice(reversed(self.stats.latency_ms), RECENT_FRAMES))
         latency_ms = max(recent) if recent else (time.monotonic_ns() - frame.t_mono_ns) / 1e6
+        captures = sorted(
+            [*itertools.islice(reversed(self.stats.capture_ns), RECENT_FRAMES), frame.t_mono_ns]
+        )
+        intervals_ns = [b - a for a, b in itertools.pairwise(captures)]
         return send_by_x_m(
             view_near_x_m=self._view_near_x_m,
             spray_radius_m=t.spray_radius_m,
             speed_mps=self._speed_mps(),
-            latency_s=latency_ms / 1e3,
+            latency_s=min(latency_ms, t.latency_budget_ms) / 1e3,
+            frame_interval_s=max(intervals_ns, default=0) / 1e9,
         )
 
     def _process(self, frame: Frame) -> None:

@@ -12,6 +12,8 @@ import numpy as np
 
 STATS_WINDOW = 10_000
 """Frames the latency percentiles of the summary are taken over."""
+RECENT_CAPTURES = 16
+"""Capture times kept (the daemon's frame intervals)."""
 
 
 @dataclass
@@ -31,6 +33,8 @@ class RunStats:
     latency_ms: deque[float] = field(default_factory=lambda: deque(maxlen=STATS_WINDOW))
     """The last STATS_WINDOW frames (a daemon runs for days: bounded, so memory stays flat)."""
     stage_ms: dict[str, deque[float]] = field(default_factory=dict)
+    capture_ns: deque[int] = field(default_factory=lambda: deque(maxlen=RECENT_CAPTURES))
+    """Capture times (monotonic ns) of the last frames processed."""
     t_start: float = field(default_factory=time.monotonic)
 
     def count_frame(
@@ -49,6 +53,7 @@ class RunStats:
         if self.first_capture_ns is None:
             self.first_capture_ns = t_capture_ns
         self.last_capture_ns = t_capture_ns
+        self.capture_ns.append(t_capture_ns)
         self.detections += detections
         self.plants = plants
         self.latency_ms.append(timings_ms["capture_to_targets"])

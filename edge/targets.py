@@ -27,19 +27,19 @@ at 1 m/s): whole views p95 1.4 cm, those whose centre lies in the inner half of 
 the loop's p95 to 4-5 cm were single peripheral views: a plant part detected apart, or a
 second track on a plant cut by the edge. So a track's estimate is the median of its best tier
 of views (central and whole, else whole, else all), and a track is *confirmed*, and only then
-sent, once it has ``confirm_hits`` sightings, or one central whole view, or when no later view
-can send it in time: one frame step later (the longest of the last few steps between frames) its
-plant would lie at or below ``confirm_by_x_m`` or the frame's ``send_by_x_m`` in the cart frame.
-One stray view far from the image centre sends nothing while another view can still come.
+sent, once it has ``confirm_hits`` sightings, or one central whole view, or when its plant is
+about to reach the bar (x ≤ ``confirm_by_x_m`` in the cart frame), or when no later view can
+send it in time (x ≤ the frame's ``send_by_x_m``): one stray view far from the image centre
+sends nothing while another view can still come.
 
-``send_by_x_m`` is the daemon's (``send_by_x_m``): the near edge of the camera's view on the
-ground (a plant past it is not seen again), or, when the cart is faster or the loop slower, the
-spray radius plus the distance the cart travels in the loop's recent capture-to-target latency (a
-target captured below it reaches the sprayer after the bar has reached the plant). Without it a
-plant held for its second view at 2 m/s could get it too late: replayed 2 m/s drives of seven
-validation fields at 5-15 frames/s with each frame's latency counted (runs/s19/late_replay.py,
-v9, 5 345 plant passes): late targets 55 -> 42, 12 more hits, no more false or second targets; at
-1 m/s the same hits (+2) and the same false and second targets.
+``send_by_x_m`` is the daemon's (:func:`send_by_x_m`): where the plant must be now so that the
+next frame still sees it and its target still arrives before the bar reaches it, i.e. the view's
+near edge on the ground, or the spray radius plus the cart's travel over the loop's recent
+capture-to-target latency, whichever is further forward, plus the cart's travel to the next
+frame. Without it a plant held for its second view at 2 m/s could get it too late: replayed
+2 m/s drives of seven validation fields at 5-15 frames/s with each frame's latency counted
+(runs/s19/late_replay.py, v9, 5 345 plant passes): late targets 59 -> 42, 18 more hits, no
+more false or second targets; at 1 m/s 2 more hits of 5 373 for one more second target.
 
 The model sometimes detects one plant twice in a frame (a leaf group apart from the rest), and
 one sighting per track and frame left the second piece to start a track of its own: on the hard
@@ -338,15 +338,31 @@ class Update:
     sent yet, or moved."""
 
 
-STEP_WINDOW = 8
-"""Frames over which ``Associator`` takes the longest step between frames."""
+def send_by_x_m(
+    *,
+    view_near_x_m: float,
+    spray_radius_m: float,
+    speed_mps: float,
+    latency_s: float,
+    frame_interval_s: float,
+) -> float:
+    """The cart x (m) at or below which a plant seen now cannot be sent in time from a later view
+    (edge/targets.py docstring): the further forward of the view's near edge and the spray radius
+    plus the cart's travel over the loop's capture-to-target latency, plus its travel to the next
+    frame. A stopped cart gives the near edge itself."""
+    speed = max(speed_mps, 0.0)
+    in_time_x_m = max(view_near_x_m, spray_radius_m + speed * max(latency_s, 0.0))
+    return in_time_x_m + speed * max(frame_interval_s, 0.0)
 
 
-def send_by_x_m(*, view_near_x_m: float, spray_radius_m: float, speed_mps: float, latency_s: float) -> float:
-    """The cart x (m) below which a plant captured now cannot be sprayed from a later view: the
-    view's near edge on the ground, or the spray radius plus the cart's travel over the loop's
-    capture-to-target latency, whichever is further forward (edge/targets.py docstring)."""
-    return max(view_near_x_m, spray_radius_m + max(speed_mps, 0.0) * max(latency_s, 0.0))
+def view_near_x_m(footprint_cart_m: npt.NDArray[np.float64]) -> float:
+    """The near edge of the camera's view on the ground (cart x, m) at every y of it: the
+    second-lowest corner x of the footprint (``CameraModel.footprint_cart_m``; a yawed camera's
+    near edge slants); -inf without 4 finite corners (then no view is a last one)."""
+    x = np.sort(np.asarray(footprint_cart_m, np.float64).reshape(-1, 2)[:, 0])
+    if len(x) < 4 or not np.all(np.isfinite(x)):
+        return -math.inf
+    return float(x[1])
 
 
 class Associator:
@@ -382,10 +398,6 @@ class Associator:
         self.central_off_centre = central_off_centre
         self.tracks: list[Track] = []
         self._next_id = 1
-        self._odometer_m: float | None = None
-        self._steps_m: deque[float] = deque(maxlen=STEP_WINDOW)
-        """The cart's travel between the last few frames (m): the next frame's step is taken as
-        their longest (a slower next frame must not find the plant past the point of no return)."""
         self._send_by_x_m = -math.inf
         self.pieces: dict[int, int] = {}
         """Of the last ``update``: each sighting that started no track as a piece of a stronger
@@ -417,11 +429,8 @@ class Associator:
         self, sightings: list[Sighting], odometer_at_capture_m: float, *, send_by_x_m: float = -math.inf
     ) -> list[Update]:
         """Match one frame's sightings to tracks; returns every track the frame touched.
-        ``send_by_x_m``: the cart x below which a target captured now arrives too late or its
-        plant is out of view (module docstring); -inf = only ``confirm_by_x_m``."""
-        if self._odometer_m is not None and odometer_at_capture_m > self._odometer_m:
-            self._steps_m.append(odometer_at_capture_m - self._odometer_m)
-        self._odometer_m = odometer_at_capture_m
+        ``send_by_x_m``: a held track seen at or below this cart x is confirmed, as no later view
+        could send it in time (module docstring, :func:`send_by_x_m`); -inf = never."""
         self._send_by_x_m = send_by_x_m
         self.tracks = [t for t in self.tracks if t.x_odom_m - odometer_at_capture_m > -self.forget_behind_m]
         pts = np.array([[s.x_cart_m + odometer_at_capture_m, s.y_cart_m] for s in sightings]).reshape(-1, 2)
@@ -502,9 +511,11 @@ class Associator:
     def _confirm(self, t: Track, s: Sighting) -> bool:
         """Confirm ``t`` if it has earned it (module docstring); whether it is confirmed."""
         if not t.confirmed:
-            step_m = max(self._steps_m, default=0.0)
-            last_chance = s.x_cart_m - step_m <= max(self.confirm_by_x_m, self._send_by_x_m)
-            t.confirmed = t.hits >= self.confirm_hits or min(t.tiers) == 0 or last_chance
+            t.confirmed = (
+                t.hits >= self.confirm_hits
+                or min(t.tiers) == 0
+                or s.x_cart_m <= max(self.confirm_by_x_m, self._send_by_x_m)
+            )
         return t.confirmed
 
     def _merge(self, t: Track, xy_odom: npt.NDArray[np.float64], s: Sighting) -> Update:

@@ -213,6 +213,8 @@ def with_seed_peaks(loaded: Any, count: int | None, threshold: float | None) -> 
     if count is not None:
         loaded.model.roi_heads.seed_count = count
         changes["centre_map_seeds"] = count
+        if count == 0 and loaded.config.model.centre_map_seeds_in_training:  # trained with seeds
+            changes["centre_map_seeds_in_training"] = False
     if threshold is not None:
         loaded.model.roi_heads.seed_threshold = threshold
         changes["centre_map_seed_threshold"] = threshold

@@ -1,3 +1,6 @@
+import math
+
+import numpy as np
 import pytest
 
 from edge.targets import (
@@ -9,6 +12,7 @@ from edge.targets import (
     send_by_x_m,
     spray_point_px,
     unseen_reach_m,
+    view_near_x_m,
 )
 
 
@@ -193,38 +197,41 @@ def test_a_held_plant_about_to_reach_the_bar_is_sent() -> None:
 
 
 def test_a_held_plant_is_sent_on_the_last_view_that_can_still_be_in_time() -> None:
-    """Frames 0.2 m apart (2 m/s at 10 frames/s): a lone peripheral view at x 0.30 is held while
-    the next view (at 0.10) could still send it, and sent when that next view would lie below
-    the frame's send_by_x_m."""
-    held = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
-    held.update([], 0.0)
-    held.update([], 0.2)  # one step of 0.2 m
-    (u,) = held.update([v(0.30, 0.25, 2, off=0.8)], 0.4, send_by_x_m=0.08)
-    assert not u.send  # 0.30 - 0.2 = 0.10 > 0.08: the next view can still send it
-    late = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
-    late.update([], 0.0)
-    late.update([], 0.2)
-    (w,) = late.update([v(0.30, 0.25, 2, off=0.8)], 0.4, send_by_x_m=0.15)
-    assert w.send and w.track.confirmed  # its next view would come below 0.15: now or never
-    first = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
-    (f,) = first.update([v(0.30, 0.25, 0, off=0.8)], 0.0, send_by_x_m=0.15)
-    assert not f.send  # no step seen yet: only x <= send_by_x_m itself would send
-
-
-def test_the_step_to_the_next_view_is_the_longest_of_the_recent_ones() -> None:
+    """A lone peripheral view is held while a later view could still send it, and sent when it
+    lies at or below the frame's send_by_x_m."""
     a = Associator(radius_m=0.04, confirm_hits=2, confirm_by_x_m=0.06)
-    for odo in (0.0, 0.25, 0.30, 0.35):  # steps 0.25, 0.05, 0.05
-        a.update([], odo)
-    (u,) = a.update([v(0.35, 0.25, 4, off=0.8)], 0.40, send_by_x_m=0.12)
-    assert u.send  # 0.35 - 0.25 <= 0.12, though the last step (0.05) alone would hold it
+    (held,) = a.update([v(0.30, 0.25, 0, off=0.8)], 0.0, send_by_x_m=0.29)
+    assert not held.send and not held.track.confirmed
+    (now,) = a.update([v(0.30, -0.25, 1, off=0.8)], 0.0, send_by_x_m=0.30)
+    assert now.is_new and now.send and now.track.confirmed  # no later view is in time: now or never
+    (cut,) = a.update([v(0.20, 0.0, 2, off=0.8, truncated=True)], 0.0, send_by_x_m=0.25)
+    assert cut.send  # a cut view too: its plant would be sprayed nowhere else
+    (off,) = a.update([v(0.10, 0.1, 3, off=0.8)], 0.0)
+    assert not off.send  # without send_by_x_m only confirm_by_x_m (0.06) sends a held plant
 
 
-def test_send_by_is_the_views_near_edge_or_the_travel_over_the_latency() -> None:
-    assert send_by_x_m(view_near_x_m=0.08, spray_radius_m=0.03, speed_mps=1.0, latency_s=0.03) == 0.08
-    assert send_by_x_m(
-        view_near_x_m=0.08, spray_radius_m=0.03, speed_mps=2.0, latency_s=0.08
-    ) == pytest.approx(0.19)
-    assert send_by_x_m(view_near_x_m=0.08, spray_radius_m=0.03, speed_mps=-1.0, latency_s=0.5) == 0.08
+def test_send_by_is_where_the_next_view_still_sees_the_plant_in_time() -> None:
+    def by(speed: float, latency: float, interval: float) -> float:
+        return send_by_x_m(
+            view_near_x_m=0.08,
+            spray_radius_m=0.03,
+            speed_mps=speed,
+            latency_s=latency,
+            frame_interval_s=interval,
+        )
+
+    assert by(1.0, 0.03, 0.05) == pytest.approx(0.08 + 0.05)  # the near edge rules, one frame on
+    assert by(2.0, 0.08, 0.1) == pytest.approx(0.03 + 0.16 + 0.2)  # the latency line rules
+    assert by(0.0, 0.5, 1.0) == pytest.approx(0.08)  # a stopped cart: the plant stays in view
+    assert by(-1.0, 0.5, 1.0) == pytest.approx(0.08)
+
+
+def test_the_views_near_edge_is_where_every_y_of_the_footprint_still_sees() -> None:
+    square = [[0.5, -0.3], [0.5, 0.3], [0.08, 0.3], [0.08, -0.3]]
+    assert view_near_x_m(np.array(square)) == pytest.approx(0.08)
+    yawed = [[0.52, -0.3], [0.48, 0.3], [0.06, 0.3], [0.10, -0.3]]  # the near edge slants
+    assert view_near_x_m(np.array(yawed)) == pytest.approx(0.10)
+    assert view_near_x_m(np.array([[np.nan, 0.0]] * 4)) == -math.inf
 
 
 def test_the_estimate_is_the_median_of_the_best_views() -> None:

@@ -175,6 +175,14 @@ def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: P
         model=model, config=cfg, config_dict=cfg.to_dict(), out=tmp_path / "none.onnx", code_version="test"
     )
     assert none.parity.ok, none.parity.summary()  # zero seeds: an empty concatenation in the graph
+    trained = dataclasses.replace(
+        cfg, model=dataclasses.replace(cfg.model, centre_map_seeds=6, centre_map_seeds_in_training=True)
+    )
+    unseeded = with_seed_peaks(_loaded(trained, model, tmp_path / "z.pt"), 0, None)  # trained with seeds
+    assert (
+        unseeded.config.model.centre_map_seeds == 0 and not unseeded.config.model.centre_map_seeds_in_training
+    )
+    assert model.roi_heads.seed_count == 0
     no_map = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, centre_map=False))
     plain = _loaded(no_map, build_model(no_map.model).eval(), tmp_path / "y.pt")
     with pytest.raises(ValueError, match="no centre map"):
