@@ -198,7 +198,11 @@ def doctor_main(argv: list[str]) -> int:
     try:
         model = model_path(cfg)
         eng = InferenceEngine(model_path=model, threads=cfg.model.threads)
-        centres = describe_centre_source(cfg.model.centre_source, has_head="centres" in eng.output_names)
+        centres = describe_centre_source(
+            cfg.model.centre_source,
+            has_head="centres" in eng.output_names,
+            has_map=eng.centre_map is not None,
+        )
         results.append(
             (
                 "model",

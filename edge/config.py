@@ -162,7 +162,7 @@ def _validate(cfg: Config) -> Config:
         m.centre_source in CENTRE_SOURCES,
         "model.centre_source",
         m.centre_source,
-        '"mean", "model" or "decoder"',
+        '"mean", "model", "decoder" or "peak"',
     )
     _check(0 <= t.min_confidence <= 1, "targets.min_confidence", t.min_confidence, "in [0, 1]")
     _check(

@@ -15,9 +15,10 @@ LinkMode = Literal["targets", "relay"]
 """``link.mode``: NUTSEDGE_SPRAY_TARGET messages, or one COMMAND_LONG relay per nozzle (ArduPilot)."""
 LINK_MODES: tuple[LinkMode, ...] = get_args(LinkMode)
 
-CentreSource = Literal["mean", "model", "decoder"]
+CentreSource = Literal["mean", "model", "decoder", "peak"]
 """``model.centre_source``: the mean of the model's centre head and the decoder (each alone where
-the other has none), the head alone, or the decoder alone (edge.targets.spray_point_px)."""
+the other has none), the head alone, the decoder alone, or the centre-map peak the detection
+holds (else the mean) (edge.targets.spray_point_px)."""
 CENTRE_SOURCES: tuple[CentreSource, ...] = get_args(CentreSource)
 
 ScoreThreshold = Literal["model"] | float
@@ -76,7 +77,9 @@ score_threshold = "model"
 # Where a plant's spray point comes from: "mean" = halfway between the model's centre head (when
 # the file has one: a `centres` output) and the skeleton decoder's centre, either alone where the
 # other has none (their errors partly cancel: edge/models/MODEL_CARD.md); "model" = the centre
-# head alone (else the decoder); "decoder" = always the decoder.
+# head alone (else the decoder); "decoder" = always the decoder; "peak" = the peak of the model's
+# plant-centre map that the detection holds (a file with a `centre_map` output; the peak inside
+# its box nearest the box's centre, the one duplicate removal uses), else the mean.
 centre_source = "mean"
 
 [targets]

@@ -52,6 +52,7 @@ from edge.skeleton import DecodedPlant, decode_instance
 from edge.targets import (
     Associator,
     Odometer,
+    claimed_peaks_px,
     grounded_sightings,
     plant_centres_px,
     send_by_x_m,
@@ -308,15 +309,23 @@ class Daemon:
         t1 = time.perf_counter()
         source = self.cfg.model.centre_source
         head_px = [inst.centre_px for inst in result.instances]
-        # Where the centre head alone gives every spray point, none needs a skeleton: the decoder
-        # then runs after the send, for the recording, off the capture-to-target path.
-        head_only = source == "model" and all(c is not None for c in head_px)
-        plants = None if head_only else self._decode(result)
-        t2 = time.perf_counter()
         boxes = [i.box_xyxy_px for i in result.instances]
+        peaks_px = claimed_peaks_px(boxes, result.peaks_uv_px) if source == "peak" else [None] * len(boxes)
+        # Where the centre head or the map's peaks alone give every spray point, none needs a
+        # skeleton: the decoder then runs after the send, for the recording, off the
+        # capture-to-target path.
+        no_decoder = (source == "model" and all(c is not None for c in head_px)) or (
+            source == "peak" and all(c is not None for c in peaks_px)
+        )
+        plants = None if no_decoder else self._decode(result)
+        t2 = time.perf_counter()
         decoded_px = [None] * len(head_px) if plants is None else [plant.centre_px for plant in plants]
         centres_px = plant_centres_px(
-            [spray_point_px(h, d, source) for h, d in zip(head_px, decoded_px, strict=True)], boxes
+            [
+                spray_point_px(h, d, source, peak)
+                for h, d, peak in zip(head_px, decoded_px, peaks_px, strict=True)
+            ],
+            boxes,
         )
         self.odometer.advance(time.monotonic_ns(), self._speed_mps())
         s_capture = self.odometer.at(frame.t_mono_ns)

@@ -70,6 +70,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from edge.centre_map import claimed_peak
+
 if TYPE_CHECKING:
     from edge.config_schema import CentreSource, TargetsConfig
 
@@ -170,16 +172,25 @@ def plant_centres_px(
 
 
 def spray_point_px(
-    head_px: tuple[float, float] | None, decoded_px: tuple[float, float] | None, source: CentreSource
+    head_px: tuple[float, float] | None,
+    decoded_px: tuple[float, float] | None,
+    source: CentreSource,
+    peak_px: tuple[float, float] | None = None,
 ) -> tuple[float, float] | None:
     """A plant's spray point (frame px) under ``model.centre_source``: "mean" halfway between the
-    centre head's point and the skeleton decoder's, "model" the head's, "decoder" the decoder's;
-    whichever exists where the chosen one is missing (a file without the head, a mask with no
-    skeleton). The mean is the default. The head alone is the more precise at p50 (own test set,
+    centre head's point and the skeleton decoder's, "model" the head's, "decoder" the decoder's,
+    "peak" the centre-map peak the detection holds (``peak_px``: :func:`claimed_peaks_px`), else
+    the mean; whichever exists where the chosen one is missing (a file without the head, a mask
+    with no skeleton). The mean is the default. The head alone is the more precise at p50 (own test set,
     v5: 2.8 px against 7.5) and takes the decoder off the capture-to-target path (~8 ms in the
     real loop), but its tail is the longer (p95 46.3 px against 43.0), and in the real loop over
     the four test fields (2 repeats, 2026-12-21) it hit 409 of 416 plant passes at 1 m/s where the
-    mean hit 412 (edge/models/MODEL_CARD.md, "Spray point")."""
+    mean hit 412 (edge/models/MODEL_CARD.md, "Spray point"). In a crowd the head's point (and so
+    the mean) drifts towards a neighbour while the map still peaks on the plant's own centre
+    (runs/s19/centre_rules.py, v9 on ds-v2-val: head > 30 px off for 23 % of the plants, the held
+    peak for 12 %)."""
+    if source == "peak" and peak_px is not None:
+        return peak_px
     if source == "decoder" or head_px is None:
         return decoded_px if decoded_px is not None else head_px
     if source == "model" or decoded_px is None:
@@ -187,8 +198,26 @@ def spray_point_px(
     return ((head_px[0] + decoded_px[0]) / 2, (head_px[1] + decoded_px[1]) / 2)
 
 
-def describe_centre_source(source: CentreSource, *, has_head: bool) -> str:
-    """Where the spray points of a file with (``has_head``) or without a centre head come from."""
+def claimed_peaks_px(
+    boxes_xyxy_px: Sequence[tuple[float, float, float, float]], peaks_uv_px: npt.NDArray[np.float64] | None
+) -> list[tuple[float, float] | None]:
+    """Each detection's centre-map peak (edge.centre_map.claimed_peak: inside its box, nearest the
+    box's centre), None where it holds none or the file has no map (``peaks_uv_px`` None)."""
+    if peaks_uv_px is None or len(peaks_uv_px) == 0:
+        return [None] * len(boxes_xyxy_px)
+    out: list[tuple[float, float] | None] = []
+    for box in boxes_xyxy_px:
+        k = claimed_peak(box, peaks_uv_px)
+        out.append(None if k < 0 else (float(peaks_uv_px[k, 0]), float(peaks_uv_px[k, 1])))
+    return out
+
+
+def describe_centre_source(source: CentreSource, *, has_head: bool, has_map: bool = False) -> str:
+    """Where the spray points of a file with (``has_head``) or without a centre head, with
+    (``has_map``) or without a centre map, come from."""
+    if source == "peak" and has_map:
+        rest = describe_centre_source("mean", has_head=has_head)
+        return f"the centre map's peak each detection holds, else {rest}"
     if not has_head or source == "decoder":
         return "the skeleton decoder"
     return "the centre head" if source == "model" else "the mean of the centre head and the skeleton decoder"

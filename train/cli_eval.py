@@ -43,10 +43,11 @@ def main(argv: list[str]) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     p.add_argument(
         "--centre-source",
-        choices=["mean", "model", "decoder"],
+        choices=["mean", "model", "decoder", "peak"],
         default="mean",
         help="the centre a model with a centre head is scored by (as the edge's model.centre_source): "
-        "mean (the edge's default spray point), model (the head alone) or decoder",
+        "mean (the edge's default spray point), model (the head alone), decoder, or peak (the "
+        "centre-map peak each detection holds, else the mean)",
     )
     a = p.parse_args(argv)
     from train.evaluate import format_table, write_result

@@ -26,7 +26,7 @@ import numpy as np
 
 from edge.inference import InferenceEngine, InferenceResult
 from edge.skeleton import CentreMethod, decode_instance
-from edge.targets import spray_point_px
+from edge.targets import claimed_peaks_px, spray_point_px
 from train.coco import ImageRecord, load_coco
 from train.materials.library import read_rgb
 from train.metrics import EvalParams, HumanPlant, ImageEval, ModelPlant, TruePlant, evaluate_image
@@ -133,11 +133,14 @@ def evaluate(
         res = infer(rgb)
         t_infer += time.perf_counter() - t0
         model = []
-        for inst in res.instances:
+        peaks_px = claimed_peaks_px([i.box_xyxy_px for i in res.instances], getattr(res, "peaks_uv_px", None))
+        for inst, peak_px in zip(res.instances, peaks_px, strict=True):
             dec = decode_instance(
                 inst.prob_box, params=params.decoder, offset_uv_px=inst.offset_uv_px, score=inst.score
             )
-            if inst.centre_px is not None and (params.centre_source != "decoder" or dec.centre_px is None):
+            if params.centre_source == "peak" and peak_px is not None:
+                dec = dataclasses.replace(dec, centre_px=peak_px, centre_method="peak")
+            elif inst.centre_px is not None and (params.centre_source != "decoder" or dec.centre_px is None):
                 # The head's point, or the mean of head and decoder (spray_point_px's rules).
                 method: CentreMethod = (
                     "head" if params.centre_source == "model" or dec.centre_px is None else "mean"

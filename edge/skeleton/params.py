@@ -13,7 +13,7 @@ FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 F64Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
-CentreMethod = Literal["median", "segments", "centroid", "head", "mean", "none"]
+CentreMethod = Literal["median", "segments", "centroid", "head", "mean", "peak", "none"]
 
 DEFAULT_NSPM_SIGMA_PX = 12.0
 """σ of the NSPM the model was trained on (eq. (3), paper IV-A.2); the model file carries it."""

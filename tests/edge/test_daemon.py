@@ -97,6 +97,21 @@ def test_centre_source_picks_the_centre_head_the_decoder_or_their_mean(
     assert sent["mean"] != sent["model"] and sent["mean"] != sent["decoder"]
 
 
+def test_the_peak_source_sprays_at_the_centre_maps_peaks(tmp_path: Path) -> None:
+    """The shipped model (it has a centre map) with ``model.centre_source = "peak"`` sends other
+    points than with "mean" on the same frames, and still sends."""
+    from edge.inference import SHIPPED_MODEL
+
+    sent = {}
+    for source in ("peak", "mean"):
+        run_dir = tmp_path / source
+        _, s = run_daemon(SHIPPED_MODEL, run_dir, "run.max_frames=6", f'model.centre_source="{source}"')
+        assert s["frames"] == 6 and s["targets_sent"] > 0
+        entries = [e for e in read_journal(run_dir / "targets.jsonl").entries if e["event"] == "sent"]
+        sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries)
+    assert sent["peak"] != sent["mean"]
+
+
 def test_stale_frames_send_nothing(edge_model: Path, tmp_path: Path) -> None:
     _, s = run_daemon(edge_model, tmp_path, "run.max_frames=3", "targets.latency_budget_ms=0.001")
     assert s["targets_sent"] == 0 and s["received"] == []

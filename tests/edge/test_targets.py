@@ -8,6 +8,7 @@ from edge.targets import (
     Odometer,
     Sighting,
     box_touches_edge,
+    claimed_peaks_px,
     describe_centre_source,
     send_by_x_m,
     spray_point_px,
@@ -306,6 +307,20 @@ def test_the_spray_point_is_halfway_between_head_and_decoder_or_whichever_exists
     assert spray_point_px(None, None, "mean") is None
 
 
+def test_the_peak_source_takes_the_peak_a_detection_holds_else_the_mean() -> None:
+    head, dec, peak = (100.0, 40.0), (110.0, 60.0), (90.0, 45.0)
+    assert spray_point_px(head, dec, "peak", peak) == peak
+    assert spray_point_px(head, dec, "peak", None) == (105.0, 50.0)
+    assert spray_point_px(head, dec, "mean", peak) == (105.0, 50.0)  # other sources ignore the peak
+    boxes = [(0.0, 0.0, 100.0, 100.0), (200.0, 0.0, 300.0, 100.0), (0.0, 200.0, 50.0, 250.0)]
+    peaks = np.array([[20.0, 20.0], [55.0, 45.0], [260.0, 90.0]])
+    # The first box holds the peak nearest its centre (55, 45), not the one nearer a corner; the
+    # third holds none.
+    assert claimed_peaks_px(boxes, peaks) == [(55.0, 45.0), (260.0, 90.0), None]
+    assert claimed_peaks_px(boxes, None) == [None, None, None]
+    assert claimed_peaks_px(boxes, np.zeros((0, 2))) == [None, None, None]
+
+
 def test_the_centre_source_is_described_as_it_is_used() -> None:
     assert (
         describe_centre_source("mean", has_head=True)
@@ -314,6 +329,12 @@ def test_the_centre_source_is_described_as_it_is_used() -> None:
     assert describe_centre_source("model", has_head=True) == "the centre head"
     assert describe_centre_source("decoder", has_head=True) == "the skeleton decoder"
     assert describe_centre_source("mean", has_head=False) == "the skeleton decoder"
+    assert describe_centre_source("peak", has_head=True, has_map=True) == (
+        "the centre map's peak each detection holds, else the mean of the centre head and the skeleton decoder"
+    )
+    assert describe_centre_source("peak", has_head=True, has_map=False) == (
+        "the mean of the centre head and the skeleton decoder"
+    )
 
 
 def test_the_unseen_part_of_the_reach_is_what_the_footprint_leaves_on_each_side() -> None:

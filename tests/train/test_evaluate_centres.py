@@ -45,6 +45,27 @@ def test_the_mean_is_halfway_between_the_heads_and_the_decoders_centre(small_set
         assert head_px != pytest.approx(dec_px)
 
 
+def test_the_peak_source_scores_the_centre_map_peak_each_detection_holds(small_set: Path) -> None:
+    from edge.targets import claimed_peaks_px
+    from train.materials.library import read_rgb
+
+    engine = InferenceEngine(model_path=SHIPPED_MODEL, threads=1)
+    assert engine.centre_map is not None, "the shipped model has a centre map"
+    result = evaluate(engine.infer, small_set, params=EvalParams(centre_source="peak"))
+    held = 0
+    for path, _, models in result.inputs:
+        res = engine.infer(read_rgb(path))
+        peaks = claimed_peaks_px([i.box_xyxy_px for i in res.instances], res.peaks_uv_px)
+        assert len(peaks) == len(models)
+        for m, peak in zip(models, peaks, strict=True):
+            if peak is None:
+                assert m.decoded.centre_method != "peak"  # no peak held: the mean (or the head)
+            else:
+                held += 1
+                assert m.decoded.centre_method == "peak" and m.decoded.centre_px == pytest.approx(peak)
+    assert held > 0, "no detection held a peak on the test images"
+
+
 def test_plant_groups_tell_cut_crowded_and_isolated_plants_apart() -> None:
     boxes = np.array(
         [
