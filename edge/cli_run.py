@@ -202,6 +202,7 @@ def doctor_main(argv: list[str]) -> int:
             cfg.model.centre_source,
             has_head="centres" in eng.output_names,
             has_map=eng.centre_map is not None,
+            peak_weight=cfg.model.peak_weight,
         )
         results.append(
             (

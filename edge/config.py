@@ -164,6 +164,7 @@ def _validate(cfg: Config) -> Config:
         m.centre_source,
         '"mean", "model", "decoder" or "peak"',
     )
+    _check(0 <= m.peak_weight <= 1, "model.peak_weight", m.peak_weight, "in [0, 1] (1 = the peak itself)")
     _check(0 <= t.min_confidence <= 1, "targets.min_confidence", t.min_confidence, "in [0, 1]")
     _check(
         0 < t.latency_budget_ms <= MAX_LATENCY_BUDGET_MS,

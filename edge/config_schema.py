@@ -77,10 +77,15 @@ score_threshold = "model"
 # Where a plant's spray point comes from: "mean" = halfway between the model's centre head (when
 # the file has one: a `centres` output) and the skeleton decoder's centre, either alone where the
 # other has none (their errors partly cancel: edge/models/MODEL_CARD.md); "model" = the centre
-# head alone (else the decoder); "decoder" = always the decoder; "peak" = the peak of the model's
-# plant-centre map that the detection holds (a file with a `centre_map` output; the peak inside
-# its box nearest the box's centre, the one duplicate removal uses), else the mean.
-centre_source = "mean"
+# head alone (else the decoder); "decoder" = always the decoder; "peak" = peak_weight of the way
+# from the mean to the peak of the model's plant-centre map that the detection holds (a file with
+# a `centre_map` output: the peak inside its box nearest the box's centre, the one duplicate
+# removal uses), the mean where it holds none. In a crowd the head's point drifts towards a
+# neighbour; the map still peaks on the plant's own centre (edge/models/MODEL_CARD.md).
+centre_source = "peak"
+# "peak" only: 1 = the peak itself, 0 = the mean (0.75 chosen on replays of seven validation
+# fields: as many hits as 1, a third fewer second targets).
+peak_weight = 0.75
 
 [targets]
 # A track is sent once one of its sightings scored at least this; detections between the
@@ -198,7 +203,8 @@ class ModelConfig:
     path: str = ""
     threads: int = 2
     score_threshold: ScoreThreshold = "model"
-    centre_source: CentreSource = "mean"
+    centre_source: CentreSource = "peak"
+    peak_weight: float = 0.75
 
 
 @dataclass(frozen=True)

@@ -311,18 +311,19 @@ class Daemon:
         head_px = [inst.centre_px for inst in result.instances]
         boxes = [i.box_xyxy_px for i in result.instances]
         peaks_px = claimed_peaks_px(boxes, result.peaks_uv_px) if source == "peak" else [None] * len(boxes)
-        # Where the centre head or the map's peaks alone give every spray point, none needs a
+        # Where the centre head or the map's peaks alone (peak_weight 1) give every spray point, none needs a
         # skeleton: the decoder then runs after the send, for the recording, off the
         # capture-to-target path.
+        weight = self.cfg.model.peak_weight
         no_decoder = (source == "model" and all(c is not None for c in head_px)) or (
-            source == "peak" and all(c is not None for c in peaks_px)
+            source == "peak" and weight >= 1.0 and all(c is not None for c in peaks_px)
         )
         plants = None if no_decoder else self._decode(result)
         t2 = time.perf_counter()
         decoded_px = [None] * len(head_px) if plants is None else [plant.centre_px for plant in plants]
         centres_px = plant_centres_px(
             [
-                spray_point_px(h, d, source, peak)
+                spray_point_px(h, d, source, peak, weight)
                 for h, d, peak in zip(head_px, decoded_px, peaks_px, strict=True)
             ],
             boxes,

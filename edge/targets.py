@@ -176,11 +176,12 @@ def spray_point_px(
     decoded_px: tuple[float, float] | None,
     source: CentreSource,
     peak_px: tuple[float, float] | None = None,
+    peak_weight: float = 1.0,
 ) -> tuple[float, float] | None:
     """A plant's spray point (frame px) under ``model.centre_source``: "mean" halfway between the
     centre head's point and the skeleton decoder's, "model" the head's, "decoder" the decoder's,
-    "peak" the centre-map peak the detection holds (``peak_px``: :func:`claimed_peaks_px`), else
-    the mean; whichever exists where the chosen one is missing (a file without the head, a mask
+    "peak" ``peak_weight`` of the way from the mean to the centre-map peak the detection holds
+    (``peak_px``: :func:`claimed_peaks_px`), the mean where it holds none; whichever exists where the chosen one is missing (a file without the head, a mask
     with no skeleton). The mean is the default. The head alone is the more precise at p50 (own test set,
     v5: 2.8 px against 7.5) and takes the decoder off the capture-to-target path (~8 ms in the
     real loop), but its tail is the longer (p95 46.3 px against 43.0), and in the real loop over
@@ -190,7 +191,11 @@ def spray_point_px(
     (runs/s19/centre_rules.py, v9 on ds-v2-val: head > 30 px off for 23 % of the plants, the held
     peak for 12 %)."""
     if source == "peak" and peak_px is not None:
-        return peak_px
+        rest = spray_point_px(head_px, decoded_px, "mean")
+        if rest is None or peak_weight >= 1.0:
+            return peak_px
+        w = peak_weight
+        return (w * peak_px[0] + (1 - w) * rest[0], w * peak_px[1] + (1 - w) * rest[1])
     if source == "decoder" or head_px is None:
         return decoded_px if decoded_px is not None else head_px
     if source == "model" or decoded_px is None:
@@ -212,12 +217,16 @@ def claimed_peaks_px(
     return out
 
 
-def describe_centre_source(source: CentreSource, *, has_head: bool, has_map: bool = False) -> str:
+def describe_centre_source(
+    source: CentreSource, *, has_head: bool, has_map: bool = False, peak_weight: float = 1.0
+) -> str:
     """Where the spray points of a file with (``has_head``) or without a centre head, with
     (``has_map``) or without a centre map, come from."""
     if source == "peak" and has_map:
         rest = describe_centre_source("mean", has_head=has_head)
-        return f"the centre map's peak each detection holds, else {rest}"
+        if peak_weight >= 1.0:
+            return f"the centre map's peak each detection holds, else {rest}"
+        return f"{peak_weight:g} of the way from {rest} to the centre map's peak each detection holds"
     if not has_head or source == "decoder":
         return "the skeleton decoder"
     return "the centre head" if source == "model" else "the mean of the centre head and the skeleton decoder"

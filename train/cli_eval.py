@@ -44,12 +44,22 @@ def main(argv: list[str]) -> int:
     p.add_argument(
         "--centre-source",
         choices=["mean", "model", "decoder", "peak"],
-        default="mean",
+        default="peak",
         help="the centre a model with a centre head is scored by (as the edge's model.centre_source): "
-        "mean (the edge's default spray point), model (the head alone), decoder, or peak (the "
-        "centre-map peak each detection holds, else the mean)",
+        "peak (the edge's default spray point: --peak-weight of the way from the mean to the "
+        "centre-map peak each detection holds, the mean where none), mean (halfway between head "
+        "and decoder), model (the head alone) or decoder",
+    )
+    p.add_argument(
+        "--peak-weight",
+        type=float,
+        default=0.75,
+        help="with --centre-source peak: 1 = the peak itself, 0 = the mean (the edge's model.peak_weight)",
     )
     a = p.parse_args(argv)
+    if not 0 <= a.peak_weight <= 1:
+        print(f"nutsedge eval: --peak-weight: in [0, 1], got {a.peak_weight}", file=sys.stderr)
+        return 2
     from train.evaluate import format_table, write_result
 
     baselines = ("baseline:exg-otsu", "baseline:green")
@@ -71,6 +81,7 @@ def main(argv: list[str]) -> int:
             category=a.category,
             show=not a.no_progress,
             centre_source=a.centre_source,
+            peak_weight=a.peak_weight,
         )
     except (ModelError, DatasetError, ValueError, OSError) as exc:
         print(f"nutsedge eval: {exc}", file=sys.stderr)
@@ -96,7 +107,8 @@ def _evaluate_with_progress(
     limit: int,
     category: str | None,
     show: bool,
-    centre_source: CentreSource = "mean",
+    centre_source: CentreSource = "peak",
+    peak_weight: float = 0.75,
 ) -> EvalResult:
     """``evaluate`` over the edge's InferenceEngine (or a baseline detector), with a progress
     line (one tick an image)."""
@@ -123,7 +135,11 @@ def _evaluate_with_progress(
             return result
 
         return evaluate(
-            infer, data, limit=limit, category=category, params=EvalParams(centre_source=centre_source)
+            infer,
+            data,
+            limit=limit,
+            category=category,
+            params=EvalParams(centre_source=centre_source, peak_weight=peak_weight),
         )
 
 

@@ -139,7 +139,8 @@ def evaluate(
                 inst.prob_box, params=params.decoder, offset_uv_px=inst.offset_uv_px, score=inst.score
             )
             if params.centre_source == "peak" and peak_px is not None:
-                dec = dataclasses.replace(dec, centre_px=peak_px, centre_method="peak")
+                spray = spray_point_px(inst.centre_px, dec.centre_px, "peak", peak_px, params.peak_weight)
+                dec = dataclasses.replace(dec, centre_px=spray, centre_method="peak")
             elif inst.centre_px is not None and (params.centre_source != "decoder" or dec.centre_px is None):
                 # The head's point, or the mean of head and decoder (spray_point_px's rules).
                 method: CentreMethod = (

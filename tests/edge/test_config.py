@@ -26,7 +26,7 @@ def test_commented_default_is_the_default() -> None:
         ({"model": {"score_threshold": "high"}}, r"model.score_threshold"),
         (
             {"model": {"centre_source": "box"}},
-            r"model.centre_source: must be \"mean\", \"model\" or \"decoder\"",
+            r"model.centre_source: must be \"mean\", \"model\", \"decoder\" or \"peak\"",
         ),
         ({"model": {"threads": True}}, r"model.threads: must be an integer"),
         ({"rerun": {"image_scale": 0}}, r"rerun.image_scale"),

@@ -309,7 +309,14 @@ def test_the_spray_point_is_halfway_between_head_and_decoder_or_whichever_exists
 
 def test_the_peak_source_takes_the_peak_a_detection_holds_else_the_mean() -> None:
     head, dec, peak = (100.0, 40.0), (110.0, 60.0), (90.0, 45.0)
-    assert spray_point_px(head, dec, "peak", peak) == peak
+    assert spray_point_px(head, dec, "peak", peak) == peak  # weight 1: the peak itself
+    assert spray_point_px(head, dec, "peak", peak, 0.75) == pytest.approx(
+        (0.75 * 90 + 0.25 * 105, 0.75 * 45 + 0.25 * 50)
+    )
+    assert spray_point_px(head, None, "peak", peak, 0.5) == pytest.approx(
+        (95.0, 42.5)
+    )  # head alone as the mean
+    assert spray_point_px(head, dec, "peak", peak, 0.0) == pytest.approx((105.0, 50.0))
     assert spray_point_px(head, dec, "peak", None) == (105.0, 50.0)
     assert spray_point_px(head, dec, "mean", peak) == (105.0, 50.0)  # other sources ignore the peak
     boxes = [(0.0, 0.0, 100.0, 100.0), (200.0, 0.0, 300.0, 100.0), (0.0, 200.0, 50.0, 250.0)]
@@ -331,6 +338,10 @@ def test_the_centre_source_is_described_as_it_is_used() -> None:
     assert describe_centre_source("mean", has_head=False) == "the skeleton decoder"
     assert describe_centre_source("peak", has_head=True, has_map=True) == (
         "the centre map's peak each detection holds, else the mean of the centre head and the skeleton decoder"
+    )
+    assert describe_centre_source("peak", has_head=True, has_map=True, peak_weight=0.5) == (
+        "0.5 of the way from the mean of the centre head and the skeleton decoder to the centre map's peak "
+        "each detection holds"
     )
     assert describe_centre_source("peak", has_head=True, has_map=False) == (
         "the mean of the centre head and the skeleton decoder"

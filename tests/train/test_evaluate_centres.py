@@ -51,18 +51,25 @@ def test_the_peak_source_scores_the_centre_map_peak_each_detection_holds(small_s
 
     engine = InferenceEngine(model_path=SHIPPED_MODEL, threads=1)
     assert engine.centre_map is not None, "the shipped model has a centre map"
-    result = evaluate(engine.infer, small_set, params=EvalParams(centre_source="peak"))
+    at_peak = evaluate(engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=1.0))
+    blend = evaluate(engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=0.75))
+    mean = evaluate(engine.infer, small_set, params=EvalParams(centre_source="mean"))
     held = 0
-    for path, _, models in result.inputs:
+    for (path, _, models), (_, _, blends), (_, _, means) in zip(
+        at_peak.inputs, blend.inputs, mean.inputs, strict=True
+    ):
         res = engine.infer(read_rgb(path))
         peaks = claimed_peaks_px([i.box_xyxy_px for i in res.instances], res.peaks_uv_px)
-        assert len(peaks) == len(models)
-        for m, peak in zip(models, peaks, strict=True):
+        assert len(peaks) == len(models) == len(blends) == len(means)
+        for m, b, a, peak in zip(models, blends, means, peaks, strict=True):
             if peak is None:
                 assert m.decoded.centre_method != "peak"  # no peak held: the mean (or the head)
+                assert m.decoded.centre_px == a.decoded.centre_px
             else:
                 held += 1
                 assert m.decoded.centre_method == "peak" and m.decoded.centre_px == pytest.approx(peak)
+                mean_px = np.array(a.decoded.centre_px)
+                assert b.decoded.centre_px == pytest.approx(tuple(0.75 * np.array(peak) + 0.25 * mean_px))
     assert held > 0, "no detection held a peak on the test images"
 
 

@@ -88,8 +88,10 @@ class EvalParams:
     truth_centre_px: float = 15.0
     decoder: DecoderParams = field(default_factory=DecoderParams)
     centre_source: CentreSource = "mean"
-    """Which centre a model with a centre head is scored by: the edge's spray point (its
-    ``model.centre_source``, "mean" by default), the head's ("model") or the decoder's."""
+    """Which centre a model with a centre head is scored by: the mean of head and decoder, the
+    head's ("model"), the decoder's, or the edge's default spray point ("peak": ``peak_weight``
+    of the way from the mean to the centre-map peak the detection holds)."""
+    peak_weight: float = 0.75
 
 
 @dataclass(frozen=True, kw_only=True)
