@@ -80,19 +80,26 @@ def test_bounded_run_sends_targets_the_autopilot_receives(edge_model: Path, tmp_
         rrd_verify(Path(path))
 
 
+def _sent_by_source(model: Path, root: Path, sources: tuple[str, ...], frames: int) -> dict[str, list]:  # type: ignore[type-arg]
+    """The sorted (x, y) cart points the daemon sent over the same ``frames`` frames, per
+    ``model.centre_source``."""
+    sent = {}
+    for source in sources:
+        run_dir = root / source
+        _, s = run_daemon(model, run_dir, f"run.max_frames={frames}", f'model.centre_source="{source}"')
+        assert s["frames"] == frames and s["targets_sent"] > 0
+        entries = [e for e in read_journal(run_dir / "targets.jsonl").entries if e["event"] == "sent"]
+        sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries)
+    return sent
+
+
 def test_centre_source_picks_the_centre_head_the_decoder_or_their_mean(
     edge_model_centres: Path, tmp_path: Path
 ) -> None:
     """A model with a centre head sprays at the head's centres with ``model.centre_source =
     "model"``, at the decoder's with "decoder", and at neither with "mean" (halfway between), on
     the same frames."""
-    sent = {}
-    for source in ("model", "decoder", "mean"):
-        run_dir = tmp_path / source
-        _, s = run_daemon(edge_model_centres, run_dir, "run.max_frames=4", f'model.centre_source="{source}"')
-        assert s["frames"] == 4 and s["targets_sent"] > 0
-        entries = [e for e in read_journal(run_dir / "targets.jsonl").entries if e["event"] == "sent"]
-        sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries)
+    sent = _sent_by_source(edge_model_centres, tmp_path, ("model", "decoder", "mean"), frames=4)
     assert sent["model"] != sent["decoder"]
     assert sent["mean"] != sent["model"] and sent["mean"] != sent["decoder"]
 
@@ -102,13 +109,7 @@ def test_the_peak_source_sprays_at_the_centre_maps_peaks(tmp_path: Path) -> None
     points than with "mean" on the same frames, and still sends."""
     from edge.inference import SHIPPED_MODEL
 
-    sent = {}
-    for source in ("peak", "mean"):
-        run_dir = tmp_path / source
-        _, s = run_daemon(SHIPPED_MODEL, run_dir, "run.max_frames=6", f'model.centre_source="{source}"')
-        assert s["frames"] == 6 and s["targets_sent"] > 0
-        entries = [e for e in read_journal(run_dir / "targets.jsonl").entries if e["event"] == "sent"]
-        sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries)
+    sent = _sent_by_source(SHIPPED_MODEL, tmp_path, ("peak", "mean"), frames=6)
     assert sent["peak"] != sent["mean"]
 
 
