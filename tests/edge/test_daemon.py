@@ -80,14 +80,18 @@ def test_bounded_run_sends_targets_the_autopilot_receives(edge_model: Path, tmp_
         rrd_verify(Path(path))
 
 
-def _sent_by_source(model: Path, root: Path, sources: tuple[str, ...], frames: int) -> dict[str, list]:  # type: ignore[type-arg]
+def _sent_by_source(
+    model: Path, root: Path, sources: tuple[str, ...], frames: int, *extra: str
+) -> dict[str, list]:  # type: ignore[type-arg]
     """The sorted (x, y) cart points the daemon sent over the same ``frames`` frames, per
     ``model.centre_source``."""
     sent = {}
     for source in sources:
         run_dir = root / source
-        _, s = run_daemon(model, run_dir, f"run.max_frames={frames}", f'model.centre_source="{source}"')
-        assert s["frames"] == frames and s["targets_sent"] > 0
+        _, s = run_daemon(
+            model, run_dir, f"run.max_frames={frames}", f'model.centre_source="{source}"', *extra
+        )
+        assert s["frames"] == frames and s["targets_sent"] > 0, (s["targets_dropped"], s["detections"])
         entries = [e for e in read_journal(run_dir / "targets.jsonl").entries if e["event"] == "sent"]
         sent[source] = sorted((e["x_cart_m"], e["y_cart_m"]) for e in entries)
     return sent
@@ -109,7 +113,10 @@ def test_the_peak_source_sprays_at_the_centre_maps_peaks(tmp_path: Path) -> None
     points than with "mean" on the same frames, and still sends."""
     from edge.inference import SHIPPED_MODEL
 
-    sent = _sent_by_source(SHIPPED_MODEL, tmp_path, ("peak", "mean"), frames=6)
+    # Started with the demo field's first plants (1.33 m, 1.47 m) in view, every sighting sent
+    # at once: a few frames of a slow model still see and send them.
+    extra = ("sim.start_x_m=1.1", "targets.confirm_hits=1")
+    sent = _sent_by_source(SHIPPED_MODEL, tmp_path, ("peak", "mean"), 6, *extra)
     assert sent["peak"] != sent["mean"]
 
 
