@@ -267,7 +267,7 @@ class Daemon:
         motion = self.parts.link.motion()
         return motion.ground_speed_mps if motion is not None else self.cfg.targets.fallback_speed_mps
 
-    def _send_by_x_m(self, frame: Frame) -> float:
+    def _send_by_x_m(self, frame: Frame, speed_mps: float) -> float:
         """Where a held plant must be sent from (edge/targets.py ``send_by_x_m``) at the cart's
         speed now, with the longest capture-to-target latency (capped at the latency budget: an
         older frame sends nothing anyway) and the longest interval between frames of the last
@@ -285,7 +285,7 @@ class Daemon:
         return send_by_x_m(
             view_near_x_m=self._view_near_x_m,
             spray_radius_m=t.spray_radius_m,
-            speed_mps=self._speed_mps(),
+            speed_mps=speed_mps,
             latency_s=min(latency_ms, t.latency_budget_ms) / 1e3,
             frame_interval_s=max(intervals_ns, default=0) / 1e9,
         )
@@ -328,7 +328,8 @@ class Daemon:
             ],
             boxes,
         )
-        self.odometer.advance(time.monotonic_ns(), self._speed_mps())
+        speed_mps = self._speed_mps()
+        self.odometer.advance(time.monotonic_ns(), speed_mps)
         s_capture = self.odometer.at(frame.t_mono_ns)
         grounded, sightings = grounded_sightings(
             ground_cart_m=p.camera.pixel_to_ground(centres_px),
@@ -341,7 +342,9 @@ class Daemon:
             t_capture_ns=frame.t_mono_ns,
             cut_margin_px=self._cut_margin_px,
         )
-        updates = self.associator.update(sightings, s_capture, send_by_x_m=self._send_by_x_m(frame))
+        updates = self.associator.update(
+            sightings, s_capture, send_by_x_m=self._send_by_x_m(frame, speed_mps)
+        )
         # Each detection's track (target) id, -1 for one not on the ground: its colour in Rerun.
         track_ids = np.full(len(result.instances), -1, np.int64)
         for u in updates:

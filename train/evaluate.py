@@ -133,20 +133,27 @@ def evaluate(
         res = infer(rgb)
         t_infer += time.perf_counter() - t0
         model = []
-        peaks_px = claimed_peaks_px([i.box_xyxy_px for i in res.instances], getattr(res, "peaks_uv_px", None))
+        boxes = [i.box_xyxy_px for i in res.instances]
+        peaks_px = (
+            claimed_peaks_px(boxes, res.peaks_uv_px)
+            if params.centre_source == "peak"
+            else [None] * len(boxes)
+        )
         for inst, peak_px in zip(res.instances, peaks_px, strict=True):
             dec = decode_instance(
                 inst.prob_box, params=params.decoder, offset_uv_px=inst.offset_uv_px, score=inst.score
             )
-            if params.centre_source == "peak" and peak_px is not None:
-                spray = spray_point_px(inst.centre_px, dec.centre_px, "peak", peak_px, params.peak_weight)
-                dec = dataclasses.replace(dec, centre_px=spray, centre_method="peak")
+            # The held peak's blend, the head's point, or the mean of head and decoder
+            # (spray_point_px's rules); the decoder's own centre otherwise.
+            method: CentreMethod | None = None
+            if peak_px is not None:
+                method = "peak"
             elif inst.centre_px is not None and (params.centre_source != "decoder" or dec.centre_px is None):
-                # The head's point, or the mean of head and decoder (spray_point_px's rules).
-                method: CentreMethod = (
-                    "head" if params.centre_source == "model" or dec.centre_px is None else "mean"
+                method = "head" if params.centre_source == "model" or dec.centre_px is None else "mean"
+            if method is not None:
+                spray = spray_point_px(
+                    inst.centre_px, dec.centre_px, params.centre_source, peak_px, params.peak_weight
                 )
-                spray = spray_point_px(inst.centre_px, dec.centre_px, params.centre_source)
                 dec = dataclasses.replace(dec, centre_px=spray, centre_method=method)
             model.append(
                 ModelPlant(
