@@ -7,9 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 scripts/train_stage11.sh  # its data, and stage 11 itself (the start) unless DATA_ONLY=1
-[ -f data/lib-train9/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train9 --templates 60 --backgrounds 24 --seed 41
-[ -f data/ds-v11-train/coco_sp.json ] || $BIN/nutsedge synth images --library data/lib-train9 --out data/ds-v11-train -n 1200 \
-    --seed 41 --background-pool 8 --appearance configs/appearance/edge.toml --density 8,30
-[ "${DATA_ONLY:-0}" = 1 ] && exit 0
 . scripts/_train_or_resume.sh
+fresh_set lib-train9 ds-v11-train 41 1200 8,30
+[ "${DATA_ONLY:-0}" = 1 ] && exit 0
 train configs/edge_v4_stage12.toml runs/edge-v4c

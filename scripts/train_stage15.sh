@@ -6,9 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 scripts/train_stage14.sh  # its data, and stage 14 itself (the start) unless DATA_ONLY=1
-[ -f data/lib-train10/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train10 --templates 60 --backgrounds 24 --seed 43
-[ -f data/ds-v12-train/coco_sp.json ] || $BIN/nutsedge synth images --library data/lib-train10 --out data/ds-v12-train -n 1200 \
-    --seed 43 --background-pool 8 --appearance configs/appearance/edge.toml --density 8,30
-[ "${DATA_ONLY:-0}" = 1 ] && exit 0
 . scripts/_train_or_resume.sh
+fresh_set lib-train10 ds-v12-train 43 1200 8,30
+[ "${DATA_ONLY:-0}" = 1 ] && exit 0
 train configs/edge_v4_stage15.toml runs/edge-v4f

@@ -7,9 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 scripts/train_stage15.sh  # its data, and stage 15 itself (the start) unless DATA_ONLY=1
-[ -f data/lib-train11/manifest.json ] || $BIN/nutsedge materials procedural --out data/lib-train11 --templates 60 --backgrounds 24 --seed 47
-[ -f data/ds-v13-train/coco_sp.json ] || $BIN/nutsedge synth images --library data/lib-train11 --out data/ds-v13-train -n 1200 \
-    --seed 47 --background-pool 8 --appearance configs/appearance/edge.toml --density 8,30
-[ "${DATA_ONLY:-0}" = 1 ] && exit 0
 . scripts/_train_or_resume.sh
+fresh_set lib-train11 ds-v13-train 47 1200 8,30
+[ "${DATA_ONLY:-0}" = 1 ] && exit 0
 train configs/edge_v4_stage16.toml runs/edge-v4g
