@@ -203,6 +203,7 @@ def doctor_main(argv: list[str]) -> int:
             has_head="centres" in eng.output_names,
             has_map=eng.centre_map is not None,
             peak_weight=cfg.model.peak_weight,
+            blend=cfg.model.peak_blend,
         )
         results.append(
             (

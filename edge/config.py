@@ -21,6 +21,7 @@ from edge.config_schema import (
     CENTRE_SOURCES,
     DEFAULT_TOML,
     LINK_MODES,
+    PEAK_BLENDS,
     CameraConfig,
     Config,
     LinkConfig,
@@ -165,6 +166,7 @@ def _validate(cfg: Config) -> Config:
         '"mean", "model", "decoder" or "peak"',
     )
     _check(0 <= m.peak_weight <= 1, "model.peak_weight", m.peak_weight, "in [0, 1] (1 = the peak itself)")
+    _check(m.peak_blend in PEAK_BLENDS, "model.peak_blend", m.peak_blend, '"mean", "model" or "decoder"')
     _check(0 <= t.min_confidence <= 1, "targets.min_confidence", t.min_confidence, "in [0, 1]")
     _check(
         0 < t.latency_budget_ms <= MAX_LATENCY_BUDGET_MS,

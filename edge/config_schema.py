@@ -21,6 +21,11 @@ the other has none), the head alone, the decoder alone, or the centre-map peak t
 holds (else the mean) (edge.targets.spray_point_px)."""
 CENTRE_SOURCES: tuple[CentreSource, ...] = get_args(CentreSource)
 
+PeakBlend = Literal["mean", "model", "decoder"]
+"""``model.peak_blend``: what the "peak" spray point is blended with (``peak_weight`` of the way
+from it to the peak), and where a detection holds no peak: one of the other spray points."""
+PEAK_BLENDS: tuple[PeakBlend, ...] = get_args(PeakBlend)
+
 ScoreThreshold = Literal["model"] | float
 """``model.score_threshold``: a number in [0, 1], or "model" for the one the model file carries."""
 
@@ -78,14 +83,18 @@ score_threshold = "model"
 # the file has one: a `centres` output) and the skeleton decoder's centre, either alone where the
 # other has none (their errors partly cancel: edge/models/MODEL_CARD.md); "model" = the centre
 # head alone (else the decoder); "decoder" = always the decoder; "peak" = peak_weight of the way
-# from the mean to the peak of the model's plant-centre map that the detection holds (a file with
-# a `centre_map` output: the peak inside its box nearest the box's centre, the one duplicate
-# removal uses), the mean where it holds none. In a crowd the head's point drifts towards a
+# from peak_blend's point to the peak of the model's plant-centre map that the detection holds (a
+# file with a `centre_map` output: the peak inside its box nearest the box's centre, the one
+# duplicate removal uses), peak_blend's point where it holds none. In a crowd the head's point drifts towards a
 # neighbour; the map still peaks on the plant's own centre (edge/models/MODEL_CARD.md).
 centre_source = "peak"
 # "peak" only: 1 = the peak itself, 0 = the mean (0.75 chosen on replays of seven validation
 # fields: as many hits as 1, a third fewer second targets).
 peak_weight = 0.75
+# "peak" only: the point blended with the peak, "mean", "model" (the centre head) or "decoder".
+# "model" keeps the skeleton decoder off the capture-to-target path (it then runs after the
+# send, for the recording).
+peak_blend = "mean"
 
 [targets]
 # A track is sent once one of its sightings scored at least this; detections between the
@@ -205,6 +214,7 @@ class ModelConfig:
     score_threshold: ScoreThreshold = "model"
     centre_source: CentreSource = "peak"
     peak_weight: float = 0.75
+    peak_blend: PeakBlend = "mean"
 
 
 @dataclass(frozen=True)

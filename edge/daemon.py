@@ -54,6 +54,7 @@ from edge.targets import (
     Odometer,
     claimed_peaks_px,
     grounded_sightings,
+    needs_decoder,
     plant_centres_px,
     send_by_x_m,
     spray_point_px,
@@ -311,19 +312,19 @@ class Daemon:
         head_px = [inst.centre_px for inst in result.instances]
         boxes = [i.box_xyxy_px for i in result.instances]
         peaks_px = claimed_peaks_px(boxes, result.peaks_uv_px) if source == "peak" else [None] * len(boxes)
-        # Where the centre head or the map's peaks alone (peak_weight 1) give every spray point, none needs a
-        # skeleton: the decoder then runs after the send, for the recording, off the
-        # capture-to-target path.
-        weight = self.cfg.model.peak_weight
-        no_decoder = (source == "model" and all(c is not None for c in head_px)) or (
-            source == "peak" and weight >= 1.0 and all(c is not None for c in peaks_px)
+        # Where the centre head or the map's peaks (peak_weight 1, or blended with the head) give
+        # every spray point, none needs a skeleton: the decoder then runs after the send, for the
+        # recording, off the capture-to-target path.
+        weight, blend = self.cfg.model.peak_weight, self.cfg.model.peak_blend
+        no_decoder = not any(
+            needs_decoder(h, peak, source, weight, blend) for h, peak in zip(head_px, peaks_px, strict=True)
         )
         plants = None if no_decoder else self._decode(result)
         t2 = time.perf_counter()
         decoded_px = [None] * len(head_px) if plants is None else [plant.centre_px for plant in plants]
         centres_px = plant_centres_px(
             [
-                spray_point_px(h, d, source, peak, weight)
+                spray_point_px(h, d, source, peak, weight, blend)
                 for h, d, peak in zip(head_px, decoded_px, peaks_px, strict=True)
             ],
             boxes,

@@ -73,7 +73,7 @@ import numpy.typing as npt
 from edge.centre_map import claimed_peak
 
 if TYPE_CHECKING:
-    from edge.config_schema import CentreSource, TargetsConfig
+    from edge.config_schema import CentreSource, PeakBlend, TargetsConfig
 
 
 class Odometer:
@@ -177,12 +177,14 @@ def spray_point_px(
     source: CentreSource,
     peak_px: tuple[float, float] | None = None,
     peak_weight: float = 1.0,
+    blend: PeakBlend = "mean",
 ) -> tuple[float, float] | None:
     """A plant's spray point (frame px) under ``model.centre_source``: "mean" halfway between the
     centre head's point and the skeleton decoder's, "model" the head's, "decoder" the decoder's,
-    "peak" ``peak_weight`` of the way from the mean to the centre-map peak the detection holds
-    (``peak_px``: :func:`claimed_peaks_px`), the mean where it holds none; whichever exists where the chosen one is missing (a file without the head, a mask
-    with no skeleton). The mean is the default. The head alone is the more precise at p50 (own test set,
+    "peak" ``peak_weight`` of the way from ``blend``'s point (``model.peak_blend``: one of the
+    other three) to the centre-map peak the detection holds (``peak_px``:
+    :func:`claimed_peaks_px`), ``blend``'s point where it holds none; whichever exists where the
+    chosen one is missing (a file without the head, a mask with no skeleton). The mean is the default. The head alone is the more precise at p50 (own test set,
     v5: 2.8 px against 7.5) and takes the decoder off the capture-to-target path (~8 ms in the
     real loop), but its tail is the longer (p95 46.3 px against 43.0), and in the real loop over
     the four test fields (2 repeats, 2026-12-21) it hit 409 of 416 plant passes at 1 m/s where the
@@ -190,8 +192,10 @@ def spray_point_px(
     the mean) drifts towards a neighbour while the map still peaks on the plant's own centre
     (runs/s19/centre_rules.py, v9 on ds-v2-val: head > 30 px off for 23 % of the plants, the held
     peak for 12 %)."""
-    if source == "peak" and peak_px is not None:
-        rest = spray_point_px(head_px, decoded_px, "mean")
+    if source == "peak":
+        rest = spray_point_px(head_px, decoded_px, blend)
+        if peak_px is None:
+            return rest
         if rest is None or peak_weight >= 1.0:
             return peak_px
         w = peak_weight
@@ -201,6 +205,23 @@ def spray_point_px(
     if source == "model" or decoded_px is None:
         return head_px
     return ((head_px[0] + decoded_px[0]) / 2, (head_px[1] + decoded_px[1]) / 2)
+
+
+def needs_decoder(
+    head_px: tuple[float, float] | None,
+    peak_px: tuple[float, float] | None,
+    source: CentreSource,
+    peak_weight: float = 1.0,
+    blend: PeakBlend = "mean",
+) -> bool:
+    """Whether :func:`spray_point_px` needs the skeleton decoder's point for this detection: not
+    for the peak itself (``peak_weight`` 1, a peak held), nor where the point it uses is the centre
+    head's and the detection has one."""
+    if source == "peak":
+        if peak_px is not None and peak_weight >= 1.0:
+            return False
+        source = blend
+    return not (source == "model" and head_px is not None)
 
 
 def claimed_peaks_px(
@@ -218,12 +239,19 @@ def claimed_peaks_px(
 
 
 def describe_centre_source(
-    source: CentreSource, *, has_head: bool, has_map: bool = False, peak_weight: float = 1.0
+    source: CentreSource,
+    *,
+    has_head: bool,
+    has_map: bool = False,
+    peak_weight: float = 1.0,
+    blend: PeakBlend = "mean",
 ) -> str:
     """Where the spray points of a file with (``has_head``) or without a centre head, with
     (``has_map``) or without a centre map, come from."""
-    if source == "peak" and has_map:
-        rest = describe_centre_source("mean", has_head=has_head)
+    if source == "peak" and not has_map:
+        return describe_centre_source(blend, has_head=has_head)
+    if source == "peak":
+        rest = describe_centre_source(blend, has_head=has_head)
         if peak_weight >= 1.0:
             return f"the centre map's peak each detection holds, else {rest}"
         return f"{peak_weight:g} of the way from {rest} to the centre map's peak each detection holds"

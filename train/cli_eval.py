@@ -21,7 +21,7 @@ if TYPE_CHECKING:
 
     import numpy as np
 
-    from edge.config_schema import CentreSource
+    from edge.config_schema import CentreSource, PeakBlend
     from train.evaluate import EvalResult
 
 
@@ -46,15 +46,21 @@ def main(argv: list[str]) -> int:
         choices=["mean", "model", "decoder", "peak"],
         default="peak",
         help="the centre a model with a centre head is scored by (as the edge's model.centre_source): "
-        "peak (the edge's default spray point: --peak-weight of the way from the mean to the "
-        "centre-map peak each detection holds, the mean where none), mean (halfway between head "
+        "peak (the edge's default spray point: --peak-weight of the way from --peak-blend's point to "
+        "the centre-map peak each detection holds, that point where none), mean (halfway between head "
         "and decoder), model (the head alone) or decoder",
     )
     p.add_argument(
         "--peak-weight",
         type=float,
         default=0.75,
-        help="with --centre-source peak: 1 = the peak itself, 0 = the mean (the edge's model.peak_weight)",
+        help="with --centre-source peak: 1 = the peak itself, 0 = --peak-blend's point (the edge's model.peak_weight)",
+    )
+    p.add_argument(
+        "--peak-blend",
+        choices=["mean", "model", "decoder"],
+        default="mean",
+        help="with --centre-source peak: the point blended with the peak (the edge's model.peak_blend)",
     )
     a = p.parse_args(argv)
     if not 0 <= a.peak_weight <= 1:
@@ -82,6 +88,7 @@ def main(argv: list[str]) -> int:
             show=not a.no_progress,
             centre_source=a.centre_source,
             peak_weight=a.peak_weight,
+            peak_blend=a.peak_blend,
         )
     except (ModelError, DatasetError, ValueError, OSError) as exc:
         print(f"nutsedge eval: {exc}", file=sys.stderr)
@@ -109,6 +116,7 @@ def _evaluate_with_progress(
     show: bool,
     centre_source: CentreSource = "peak",
     peak_weight: float = 0.75,
+    peak_blend: PeakBlend = "mean",
 ) -> EvalResult:
     """``evaluate`` over the edge's InferenceEngine (or a baseline detector), with a progress
     line (one tick an image)."""
@@ -139,7 +147,7 @@ def _evaluate_with_progress(
             data,
             limit=limit,
             category=category,
-            params=EvalParams(centre_source=centre_source, peak_weight=peak_weight),
+            params=EvalParams(centre_source=centre_source, peak_weight=peak_weight, peak_blend=peak_blend),
         )
 
 

@@ -146,13 +146,19 @@ def evaluate(
             # The held peak's blend, the head's point, or the mean of head and decoder
             # (spray_point_px's rules); the decoder's own centre otherwise.
             method: CentreMethod | None = None
+            mode = params.peak_blend if params.centre_source == "peak" else params.centre_source
             if peak_px is not None:
                 method = "peak"
-            elif inst.centre_px is not None and (params.centre_source != "decoder" or dec.centre_px is None):
-                method = "head" if params.centre_source == "model" or dec.centre_px is None else "mean"
+            elif inst.centre_px is not None and (mode != "decoder" or dec.centre_px is None):
+                method = "head" if mode == "model" or dec.centre_px is None else "mean"
             if method is not None:
                 spray = spray_point_px(
-                    inst.centre_px, dec.centre_px, params.centre_source, peak_px, params.peak_weight
+                    inst.centre_px,
+                    dec.centre_px,
+                    params.centre_source,
+                    peak_px,
+                    params.peak_weight,
+                    params.peak_blend,
                 )
                 dec = dataclasses.replace(dec, centre_px=spray, centre_method=method)
             model.append(

@@ -69,6 +69,7 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "model.score_threshold": ['"high"', "1.5", "-0.1"],
     "model.centre_source": ['"box"', "1"],
     "model.peak_weight": ["-0.1", "1.5", '"half"'],
+    "model.peak_blend": ['"peak"', '"head"', "1"],
     "targets.min_confidence": ["-0.1", "1.01"],
     "targets.latency_budget_ms": ["0", "-100", "1e9"],
     "targets.reach_y_m": ["[0.35, -0.35]", "[0.1, 0.1]"],

@@ -10,6 +10,7 @@ from edge.targets import (
     box_touches_edge,
     claimed_peaks_px,
     describe_centre_source,
+    needs_decoder,
     send_by_x_m,
     spray_point_px,
     unseen_reach_m,
@@ -328,6 +329,33 @@ def test_the_peak_source_takes_the_peak_a_detection_holds_else_the_mean() -> Non
     assert claimed_peaks_px(boxes, np.zeros((0, 2))) == [None, None, None]
 
 
+def test_the_peak_is_blended_with_the_point_peak_blend_names() -> None:
+    head, dec, peak = (100.0, 40.0), (110.0, 60.0), (90.0, 44.0)
+    assert spray_point_px(head, dec, "peak", peak, 0.75, "model") == pytest.approx(
+        (0.75 * 90 + 0.25 * 100, 0.75 * 44 + 0.25 * 40)
+    )
+    assert spray_point_px(head, dec, "peak", peak, 0.5, "decoder") == pytest.approx((100.0, 52.0))
+    # No peak held: the blend's own point, not the mean.
+    assert spray_point_px(head, dec, "peak", None, 0.75, "model") == head
+    assert spray_point_px(head, dec, "peak", None, 0.75, "decoder") == dec
+    # No head (a file without one): the decoder, as for "model" alone.
+    assert spray_point_px(None, dec, "peak", None, 0.75, "model") == dec
+
+
+def test_the_decoder_is_needed_only_where_a_spray_point_uses_it() -> None:
+    head, peak = (100.0, 40.0), (90.0, 44.0)
+    assert needs_decoder(head, peak, "peak", 0.75, "mean")
+    assert not needs_decoder(head, peak, "peak", 0.75, "model")
+    assert not needs_decoder(head, None, "peak", 0.75, "model")
+    assert needs_decoder(None, peak, "peak", 0.75, "model")  # no head: the decoder's point
+    assert not needs_decoder(None, peak, "peak", 1.0, "mean")  # the peak itself
+    assert needs_decoder(head, None, "peak", 1.0, "mean")  # no peak: the mean
+    assert needs_decoder(head, peak, "peak", 0.75, "decoder")
+    assert not needs_decoder(head, None, "model")
+    assert needs_decoder(None, None, "model")
+    assert needs_decoder(head, None, "mean") and needs_decoder(head, None, "decoder")
+
+
 def test_the_centre_source_is_described_as_it_is_used() -> None:
     assert (
         describe_centre_source("mean", has_head=True)
@@ -346,6 +374,10 @@ def test_the_centre_source_is_described_as_it_is_used() -> None:
     assert describe_centre_source("peak", has_head=True, has_map=False) == (
         "the mean of the centre head and the skeleton decoder"
     )
+    assert describe_centre_source("peak", has_head=True, has_map=True, peak_weight=0.75, blend="model") == (
+        "0.75 of the way from the centre head to the centre map's peak each detection holds"
+    )
+    assert describe_centre_source("peak", has_head=True, has_map=False, blend="model") == "the centre head"
 
 
 def test_the_unseen_part_of_the_reach_is_what_the_footprint_leaves_on_each_side() -> None:

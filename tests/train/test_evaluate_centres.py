@@ -73,6 +73,27 @@ def test_the_peak_source_scores_the_centre_map_peak_each_detection_holds(small_s
     assert held > 0, "no detection held a peak on the test images"
 
 
+def test_the_peak_blended_with_the_head_scores_the_heads_point_where_no_peak_is_held(small_set: Path) -> None:
+    engine = InferenceEngine(model_path=SHIPPED_MODEL, threads=1)
+    blend = evaluate(
+        engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=0.75, peak_blend="model")
+    )
+    at_peak = evaluate(engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=1.0))
+    head = evaluate(engine.infer, small_set, params=EvalParams(centre_source="model"))
+    held = 0
+    for (_, _, blends), (_, _, peaks), (_, _, heads) in zip(
+        blend.inputs, at_peak.inputs, head.inputs, strict=True
+    ):
+        for b, p, h in zip(blends, peaks, heads, strict=True):
+            if p.decoded.centre_method == "peak":
+                held += 1
+                want = 0.75 * np.array(p.decoded.centre_px) + 0.25 * np.array(h.decoded.centre_px)
+                assert b.decoded.centre_px == pytest.approx(tuple(want))
+            else:
+                assert b.decoded.centre_px == h.decoded.centre_px and b.decoded.centre_method == "head"
+    assert held > 0
+
+
 def test_plant_groups_tell_cut_crowded_and_isolated_plants_apart() -> None:
     boxes = np.array(
         [

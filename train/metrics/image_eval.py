@@ -21,7 +21,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from edge.config_schema import CentreSource
+from edge.config_schema import CentreSource, PeakBlend
 from edge.skeleton import DecodedPlant, DecoderParams, decode_instance
 from train.metrics.matching import DEFAULT_MATCH_IOU, box_iou_matrix, match_boxes
 from train.metrics.rates import DensityCounts, Weighted, density_counts, size_weighted
@@ -90,8 +90,9 @@ class EvalParams:
     centre_source: CentreSource = "mean"
     """Which centre a model with a centre head is scored by: the mean of head and decoder, the
     head's ("model"), the decoder's, or the edge's default spray point ("peak": ``peak_weight``
-    of the way from the mean to the centre-map peak the detection holds)."""
+    of the way from ``peak_blend``'s point to the centre-map peak the detection holds)."""
     peak_weight: float = 0.75
+    peak_blend: PeakBlend = "mean"
 
 
 @dataclass(frozen=True, kw_only=True)
