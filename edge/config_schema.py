@@ -93,8 +93,10 @@ centre_source = "peak"
 peak_weight = 0.75
 # "peak" only: the point blended with the peak, "mean", "model" (the centre head) or "decoder".
 # "model" keeps the skeleton decoder off the capture-to-target path (it then runs after the
-# send, for the recording).
-peak_blend = "mean"
+# send, for the recording): on seven validation fields in the real loop (2 runs each, 2026-12-21)
+# 52 more hits of 1 012 plant passes at 2 m/s than "mean", the same at 1 m/s
+# (edge/models/MODEL_CARD.md).
+peak_blend = "model"
 
 [targets]
 # A track is sent once one of its sightings scored at least this; detections between the
@@ -214,7 +216,7 @@ class ModelConfig:
     score_threshold: ScoreThreshold = "model"
     centre_source: CentreSource = "peak"
     peak_weight: float = 0.75
-    peak_blend: PeakBlend = "mean"
+    peak_blend: PeakBlend = "model"
 
 
 @dataclass(frozen=True)

@@ -59,7 +59,7 @@ def main(argv: list[str]) -> int:
     p.add_argument(
         "--peak-blend",
         choices=["mean", "model", "decoder"],
-        default="mean",
+        default="model",
         help="with --centre-source peak: the point blended with the peak (the edge's model.peak_blend)",
     )
     a = p.parse_args(argv)
@@ -116,7 +116,7 @@ def _evaluate_with_progress(
     show: bool,
     centre_source: CentreSource = "peak",
     peak_weight: float = 0.75,
-    peak_blend: PeakBlend = "mean",
+    peak_blend: PeakBlend = "model",
 ) -> EvalResult:
     """``evaluate`` over the edge's InferenceEngine (or a baseline detector), with a progress
     line (one tick an image)."""

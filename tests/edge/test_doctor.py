@@ -19,18 +19,15 @@ def test_an_uncalibrated_camera_is_a_warning_and_doctor_exits_0(
     assert not any(line.startswith("FAIL") for line in out.splitlines()), out
     assert {"ok   config", "ok   model", "ok   camera", "ok   link"} <= lines, out
     # It says where the spray point comes from: with the default centre_source ("peak", weight
-    # 0.75), three quarters of the way from the mean of the shipped model's centre head and the
-    # decoder to the peak of its centre map each detection holds.
+    # 0.75, blended with the head), three quarters of the way from the shipped model's centre head
+    # to the peak of its centre map each detection holds.
     from edge.config import Config
     from edge.inference import InferenceEngine
     from edge.parts import model_path
 
     eng = InferenceEngine(model_path=model_path(Config()), threads=1)
     assert "centres" in eng.output_names and eng.centre_map is not None
-    expected = (
-        "0.75 of the way from the mean of the centre head and the skeleton decoder "
-        "to the centre map's peak each detection holds"
-    )
+    expected = "0.75 of the way from the centre head to the centre map's peak each detection holds"
     assert f"centres from {expected}" in out, out
     assert rc == 0
 

@@ -51,8 +51,12 @@ def test_the_peak_source_scores_the_centre_map_peak_each_detection_holds(small_s
 
     engine = InferenceEngine(model_path=SHIPPED_MODEL, threads=1)
     assert engine.centre_map is not None, "the shipped model has a centre map"
-    at_peak = evaluate(engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=1.0))
-    blend = evaluate(engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=0.75))
+    at_peak = evaluate(
+        engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=1.0, peak_blend="mean")
+    )
+    blend = evaluate(
+        engine.infer, small_set, params=EvalParams(centre_source="peak", peak_weight=0.75, peak_blend="mean")
+    )
     mean = evaluate(engine.infer, small_set, params=EvalParams(centre_source="mean"))
     held = 0
     for (path, _, models), (_, _, blends), (_, _, means) in zip(

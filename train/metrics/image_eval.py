@@ -92,7 +92,7 @@ class EvalParams:
     head's ("model"), the decoder's, or the edge's default spray point ("peak": ``peak_weight``
     of the way from ``peak_blend``'s point to the centre-map peak the detection holds)."""
     peak_weight: float = 0.75
-    peak_blend: PeakBlend = "mean"
+    peak_blend: PeakBlend = "model"
 
 
 @dataclass(frozen=True, kw_only=True)
