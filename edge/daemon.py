@@ -23,11 +23,14 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from edge.capture import Frame
 from edge.config import Config
@@ -366,17 +369,18 @@ class Daemon:
         self.stats.dropped.update(sent.dropped)
         t3 = time.perf_counter()
         latency_ms = (time.monotonic_ns() - frame.t_mono_ns) / 1e6
-        decode_ms = (t2 - t1) * 1e3
-        if plants is None:
-            plants = self._decode(result)
-            decode_ms = (time.perf_counter() - t3) * 1e3
         timings = {
             "frame_age": frame_age_ms,
             **result.timings_ms,
-            "decode": decode_ms,
+            **({} if plants is None else {"decode": (t2 - t1) * 1e3}),
             "targets": (t3 - t2) * 1e3,
             "capture_to_targets": latency_ms,
         }
+        # Skeletons no spray point needed are decoded on the recorder's thread, when it draws the
+        # frame: the loop goes on to the next frame (and a frame the recorder drops is never decoded).
+        skeletons_px: list[npt.NDArray[np.float32]] | Callable[[], list[npt.NDArray[np.float32]]] = (
+            partial(self._skeletons_px, result) if plants is None else [plant.segments_px for plant in plants]
+        )
         self.stats.count_frame(
             frame_index=frame.index,
             t_capture_ns=frame.t_mono_ns,
@@ -392,7 +396,7 @@ class Daemon:
                 boxes_xyxy_px=np.array(boxes, np.float32).reshape(-1, 4),
                 scores=np.array([i.score for i in result.instances], np.float32),
                 masks=[(i.prob_box, i.offset_uv_px) for i in result.instances],
-                skeletons_px=[plant.segments_px for plant in plants],
+                skeletons_px=skeletons_px,
                 centres_px=centres_px,
                 track_ids=track_ids,
                 peaks_px=result.peaks_uv_px,
@@ -410,6 +414,11 @@ class Daemon:
             ),
             cart_odom_m=s_capture,
         )
+
+    @classmethod
+    def _skeletons_px(cls, result: InferenceResult) -> list[npt.NDArray[np.float32]]:
+        """Each detection's decoded leaf segments [K, 4] frame px (for the recording)."""
+        return [plant.segments_px for plant in cls._decode(result)]
 
     @staticmethod
     def _decode(result: InferenceResult) -> list[DecodedPlant]:

@@ -262,7 +262,8 @@ class Drawer:
             outlines, owner = mask_outlines_px(d.masks, s)
             rec.log(PATH_MASKS, rr.LineStrips2D(outlines, colors=owner_colours(owner, tracks), radii=0.6))
         if d.skeletons_px is not None:
-            strips, plant = skeleton_strips_px(d.skeletons_px, s)
+            skeletons = d.skeletons_px() if callable(d.skeletons_px) else d.skeletons_px
+            strips, plant = skeleton_strips_px(skeletons, s)
             rec.log(PATH_SKELETONS, rr.LineStrips2D(strips, colors=owner_colours(plant, tracks), radii=1.0))
         if d.centres_px is not None:
             uv = scale_uv_px(d.centres_px, s)

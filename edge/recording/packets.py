@@ -4,7 +4,7 @@ and what the recorder reports back (``RecorderStatus``)."""
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -67,7 +67,10 @@ class Detections:
     boxes_xyxy_px [N, 4]: (u1, v1, u2, v2) of each detection; scores [N] (None: drawn as nan);
         class_ids [N], an index into the recorder's ``class_names`` (None: all class 0).
     masks: per instance ``(map [h, w], offset (u, v))`` or one frame composite (``mask_outlines_px``).
-    skeletons_px: per plant, leaf segments [K, 4] (u1, v1, u2, v2) frame px (paper III-B.4).
+    skeletons_px: per plant, leaf segments [K, 4] (u1, v1, u2, v2) frame px (paper III-B.4); or a
+        function returning them, called on the recorder's thread when the frame is drawn (the
+        loop then never waits for the skeleton decoder, and a frame the recorder drops is never
+        decoded).
     centres_px [N, 2]: plant centres (u, v) frame px.
     track_ids [N]: the track (target) id of each detection, -1 when it has none: its colour and label.
     peaks_px [K, 2]: the centre map's peaks (u, v) frame px, when the model has a centre map.
@@ -77,7 +80,7 @@ class Detections:
     scores: npt.ArrayLike | None = None
     class_ids: npt.ArrayLike | None = None
     masks: MaskInput | None = None
-    skeletons_px: Sequence[npt.ArrayLike] | None = None
+    skeletons_px: Sequence[npt.ArrayLike] | Callable[[], Sequence[npt.ArrayLike]] | None = None
     centres_px: npt.ArrayLike | None = None
     track_ids: npt.ArrayLike | None = None
     peaks_px: npt.ArrayLike | None = None

@@ -120,28 +120,36 @@ def test_the_peak_source_sprays_at_the_centre_maps_peaks(tmp_path: Path) -> None
     assert sent["peak"] != sent["mean"]
 
 
-@pytest.mark.parametrize(("blend", "decoded_first"), [("mean", True), ("model", False)])
-def test_a_peak_blended_with_the_head_sends_before_the_decoder_runs(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, blend: str, decoded_first: bool
+@pytest.mark.parametrize("blend", ["mean", "model"])
+def test_a_peak_blended_with_the_head_leaves_the_decoder_to_the_recorder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, blend: str
 ) -> None:
-    """``model.peak_blend = "model"`` keeps the skeleton decoder off the capture-to-target path:
-    each frame sends before it decodes (for the recording); with "mean" the decoder comes first.
-    Either way every frame is decoded once and its skeletons recorded."""
+    """``model.peak_blend = "model"`` keeps the skeleton decoder off the loop: each frame sends
+    without decoding, and the recorder's thread decodes the skeletons it draws; with "mean" the
+    loop decodes every frame before it sends."""
+    import threading
+
     from edge.inference import SHIPPED_MODEL
     from edge.send import TargetSender
 
-    events: list[str] = []
+    events: list[tuple[str, bool]] = []  # (what, on the loop's thread)
+
+    def mark(what: str) -> None:
+        events.append((what, threading.current_thread() is threading.main_thread()))
+
     decode, send = Daemon._decode, TargetSender.send
-    monkeypatch.setattr(Daemon, "_decode", staticmethod(lambda r: (events.append("decode"), decode(r))[1]))
-    monkeypatch.setattr(
-        TargetSender, "send", lambda self, *a, **k: (events.append("send"), send(self, *a, **k))[1]
-    )
+    monkeypatch.setattr(Daemon, "_decode", staticmethod(lambda r: (mark("decode"), decode(r))[1]))
+    monkeypatch.setattr(TargetSender, "send", lambda self, *a, **k: (mark("send"), send(self, *a, **k))[1])
     extra = ("sim.start_x_m=1.1", "targets.confirm_hits=1", f'model.peak_blend="{blend}"')
     _, s = run_daemon(SHIPPED_MODEL, tmp_path, "run.max_frames=3", 'model.centre_source="peak"', *extra)
     assert s["frames"] == 3 and s["targets_sent"] > 0
-    pairs = [events[i : i + 2] for i in range(0, len(events), 2)]
-    assert len(pairs) == 3, events
-    assert all(p == (["decode", "send"] if decoded_first else ["send", "decode"]) for p in pairs), events
+    loop = [what for what, main in events if main]
+    elsewhere = [what for what, main in events if not main]
+    if blend == "mean":
+        assert loop == ["decode", "send"] * 3 and elsewhere == [], events
+    else:
+        assert loop == ["send"] * 3, events
+        assert elsewhere == ["decode"] * 3, events  # every frame recorded (none dropped here)
 
 
 def test_stale_frames_send_nothing(edge_model: Path, tmp_path: Path) -> None:

@@ -52,8 +52,9 @@ def read_back(path: Path) -> tuple[Counter[str], dict[str, dict[str, list[Any]]]
 def test_a_run_reads_back_with_its_entities_and_log_lines(
     tmp_path: Path, caplog: pytest.LogCaptureFixture, centre_source: str
 ) -> None:
-    """With the default centre_source ("mean") the skeletons are decoded before the send; with
-    "model" (the centre head alone) after it: the recording is the same either way."""
+    """With centre_source "mean" the skeletons are decoded before the send; with "model" (the
+    centre head alone) on the recorder's thread, when it draws the frame: the recording is the
+    same either way."""
     caplog.set_level(logging.INFO)  # what `nutsedge run` sets up (edge.logs.setup_logging)
     rrd = tmp_path / "rec.rrd"
     cfg = load_config(
