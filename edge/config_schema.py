@@ -92,8 +92,8 @@ centre_source = "peak"
 # fields: as many hits as 1, a third fewer second targets).
 peak_weight = 0.75
 # "peak" only: the point blended with the peak, "mean", "model" (the centre head) or "decoder".
-# "model" keeps the skeleton decoder off the capture-to-target path (it then runs after the
-# send, for the recording): on seven validation fields in the real loop (2 runs each, 2026-12-21)
+# "model" keeps the skeleton decoder out of the loop (the recorder's thread decodes the
+# skeletons it draws): on seven validation fields in the real loop (2 runs each, 2026-12-21)
 # 52 more hits of 1 012 plant passes at 2 m/s than "mean", the same at 1 m/s
 # (edge/models/MODEL_CARD.md).
 peak_blend = "model"
