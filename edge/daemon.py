@@ -316,8 +316,8 @@ class Daemon:
         boxes = [i.box_xyxy_px for i in result.instances]
         peaks_px = claimed_peaks_px(boxes, result.peaks_uv_px) if source == "peak" else [None] * len(boxes)
         # Where the centre head or the map's peaks (peak_weight 1, or blended with the head) give
-        # every spray point, none needs a skeleton: the decoder then runs after the send, for the
-        # recording, off the capture-to-target path.
+        # every spray point, none needs a skeleton: the loop does not decode (the recorder's
+        # thread decodes what it draws, below).
         weight, blend = self.cfg.model.peak_weight, self.cfg.model.peak_blend
         no_decoder = not any(
             needs_decoder(h, peak, source, weight, blend) for h, peak in zip(head_px, peaks_px, strict=True)

@@ -248,10 +248,10 @@ def describe_centre_source(
 ) -> str:
     """Where the spray points of a file with (``has_head``) or without a centre head, with
     (``has_map``) or without a centre map, come from."""
-    if source == "peak" and not has_map:
-        return describe_centre_source(blend, has_head=has_head)
     if source == "peak":
         rest = describe_centre_source(blend, has_head=has_head)
+        if not has_map:
+            return rest
         if peak_weight >= 1.0:
             return f"the centre map's peak each detection holds, else {rest}"
         return f"{peak_weight:g} of the way from {rest} to the centre map's peak each detection holds"

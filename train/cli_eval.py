@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from edge.config_schema import CENTRE_SOURCES, PEAK_BLENDS
 from edge.inference import ModelError
 from train.coco import DatasetError
 
@@ -43,7 +44,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     p.add_argument(
         "--centre-source",
-        choices=["mean", "model", "decoder", "peak"],
+        choices=CENTRE_SOURCES,
         default="peak",
         help="the centre a model with a centre head is scored by (as the edge's model.centre_source): "
         "peak (the edge's default spray point: --peak-weight of the way from --peak-blend's point to "
@@ -58,7 +59,7 @@ def main(argv: list[str]) -> int:
     )
     p.add_argument(
         "--peak-blend",
-        choices=["mean", "model", "decoder"],
+        choices=PEAK_BLENDS,
         default="model",
         help="with --centre-source peak: the point blended with the peak (the edge's model.peak_blend)",
     )
