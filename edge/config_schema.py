@@ -123,6 +123,9 @@ central_off_centre = 0.5
 # would be past the view's near edge, or too close to the bar for its target to arrive at the
 # cart's speed and the loop's recent capture-to-target latency (edge/targets.py).
 confirm_in_time = true
+# What the sprayer adds after a target leaves the loop before herbicide lands (link, valve
+# opening), ms: counted in confirm_in_time's latency. 0 counts the loop's latency alone.
+sprayer_latency_ms = 20.0
 # A new sighting this close (m) to a stronger sighting of the same frame is a piece of that
 # plant detected apart (the spray aimed at the stronger one covers it): it starts no track.
 # 0 = off. Keep it at most spray_radius_m, or close plants lose their own target.
@@ -134,6 +137,11 @@ same_frame_merge_m = 0.03
 # second targets, position p95 1.76 -> 1.47 cm, 13 more hits of 6 278; edge/targets.py).
 # 0 = only boxes on the border.
 cut_margin_m = 0.04
+# A plant seen only cut by the view's near or far edge (the first frames of a run, a frame gap at
+# speed) has its centre between its estimate and that edge, or past it: its target covers the
+# span, centred halfway to the edge and widened by half the span, by at most this much (m).
+# 0 = off (such a target sits at the estimate with spray_radius_m).
+cut_span_max_m = 0.05
 # Cart speed when the autopilot does not report one, m/s.
 fallback_speed_mps = 1.0
 spray_radius_m = 0.03
@@ -230,8 +238,10 @@ class TargetsConfig:
     confirm_by_x_m: float = 0.06
     central_off_centre: float = 0.5
     confirm_in_time: bool = True
+    sprayer_latency_ms: float = 20.0
     same_frame_merge_m: float = 0.03
     cut_margin_m: float = 0.04
+    cut_span_max_m: float = 0.05
     fallback_speed_mps: float = 1.0
     spray_radius_m: float = 0.03
 
