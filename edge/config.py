@@ -189,9 +189,6 @@ def _validate(cfg: Config) -> Config:
         t.sprayer_latency_ms,
         "in [0, 1000] ms",
     )
-    _check(
-        0 <= t.cut_span_max_m <= 0.2, "targets.cut_span_max_m", t.cut_span_max_m, "in [0, 0.2] m (0 = off)"
-    )
     _check(t.fallback_speed_mps >= 0, "targets.fallback_speed_mps", t.fallback_speed_mps, ">= 0")
     _check(t.spray_radius_m > 0, "targets.spray_radius_m", t.spray_radius_m, "> 0")
     _check(lk.mode in LINK_MODES, "link.mode", lk.mode, '"targets" or "relay"')

@@ -137,11 +137,6 @@ same_frame_merge_m = 0.03
 # second targets, position p95 1.76 -> 1.47 cm, 13 more hits of 6 278; edge/targets.py).
 # 0 = only boxes on the border.
 cut_margin_m = 0.04
-# A plant seen only cut by the view's near or far edge (the first frames of a run, a frame gap at
-# speed) has its centre between its estimate and that edge, or past it: its target covers the
-# span, centred halfway to the edge and widened by half the span, by at most this much (m).
-# 0 = off (such a target sits at the estimate with spray_radius_m).
-cut_span_max_m = 0.05
 # Cart speed when the autopilot does not report one, m/s.
 fallback_speed_mps = 1.0
 spray_radius_m = 0.03
@@ -241,7 +236,6 @@ class TargetsConfig:
     sprayer_latency_ms: float = 20.0
     same_frame_merge_m: float = 0.03
     cut_margin_m: float = 0.04
-    cut_span_max_m: float = 0.05
     fallback_speed_mps: float = 1.0
     spray_radius_m: float = 0.03
 

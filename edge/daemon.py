@@ -55,10 +55,7 @@ from edge.skeleton import DecodedPlant, decode_instance
 from edge.targets import (
     Associator,
     Odometer,
-    across_track_borders,
-    border_mids_px,
     claimed_peaks_px,
-    cut_edge_px,
     grounded_sightings,
     needs_decoder,
     plant_centres_px,
@@ -115,8 +112,6 @@ class Daemon:
         """targets.cut_margin_m in frame px at the camera's sampling (set once the camera is open)."""
         self._view_near_x_m = -math.inf
         """The near edge of the camera's view on the ground, cart x (m; set once the camera is open)."""
-        self._across_borders: dict[tuple[int, int], set[str]] = {}
-        """Per frame size: the image borders across the track (edge.targets.across_track_borders)."""
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -279,8 +274,8 @@ class Daemon:
     def _send_by_x_m(self, frame: Frame, speed_mps: float) -> float:
         """Where a held plant must be sent from (edge/targets.py ``send_by_x_m``) at the cart's
         speed now, with the longest capture-to-target latency (capped at the latency budget: an
-        older frame sends nothing anyway) plus the sprayer's own (targets.sprayer_latency_ms: the
-        valve opens that much after the target leaves) and the longest interval between frames of the last
+        older frame sends nothing anyway) plus the sprayer's own (targets.sprayer_latency_ms: its
+        valve opens that long after the target leaves) and the longest interval between frames of the last
         few frames (a slow next frame must still be in time); -inf when targets.confirm_in_time
         is off."""
         t = self.cfg.targets
@@ -299,33 +294,6 @@ class Daemon:
             latency_s=(min(latency_ms, t.latency_budget_ms) + t.sprayer_latency_ms) / 1e3,
             frame_interval_s=max(intervals_ns, default=0) / 1e9,
         )
-
-    def _cut_edges_cart_m(
-        self, boxes: list[tuple[float, float, float, float]], image_wh: tuple[int, int]
-    ) -> npt.NDArray[np.float64] | None:
-        """[N, 2] cart m: where each box meets the view's near or far edge on the ground
-        (edge.targets.cut_edge_px), NaN where it does not; None with targets.cut_span_max_m 0."""
-        camera = self.parts.camera
-        assert camera is not None
-        if self.cfg.targets.cut_span_max_m <= 0 or not boxes:
-            return None
-        borders = self._across_borders.get(image_wh)
-        if borders is None:
-            w, h = image_wh
-            g = camera.pixel_to_ground(np.vstack([border_mids_px(image_wh), [[(w - 1) / 2, (h - 1) / 2]]]))
-            borders = self._across_borders[image_wh] = across_track_borders(g[:4], g[4])
-        px = np.array(
-            [
-                e if e is not None else (np.nan, np.nan)
-                for e in (cut_edge_px(b, image_wh, borders) for b in boxes)
-            ],
-            np.float64,
-        ).reshape(-1, 2)
-        out = np.full_like(px, np.nan)
-        on = np.isfinite(px).all(axis=1)
-        if on.any():
-            out[on] = camera.pixel_to_ground(px[on])
-        return out
 
     def _process(self, frame: Frame) -> None:
         """capture -> infer -> decode -> ground -> targets -> send -> record, for one frame."""
@@ -368,18 +336,16 @@ class Daemon:
         speed_mps = self._speed_mps()
         self.odometer.advance(time.monotonic_ns(), speed_mps)
         s_capture = self.odometer.at(frame.t_mono_ns)
-        image_wh = (frame.image_rgb.shape[1], frame.image_rgb.shape[0])
         grounded, sightings = grounded_sightings(
             ground_cart_m=p.camera.pixel_to_ground(centres_px),
             centres_px=centres_px,
             confidences=[i.score for i in result.instances],
             boxes_xyxy_px=boxes,
-            image_wh=image_wh,
+            image_wh=(frame.image_rgb.shape[1], frame.image_rgb.shape[0]),
             radius_m=self.cfg.targets.spray_radius_m,
             frame_index=frame.index,
             t_capture_ns=frame.t_mono_ns,
             cut_margin_px=self._cut_margin_px,
-            cut_edges_cart_m=self._cut_edges_cart_m(boxes, image_wh),
         )
         updates = self.associator.update(
             sightings, s_capture, send_by_x_m=self._send_by_x_m(frame, speed_mps)

@@ -63,15 +63,13 @@ class TargetSender:
             if not u.send:
                 continue
             t = u.track
-            # Where the plant was, in the cart frame, at capture time (the middle of the span a
-            # track seen only cut covers: edge.targets.cut_span).
-            x, y = t.target_cart_xy_m(s_capture_m)
+            x, y = t.cart_xy_m(s_capture_m)  # where the plant was, in the cart frame, at capture time
             entry = JournalEntry(
                 event="intent",
                 target_id=t.target_id,
                 x_cart_m=round(x, 4),
                 y_cart_m=round(y, 4),
-                radius_m=t.target_radius_m,
+                radius_m=t.radius_m,
                 confidence=round(t.confidence, 4),
                 frame_index=frame_index,
                 extra={"update": t.sent_xy_odom_m is not None},
@@ -91,7 +89,7 @@ class TargetSender:
                 target_id=t.target_id,
                 x_cart_m=x,
                 y_cart_m=y,
-                radius_m=t.target_radius_m,
+                radius_m=t.radius_m,
                 confidence=t.confidence,
                 captured_local_ns=t_capture_ns,
                 flags=TARGET_FLAG_NEW

@@ -42,20 +42,10 @@ frame. Without it a plant held for its second view at 2 m/s could get it too lat
 more false or second targets; at 1 m/s 2 more hits of 5 373 for one more second target.
 
 ``send_by_x_m``'s latency also counts the sprayer's own (``targets.sprayer_latency_ms``, 20 ms:
-the valve opens that long after the target leaves the loop). Without it a target arriving as
-the bar reaches the plant's near edge had the valve open only past the plant's centre at 2 m/s
-(4 cm of travel in 20 ms against a 3 cm spray radius).
-
-A plant seen only cut by the view's near or far edge has no whole view to place it: the first
-frames of a run (plants already at the back of the view), or a frame gap at speed. Its centre
-lies between its estimate, biased towards the image's interior, and the edge it runs past, or
-past that edge, so its target covers that span (:func:`cut_span`, ``targets.cut_span_max_m``):
-centred halfway to the edge and widened by half the span, at most 5 cm. Measured lockstep on
-the seven validation fields (v9, 1 m/s, 11 frames/s, runs/s21/span_an.py): the true centre lay
-within the target of 95.3 % of near-edge cut views at the estimate with 3 cm against 97.3 % with
-the span (far edge 90.7 % against 93.5 %), the span's radius p50 4.2 cm, p95 6.8 cm. A track
-with a whole view sends that view's estimate at ``spray_radius_m``; one cut only at a side keeps
-its estimate too (the span runs along the track only).
+its valve opens that long after the target leaves the loop). Without it a target that arrived as
+the bar reached the plant's near edge opened the valve only past the plant's centre at 2 m/s
+(4 cm of travel in 20 ms against a 3 cm spray radius): 2 m/s misses on the test fields with the
+target within 0.5 cm of the plant and the spray ending 0-2 cm short of its centre.
 
 The model sometimes detects one plant twice in a frame (a leaf group apart from the rest), and
 one sighting per track and frame left the second piece to start a track of its own: on the hard
@@ -141,48 +131,6 @@ def box_touches_edge(box_xyxy_px: tuple[float, float, float, float], image_wh: t
     return x0 <= m or y0 <= m or x1 >= w - 1 - m or y1 >= h - 1 - m
 
 
-BORDERS = ("left", "top", "right", "bottom")
-"""The image's borders, in the order of a box's (x0, y0, x1, y1)."""
-
-
-def across_track_borders(
-    border_mids_cart_m: npt.NDArray[np.float64], centre_cart_m: npt.NDArray[np.float64]
-) -> set[str]:
-    """The image borders that run across the track (the view's near and far edges): those whose
-    midpoint on the ground (``border_mids_cart_m`` [4, 2], cart frame, in :data:`BORDERS` order)
-    lies further along x than across y from the image centre's (``centre_cart_m``); one that
-    misses the ground (NaN) is left out."""
-    d = np.asarray(border_mids_cart_m, np.float64).reshape(4, 2) - np.asarray(centre_cart_m, np.float64)
-    return {b for b, (dx, dy) in zip(BORDERS, d, strict=True) if np.isfinite(dx) and abs(dx) > abs(dy)}
-
-
-def border_mids_px(image_wh: tuple[int, int]) -> npt.NDArray[np.float64]:
-    """[4, 2] (u, v): the midpoints of the image's borders, in :data:`BORDERS` order."""
-    w, h = image_wh
-    return np.array(
-        [[0, (h - 1) / 2], [(w - 1) / 2, 0], [w - 1, (h - 1) / 2], [(w - 1) / 2, h - 1]], np.float64
-    )
-
-
-def cut_edge_px(
-    box_xyxy_px: tuple[float, float, float, float], image_wh: tuple[int, int], borders: set[str]
-) -> tuple[float, float] | None:
-    """Where a box meets one of ``borders`` (:func:`across_track_borders`): the midpoint of its
-    side on that border (frame px); None where it touches none of them, or two (a plant longer
-    than the view)."""
-    x0, y0, x1, y1 = box_xyxy_px
-    w, h = image_wh
-    m = EDGE_MARGIN_PX
-    sides = {
-        "left": (x0 <= m, (x0, (y0 + y1) / 2)),
-        "top": (y0 <= m, ((x0 + x1) / 2, y0)),
-        "right": (x1 >= w - 1 - m, (x1, (y0 + y1) / 2)),
-        "bottom": (y1 >= h - 1 - m, ((x0 + x1) / 2, y1)),
-    }
-    hits = [pt for name, (touches, pt) in sides.items() if touches and name in borders]
-    return hits[0] if len(hits) == 1 else None
-
-
 def centre_near_edge(centre_uv_px: tuple[float, float], image_wh: tuple[int, int], margin_px: float) -> bool:
     """Whether a plant's centre lies within ``margin_px`` of the image's border: its leaves reach
     past the frame even where the detection's box stops short of the border (the model found
@@ -207,10 +155,6 @@ class Sighting:
     truncated: bool = False
     off_centre: float = 0.0
     """Distance of the centre from the image centre over the half-diagonal (0 centre, 1 corner)."""
-    cut_edge_x_cart_m: float | None = None
-    """Where the box meets the image border that runs across the track (the view's near or far
-    edge) on the ground, cart x (m): the plant runs past it. None where the box touches neither
-    (or both)."""
 
 
 def off_centre(centre_uv_px: tuple[float, float], image_wh: tuple[int, int]) -> float:
@@ -333,18 +277,10 @@ def grounded_sightings(
     frame_index: int,
     t_capture_ns: int,
     cut_margin_px: float = 0.0,
-    cut_edges_cart_m: npt.NDArray[np.float64] | None = None,
 ) -> tuple[list[int], list[Sighting]]:
     """The detections whose centre reaches the ground (a finite ``ground_cart_m`` [N, 2] row) as
     sightings, with their detection indices. A sighting is ``truncated`` when its box touches the
-    border or its centre lies within ``cut_margin_px`` of it. ``cut_edges_cart_m`` [N, 2]: where
-    each box meets a border across the track on the ground (:func:`cut_edge_px`), NaN where it
-    does not: the sightings' ``cut_edge_x_cart_m``."""
-    edges = (
-        np.full((len(ground_cart_m), 2), np.nan)
-        if cut_edges_cart_m is None
-        else np.asarray(cut_edges_cart_m, np.float64).reshape(-1, 2)
-    )
+    border or its centre lies within ``cut_margin_px`` of it."""
     grounded = [k for k, g in enumerate(ground_cart_m) if np.all(np.isfinite(g))]
     uv = [(float(centres_px[k][0]), float(centres_px[k][1])) for k in grounded]
     sightings = [
@@ -358,7 +294,6 @@ def grounded_sightings(
             truncated=box_touches_edge(boxes_xyxy_px[k], image_wh)
             or centre_near_edge(c, image_wh, cut_margin_px),
             off_centre=off_centre(c, image_wh),
-            cut_edge_x_cart_m=float(edges[k][0]) if np.isfinite(edges[k][0]) else None,
         )
         for k, c in zip(grounded, uv, strict=True)
     ]
@@ -451,31 +386,14 @@ class Track:
     truncated: list[bool] = field(default_factory=list)  # per history entry
     tiers: list[int] = field(default_factory=list)
     """Per history entry: 0 a central whole view, 1 another whole view, 2 a cut one."""
-    cut_edges_x_odom_m: list[float | None] = field(default_factory=list)
-    """Per history entry: the sighting's ``cut_edge_x_cart_m`` in the odometer frame."""
     confirmed: bool = False
-    span_shift_m: float = 0.0
-    """How far along x (m) the target's centre lies from the estimate: nonzero only for a track
-    whose every view is cut across the track (:func:`cut_span`)."""
-    span_widen_m: float = 0.0
-    """How much wider (m) than ``radius_m`` its target is, for the same tracks."""
 
     def cart_xy_m(self, odometer_m: float) -> tuple[float, float]:
         return (self.x_odom_m - odometer_m, self.y_m)
 
-    def target_cart_xy_m(self, odometer_m: float) -> tuple[float, float]:
-        """The centre of the target it sends (cart frame, m): the estimate, or the middle of the
-        span a cut track's target covers."""
-        return (self.x_odom_m + self.span_shift_m - odometer_m, self.y_m)
-
-    @property
-    def target_radius_m(self) -> float:
-        """The radius of the target it sends (m)."""
-        return self.radius_m + self.span_widen_m
-
     def mark_sent(self) -> None:
-        """The sprayer has this track's target where it is now: later moves are measured from here."""
-        self.sent_xy_odom_m = (self.x_odom_m + self.span_shift_m, self.y_m)
+        """The sprayer has this track where it is now: later moves are measured from here."""
+        self.sent_xy_odom_m = (self.x_odom_m, self.y_m)
 
 
 @dataclass(frozen=True)
@@ -509,19 +427,6 @@ def send_by_x_m(
     return in_time_x_m + speed * max(frame_interval_s, 0.0)
 
 
-def cut_span(estimate_x_m: float, edges_x_m: Sequence[float], max_widen_m: float) -> tuple[float, float]:
-    """(shift, widen), m: the target of a plant seen only cut across the track. Its centre lies
-    between the estimate, biased towards the image's interior, and the border it runs past (or
-    past that border): the target covers the span, its centre moved halfway to the median border
-    point (``edges_x_m``, same frame as the estimate) and its radius widened by half the span, at
-    most ``max_widen_m`` (0 = off: (0, 0))."""
-    if max_widen_m <= 0 or not edges_x_m:
-        return (0.0, 0.0)
-    d = float(np.median(edges_x_m)) - estimate_x_m
-    half = min(abs(d) / 2, max_widen_m)
-    return (math.copysign(half, d), half)
-
-
 def view_near_x_m(footprint_cart_m: npt.NDArray[np.float64]) -> float:
     """The near edge of the camera's view on the ground (cart x, m) at every y of it: the
     second-lowest corner x of the footprint (``CameraModel.footprint_cart_m``; a yawed camera's
@@ -544,11 +449,9 @@ class Associator:
         confirm_by_x_m: float = -math.inf,
         central_off_centre: float = 0.5,
         same_frame_merge_m: float = 0.0,
-        cut_span_max_m: float = 0.0,
     ):
         """``confirm_hits`` = 1 sends every track at its first sighting (no confirmation);
-        ``same_frame_merge_m`` = 0 lets every unmatched sighting start a track;
-        ``cut_span_max_m`` = 0 sends a track seen only cut at its estimate (:func:`cut_span`)."""
+        ``same_frame_merge_m`` = 0 lets every unmatched sighting start a track."""
         if radius_m <= 0:
             raise ValueError(f"radius_m must be > 0, got {radius_m}")
         self.radius_m = radius_m
@@ -560,9 +463,6 @@ class Associator:
         if same_frame_merge_m < 0:
             raise ValueError(f"same_frame_merge_m must be >= 0, got {same_frame_merge_m}")
         self.same_frame_merge_m = same_frame_merge_m
-        if cut_span_max_m < 0:
-            raise ValueError(f"cut_span_max_m must be >= 0, got {cut_span_max_m}")
-        self.cut_span_max_m = cut_span_max_m
         self.update_move_m = update_move_m
         self.forget_behind_m = forget_behind_m
         self.confirm_hits = confirm_hits
@@ -586,7 +486,6 @@ class Associator:
             "confirm_by_x_m": targets.confirm_by_x_m,
             "central_off_centre": targets.central_off_centre,
             "same_frame_merge_m": targets.same_frame_merge_m,
-            "cut_span_max_m": targets.cut_span_max_m,
         }
         unknown = set(overrides) - set(settings)
         if unknown:
@@ -626,7 +525,7 @@ class Associator:
                 if i in taken or any(u.track is self.tracks[j] for u in updates):
                     continue
                 taken.add(i)
-                merged = self._merge(self.tracks[j], pts[i], sightings[i], odometer_at_capture_m)
+                merged = self._merge(self.tracks[j], pts[i], sightings[i])
                 updates.append(dataclasses.replace(merged, sighting=i))
         fresh, absorbed_by = self._fresh(pts, sightings, taken)
         track_of: dict[int, Track] = {u.sighting: u.track for u in updates}
@@ -644,9 +543,7 @@ class Associator:
                 history=[(float(pts[i, 0]), float(pts[i, 1]))],
                 truncated=[s.truncated],
                 tiers=[self._tier(s)],
-                cut_edges_x_odom_m=[self._edge_odom(s, odometer_at_capture_m)],
             )
-            self._span(t)
             self._next_id += 1
             self.tracks.append(t)
             send = self._confirm(t, s)
@@ -693,22 +590,10 @@ class Associator:
             )
         return t.confirmed
 
-    @staticmethod
-    def _edge_odom(s: Sighting, odometer_at_capture_m: float) -> float | None:
-        return None if s.cut_edge_x_cart_m is None else s.cut_edge_x_cart_m + odometer_at_capture_m
-
-    def _span(self, t: Track) -> None:
-        """Set the span of ``t``'s target: only while every view of it is cut (:func:`cut_span`)."""
-        edges = [e for e in t.cut_edges_x_odom_m if e is not None] if min(t.tiers) == 2 else []
-        t.span_shift_m, t.span_widen_m = cut_span(t.x_odom_m, edges, self.cut_span_max_m)
-
-    def _merge(
-        self, t: Track, xy_odom: npt.NDArray[np.float64], s: Sighting, odometer_at_capture_m: float
-    ) -> Update:
+    def _merge(self, t: Track, xy_odom: npt.NDArray[np.float64], s: Sighting) -> Update:
         t.history.append((float(xy_odom[0]), float(xy_odom[1])))
         t.truncated.append(s.truncated)
         t.tiers.append(self._tier(s))
-        t.cut_edges_x_odom_m.append(self._edge_odom(s, odometer_at_capture_m))
         tiers = np.array(t.tiers)
         # A plant cut by the image edge has a biased centre, one far from the image centre a
         # less sure one: the best views win.
@@ -718,11 +603,9 @@ class Associator:
         t.last_frame = s.frame_index
         t.confidence = max(t.confidence, s.confidence)
         t.radius_m = max(t.radius_m, s.radius_m)
-        self._span(t)
         # Never sent (its first try was dropped: a stale frame, low confidence, the link down):
         # try again with this sighting, or the plant would never be sprayed.
         moved = (
-            t.sent_xy_odom_m is None
-            or math.dist(t.sent_xy_odom_m, (t.x_odom_m + t.span_shift_m, t.y_m)) > self.update_move_m
+            t.sent_xy_odom_m is None or math.dist(t.sent_xy_odom_m, (t.x_odom_m, t.y_m)) > self.update_move_m
         )
         return Update(track=t, is_new=False, moved=moved, send=self._confirm(t, s) and moved)

@@ -99,14 +99,6 @@ def _parser() -> argparse.ArgumentParser:
         "config's model.centre_map_seed_threshold, 0.2)",
     )
     p.add_argument(
-        "--seed-sides",
-        default=None,
-        metavar="PX,PX,...",
-        help="with seed peaks: the sides (input px) of the squares each peak proposes (default: the "
-        "training config's model.centre_map_seed_sides_px, 64,104,160); a smaller side gives small "
-        "plants a proposal the box head can refine; each side costs a box-head pass a peak",
-    )
-    p.add_argument(
         "--input-size",
         default=None,
         metavar="WxH",
@@ -202,29 +194,12 @@ def with_peak_threshold(loaded: Any, threshold: float | None) -> Any:
     return with_model_settings(loaded, {"centre_map_peak_threshold": threshold})
 
 
-def parse_seed_sides(text: str) -> tuple[int, ...]:
-    """``"32,64,104"`` -> (32, 64, 104): 1-6 distinct sides, each in [8, 1024] input px."""
-    parts = [p.strip() for p in text.split(",")]
-    if not parts or not all(p.isdigit() for p in parts):
-        raise ValueError(
-            f"--seed-sides: expected a comma-separated list of px such as 32,64,104, got {text!r}"
-        )
-    sides = tuple(int(p) for p in parts)
-    if not 1 <= len(sides) <= 6 or len(set(sides)) != len(sides) or not all(8 <= v <= 1024 for v in sides):
-        raise ValueError(f"--seed-sides: 1 to 6 distinct sides in [8, 1024] px, got {text!r}")
-    return sides
-
-
-def with_seed_peaks(
-    loaded: Any, count: int | None, threshold: float | None, sides_px: tuple[int, ...] | None = None
-) -> Any:
-    """``loaded`` with the centre map's seed proposals (count, threshold, square sides) changed,
-    in the model, its config and the recorded config."""
-    if count is None and threshold is None and sides_px is None:
+def with_seed_peaks(loaded: Any, count: int | None, threshold: float | None) -> Any:
+    """``loaded`` with the centre map's seed proposals (count, threshold) changed, in the model,
+    its config and the recorded config."""
+    if count is None and threshold is None:
         return loaded
-    _require_centre_map(loaded, "--seed-peaks/--seed-threshold/--seed-sides")
-    if sides_px is not None and (count if count is not None else loaded.config.model.centre_map_seeds) == 0:
-        raise ValueError("--seed-sides: needs --seed-peaks K > 0 (this model's model.centre_map_seeds is 0)")
+    _require_centre_map(loaded, "--seed-peaks/--seed-threshold")
     if count is not None and not 0 <= count <= 200:
         raise ValueError(f"--seed-peaks: in [0, 200], got {count}")
     if threshold is not None:
@@ -243,9 +218,6 @@ def with_seed_peaks(
     if threshold is not None:
         loaded.model.roi_heads.seed_threshold = threshold
         changes["centre_map_seed_threshold"] = threshold
-    if sides_px is not None:
-        loaded.model.roi_heads.seed_sides_px = sides_px
-        changes["centre_map_seed_sides_px"] = sides_px
     return with_model_settings(loaded, changes)
 
 
@@ -300,8 +272,7 @@ def main(argv: list[str]) -> int:
         loaded = with_rpn_proposals(trained, args.rpn_proposals)
         loaded = with_input_size(loaded, size)
         loaded = with_peak_threshold(loaded, args.peak_threshold)
-        sides = parse_seed_sides(args.seed_sides) if args.seed_sides is not None else None
-        loaded = with_seed_peaks(loaded, args.seed_peaks, args.seed_threshold, sides)
+        loaded = with_seed_peaks(loaded, args.seed_peaks, args.seed_threshold)
         extra = {}
         if size is not None:
             m = trained.config.model

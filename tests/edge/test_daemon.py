@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 from _mavproxy import start_mavproxy_router
 from helpers.daemon import autopilot, started_autopilot
@@ -298,51 +297,6 @@ def test_the_cut_margin_reaches_the_sightings_in_frame_pixels(
     expected_px = margin_m / d.parts.camera.m_per_px_at_centre()
     assert seen == [pytest.approx(expected_px)] * 2
     assert (expected_px > 70) == (margin_m > 0)
-
-
-@pytest.mark.parametrize("span_m", [0.05, 0.0])
-def test_boxes_on_the_near_or_far_edge_carry_that_edge_on_the_ground(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, span_m: float
-) -> None:
-    """With targets.cut_span_max_m on, each box that meets the nominal camera's top (far) or
-    bottom (near) border hands the loop that edge's ground x (0.518 / 0.082 m ahead of the bar),
-    and no other box any; off, none is computed."""
-    import edge.daemon as daemon_module
-    from edge.inference import SHIPPED_MODEL
-
-    seen: list[tuple[list[Any], Any]] = []
-    real = daemon_module.grounded_sightings
-
-    def spy(**kw: Any) -> Any:
-        seen.append((list(kw["boxes_xyxy_px"]), kw["cut_edges_cart_m"]))
-        return real(**kw)
-
-    monkeypatch.setattr(daemon_module, "grounded_sightings", spy)
-    # The demo field's first plants (1.33 m, 1.47 m) cross the far edge in these frames.
-    d, s = run_daemon(
-        SHIPPED_MODEL, tmp_path, "run.max_frames=6", "sim.start_x_m=0.9", f"targets.cut_span_max_m={span_m}"
-    )
-    assert s["frames"] == 6 and len(seen) == 6
-    assert d.parts.camera is not None
-    near_x, far_x = (
-        d.parts.camera.footprint_cart_m()[:, 0].min(),
-        d.parts.camera.footprint_cart_m()[:, 0].max(),
-    )
-    cut = 0
-    for boxes, edges in seen:
-        if span_m == 0 or not boxes:
-            assert edges is None
-            continue
-        for (_, y0, _, y1), e in zip(boxes, edges, strict=True):
-            if y0 <= 2.0 and y1 < 797.0:
-                assert e[0] == pytest.approx(far_x, abs=0.005)
-                cut += 1
-            elif y1 >= 797.0 and y0 > 2.0:
-                assert e[0] == pytest.approx(near_x, abs=0.005)
-                cut += 1
-            else:
-                assert np.isnan(e).all()
-    assert (cut > 0) == (span_m > 0)
 
 
 def test_the_sprayers_latency_counts_in_the_in_time_rule(

@@ -80,7 +80,6 @@ OUT_OF_RANGE: dict[str, list[str]] = {
     "targets.confirm_in_time": ['"yes"', "1"],
     "targets.same_frame_merge_m": ["-0.01", '"near"'],
     "targets.cut_margin_m": ["-0.01", "0.5", '"edge"'],
-    "targets.cut_span_max_m": ["-0.01", "0.3", '"wide"'],
     "targets.sprayer_latency_ms": ["-1", "2000", '"fast"'],
     "targets.fallback_speed_mps": ["-1.0"],
     "targets.spray_radius_m": ["0", "-0.03"],

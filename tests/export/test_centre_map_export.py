@@ -187,31 +187,3 @@ def test_seed_proposals_export_and_the_cli_sets_them_and_the_box_nms(tmp_path: P
     plain = _loaded(no_map, build_model(no_map.model).eval(), tmp_path / "y.pt")
     with pytest.raises(ValueError, match="no centre map"):
         with_seed_peaks(plain, 4, None)
-
-
-def test_the_cli_sets_the_seed_squares_sides(tmp_path: Path) -> None:
-    """``--seed-sides`` changes the squares each peak proposes, in the model, its config and the
-    recorded config (a 32 px side: a proposal small plants' boxes overlap well), and a peak
-    proposes one square of each side; bad lists are refused."""
-    from export.cli import parse_seed_sides, with_seed_peaks
-
-    assert parse_seed_sides("32, 64,104") == (32, 64, 104)
-    for bad in ("", "32,,64", "32,32", "4", "32,64,104,160,200,300,400", "a,b"):
-        with pytest.raises(ValueError, match="--seed-sides"):
-            parse_seed_sides(bad)
-    torch.manual_seed(0)
-    cfg = _map_config(detections_per_img=10)
-    model = build_model(cfg.model).eval()
-    loaded = _loaded(cfg, model, tmp_path / "x.pt")
-    with pytest.raises(ValueError, match="--seed-sides: needs --seed-peaks"):
-        with_seed_peaks(loaded, None, None, (32, 64))  # the model's own centre_map_seeds is 0
-    sided = with_seed_peaks(loaded, 6, None, (32, 64, 104, 160))
-    assert model.roi_heads.seed_sides_px == (32, 64, 104, 160)
-    assert sided.config.model.centre_map_seed_sides_px == (32, 64, 104, 160)
-    assert list(sided.config_dict["model"]["centre_map_seed_sides_px"]) == [32, 64, 104, 160]
-    from train.model.centre_map import seed_proposals
-
-    probs = torch.zeros(1, 8, 8)
-    probs[0, 4, 4] = 0.9
-    boxes = seed_proposals(probs, [(64, 64)], stride_px=8, count=6, threshold=0.2, sides_px=(32, 64))
-    assert boxes[0].tolist() == [[20.0, 20.0, 52.0, 52.0], [4.0, 4.0, 64.0, 64.0]]  # 36 px centre, clipped
