@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Stage 18 of the cart model (configs/edge_v4_stage18.toml): v9 as shipped, taken from git into
+# runs/models/v9_shipped.onnx (weights recovered from the ONNX file, train/model/from_onnx.py),
+# trained whole with the seed proposals in training on smaller, more crowded plants
+# (configs/appearance/small.toml) beside stage 17's first set. Needs only the git checkout.
+# Re-running resumes every step; DATA_ONLY=1 makes the data and stops.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+mkdir -p data runs/models
+[ -f runs/models/v9_shipped.onnx ] || git show f4acb1d:edge/models/nutsedge_edge.onnx > runs/models/v9_shipped.onnx
+. scripts/_train_or_resume.sh
+fresh_set lib-train14 ds-v16-train 61 800 15,35 configs/appearance/small.toml
+fresh_set lib-train12 ds-v14-train 53 800 8,30
+[ "${DATA_ONLY:-0}" = 1 ] && exit 0
+train configs/edge_v4_stage18.toml runs/edge-v4i
