@@ -122,8 +122,21 @@ class ScoringSprayer(SimAutopilot):
 
     def _handle(self, msg: Any) -> None:
         t_received_ns = time.monotonic_ns()
-        super()._handle(msg)
         mtype = msg.get_type()
+        if mtype == "COMMAND_LONG" and msg.command in (MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_REPEAT_RELAY):
+            # Recorded before the autopilot's handler answers with COMMAND_ACK: a sender that
+            # has the ACK must find the command executed (it raced under load before).
+            value = float(msg.param2) if msg.command == MAV_CMD_DO_SET_RELAY else float(msg.param3)
+            event = RelayEvent(
+                relay_instance=int(round(msg.param1)),
+                command=int(msg.command),
+                t_received_s=self.motion.t_s(t_received_ns),
+                value=value,
+            )
+            if math.isfinite(event.t_received_s):
+                with self._lock:
+                    self._relay_events.append(event)
+        super()._handle(msg)
         if mtype == SPRAY_TARGET:
             t_capture_ns = self.mono_ns_of_boot_usec(int(msg.time_capture_usec))
             version = TargetVersion(
@@ -141,17 +154,6 @@ class ScoringSprayer(SimAutopilot):
             if math.isfinite(version.t_received_s):
                 with self._lock:
                     self._targets.append(version)
-        elif mtype == "COMMAND_LONG" and msg.command in (MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_REPEAT_RELAY):
-            value = float(msg.param2) if msg.command == MAV_CMD_DO_SET_RELAY else float(msg.param3)
-            event = RelayEvent(
-                relay_instance=int(round(msg.param1)),
-                command=int(msg.command),
-                t_received_s=self.motion.t_s(t_received_ns),
-                value=value,
-            )
-            if math.isfinite(event.t_received_s):
-                with self._lock:
-                    self._relay_events.append(event)
 
 
 def score_sprayer(
