@@ -275,9 +275,9 @@ class Daemon:
         """Where a held plant must be sent from (edge/targets.py ``send_by_x_m``) at the cart's
         speed now, with the longest capture-to-target latency (capped at the latency budget: an
         older frame sends nothing anyway) plus the sprayer's own (targets.sprayer_latency_ms: its
-        valve opens that long after the target leaves) and the longest interval between frames of the last
-        few frames (a slow next frame must still be in time); -inf when targets.confirm_in_time
-        is off."""
+        valve opens that long after the target leaves) and the longest interval between frames
+        of the last few frames (a slow next frame must still be in time); -inf when
+        targets.confirm_in_time is off."""
         t = self.cfg.targets
         if not t.confirm_in_time:
             return -math.inf
