@@ -18,3 +18,10 @@ fresh_set() {
   [ -f "data/$2/coco_sp.json" ] || $BIN/nutsedge synth images --library "data/$1" --out "data/$2" -n "$4" \
       --seed "$3" --background-pool 8 --appearance "${6:-configs/appearance/edge.toml}" --density "$5"
 }
+
+# v9_from_git: v9 as shipped (commit f4acb1d) at runs/models/v9_shipped.onnx, where stages 17 and
+# up start from (their [init] weights_path); taken from git only when missing.
+v9_from_git() {
+  mkdir -p data runs/models
+  [ -f runs/models/v9_shipped.onnx ] || git show f4acb1d:edge/models/nutsedge_edge.onnx > runs/models/v9_shipped.onnx
+}

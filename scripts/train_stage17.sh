@@ -6,9 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
-mkdir -p data runs/models
-[ -f runs/models/v9_shipped.onnx ] || git show f4acb1d:edge/models/nutsedge_edge.onnx > runs/models/v9_shipped.onnx
 . scripts/_train_or_resume.sh
+v9_from_git
 fresh_set lib-train12 ds-v14-train 53 800 8,30
 fresh_set lib-train13 ds-v15-train 59 600 3,22
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0

@@ -7,9 +7,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
-mkdir -p data runs/models
-[ -f runs/models/v9_shipped.onnx ] || git show f4acb1d:edge/models/nutsedge_edge.onnx > runs/models/v9_shipped.onnx
 . scripts/_train_or_resume.sh
+v9_from_git
 fresh_set lib-train14 ds-v16-train 61 800 15,35 configs/appearance/small.toml
 fresh_set lib-train12 ds-v14-train 53 800 8,30
 [ "${DATA_ONLY:-0}" = 1 ] && exit 0
