@@ -27,9 +27,12 @@ class OnnxWeightsError(ValueError):
     """The ONNX file's weights do not fit the model (another architecture or an unknown graph)."""
 
 
-def state_dict_from_onnx(model: nn.Module, onnx_path: str | Path) -> dict[str, torch.Tensor]:
+def state_dict_from_onnx(
+    model: nn.Module, onnx_path: str | Path, *, allow_missing: tuple[str, ...] = ()
+) -> dict[str, torch.Tensor]:
     """``model``'s state_dict with every tensor taken from ``onnx_path`` (module docstring);
-    raises OnnxWeightsError naming what does not fit."""
+    raises OnnxWeightsError naming what does not fit. Keys starting with ``allow_missing`` may
+    be absent from the file (layers new to the model): they are left out of the result."""
     import onnx
     from onnx import numpy_helper
 
@@ -78,7 +81,11 @@ def state_dict_from_onnx(model: nn.Module, onnx_path: str | Path) -> dict[str, t
         out[f"backbone.body.{nname}.bias"] = b
         out[f"backbone.body.{nname}.running_mean"] = torch.zeros_like(b)
         out[f"backbone.body.{nname}.running_var"] = torch.full_like(b, 1.0 - eps)
-    missing = [k for k in dst if k not in out and not k.endswith("num_batches_tracked")]
+    missing = [
+        k
+        for k in dst
+        if k not in out and not k.endswith("num_batches_tracked") and not k.startswith(allow_missing)
+    ]
     if missing:
         shown = ", ".join(missing[:6]) + (f" (+{len(missing) - 6} more)" if len(missing) > 6 else "")
         raise OnnxWeightsError(f"{path}: no tensor for {shown}")

@@ -52,7 +52,9 @@ def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     return {str(k).removeprefix("module."): v for k, v in obj.items()}
 
 
-def _onnx_state_dict(model: nn.Module, path: Path) -> dict[str, torch.Tensor]:
+def _onnx_state_dict(
+    model: nn.Module, path: Path, ignore_prefixes: tuple[str, ...] = ()
+) -> dict[str, torch.Tensor]:
     """The weights of an exported ONNX file (train/model/from_onnx.py); its body's BatchNorm is
     folded, so the model must keep its norms frozen (``[model] norm = "frozen"``)."""
     from train.model.from_onnx import OnnxWeightsError, state_dict_from_onnx
@@ -63,7 +65,7 @@ def _onnx_state_dict(model: nn.Module, path: Path) -> dict[str, torch.Tensor]:
             "to start from it (trainable BatchNorm would need the statistics the file no longer has)"
         )
     try:
-        return state_dict_from_onnx(model, path)
+        return state_dict_from_onnx(model, path, allow_missing=ignore_prefixes)
     except OnnxWeightsError as exc:
         raise InitWeightsError(str(exc)) from exc
 
@@ -77,7 +79,7 @@ def load_initial_weights(
 ) -> LoadReport:
     """Copy the fitting tensors of ``path`` into ``model``; raise InitWeightsError on any misfit."""
     p = Path(path)
-    src = _onnx_state_dict(model, p) if p.suffix == ".onnx" else read_state_dict(p)
+    src = _onnx_state_dict(model, p, tuple(ignore_prefixes)) if p.suffix == ".onnx" else read_state_dict(p)
     dst = model.state_dict()
     loaded: list[str] = []
     skipped: list[str] = []
