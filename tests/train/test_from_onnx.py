@@ -96,3 +96,32 @@ def test_an_onnx_file_of_another_architecture_is_refused(tmp_path: Path) -> None
     other = _cfg("efficientnet_lite0_fpn_s16", norm="frozen")
     with pytest.raises(InitWeightsError, match=r"original\.onnx"):
         load_initial_weights(build_model(other.model), original)
+
+
+def test_layers_new_to_the_model_stay_as_built_when_listed_in_ignore_prefixes(tmp_path: Path) -> None:
+    # A file without the centre map (v7-like) into a model with one (stage 13's start, from ONNX).
+    plain = _cfg(
+        "efficientnet_lite0_fpn_s16_d8", detections_per_img=5, box_score_thresh=0.0, centre_head=True
+    )
+    original = _export(plain, tmp_path / "plain.onnx", seed=0)
+    with_map = _cfg(
+        "efficientnet_lite0_fpn_s16_d8",
+        norm="frozen",
+        detections_per_img=5,
+        box_score_thresh=0.0,
+        centre_head=True,
+        centre_map=True,
+    )
+    model = build_model(with_map.model)
+    with pytest.raises(InitWeightsError, match=r"no tensor for roi_heads\.centre_map_head\."):
+        load_initial_weights(model, original)
+    built = {
+        k: v.clone() for k, v in model.state_dict().items() if k.startswith("roi_heads.centre_map_head.")
+    }
+    report = load_initial_weights(model, original, ignore_prefixes=("roi_heads.centre_map_head.",))
+    assert sorted(report.missing_allowed) == sorted(built)
+    after = model.state_dict()
+    assert all(torch.equal(after[k], v) for k, v in built.items())
+    assert len(report.loaded) == len(
+        [k for k in after if not k.endswith("num_batches_tracked") and k not in built]
+    )

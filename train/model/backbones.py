@@ -5,8 +5,7 @@ weights is a fixed affine map (mean 0, var 1), i.e. no normalisation at all (DES
 The feature levels are counted from a real forward pass, so the anchor generator and the RoI
 poolers always match what the backbone gives (ResNet-FPN: 4 maps + pool = 5 levels;
 MobileNetV3-FPN here: strides 16, 32, 32 + pool = 4 levels). ``efficientnet_lite0_fpn_s16_d8``
-adds a stride-8 ``detail`` map that only the mask (and centre) head reads (:class:`BodyWithFPNAndDetail`);
-with ``fine`` it also hands on the body's stride-4 block, raw, as ``fine`` (``model.mask_fine``).
+adds a stride-8 ``detail`` map that only the mask (and centre) head reads (:class:`BodyWithFPNAndDetail`).
 """
 
 from __future__ import annotations
@@ -48,8 +47,6 @@ class BuiltBackbone:
     """Of ``level_names``."""
     mask_level_names: tuple[str, ...] = ()
     """The levels the mask head's RoI pooler reads; () = ``roi_level_names``."""
-    fine_channels: int = 0
-    """Channels of the raw stride-4 ``fine`` map (0 = none): what ``model.mask_fine`` reads."""
 
 
 class BodyWithFPN(nn.Module):
@@ -77,10 +74,6 @@ class BodyWithFPN(nn.Module):
 
 DETAIL = "detail"
 """The output key of the stride-8 map that only the mask head reads."""
-FINE = "fine"
-"""The output key of the raw stride-4 block (``model.mask_fine``): only the mask predictor reads it."""
-FINE_BLOCK = 2
-"""EfficientNet-Lite0's last stride-4 block (24 channels)."""
 
 
 class BodyWithFPNAndDetail(BodyWithFPN):
@@ -101,34 +94,25 @@ class BodyWithFPNAndDetail(BodyWithFPN):
         in_channels: list[int],
         out_channels: int,
         norm_layer: Callable[[int], nn.Module] | None,
-        *,
-        fine: bool = False,
     ) -> None:
-        """fine: the body returns a stride-4 map first (4 maps), handed on raw as ``fine``."""
-        if fine:
-            in_channels = in_channels[1:]
         if len(in_channels) != 3:
             raise ValueError(
                 f"BodyWithFPNAndDetail needs 3 body maps (strides 8, 16, 32), got {len(in_channels)}"
             )
         super().__init__(body, in_channels[1:], out_channels, norm_layer)
-        self.fine = fine
-        s8 = in_channels[0]
-        self.detail_dw = nn.Conv2d(s8, s8, 3, padding=1, groups=s8)
-        self.detail_pw = nn.Conv2d(s8, out_channels, 1)
+        fine = in_channels[0]
+        self.detail_dw = nn.Conv2d(fine, fine, 3, padding=1, groups=fine)
+        self.detail_pw = nn.Conv2d(fine, out_channels, 1)
         assert self.detail_pw.bias is not None
         nn.init.zeros_(self.detail_pw.weight)
         nn.init.zeros_(self.detail_pw.bias)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        maps = list(self.body(x).values())
-        s4 = maps.pop(0) if self.fine else None
-        s8 = maps[0]
-        out: dict[str, torch.Tensor] = self.fpn({"0": maps[1], "1": maps[2]})
-        p4 = F.interpolate(out["0"], size=s8.shape[-2:], mode="bilinear", align_corners=False)
-        out[DETAIL] = p4 + self.detail_pw(F.relu(self.detail_dw(s8)))
-        if s4 is not None:
-            out[FINE] = s4
+        maps = self.body(x)
+        fine = maps["0"]
+        out: dict[str, torch.Tensor] = self.fpn({"0": maps["1"], "1": maps["2"]})
+        p4 = F.interpolate(out["0"], size=fine.shape[-2:], mode="bilinear", align_corners=False)
+        out[DETAIL] = p4 + self.detail_pw(F.relu(self.detail_dw(fine)))
         return out
 
 
@@ -157,11 +141,8 @@ def norm_factory(norm: str, *, eps: float = 1e-5, momentum: float = 0.1) -> Call
     raise ConfigError(f"model.norm: must be 'batch', 'group' or 'frozen', got {norm!r}")
 
 
-def build_backbone(*, name: str, norm: str, fpn_channels: int, fine: bool = False) -> BuiltBackbone:
-    """Build ``name`` (one of :data:`BACKBONES`) with random weights and an FPN of ``fpn_channels``;
-    ``fine`` (``efficientnet_lite0_fpn_s16_d8`` only) also returns the raw stride-4 block."""
-    if fine and name != "efficientnet_lite0_fpn_s16_d8":
-        raise ConfigError(f"model.mask_fine: needs backbone 'efficientnet_lite0_fpn_s16_d8', got {name!r}")
+def build_backbone(*, name: str, norm: str, fpn_channels: int) -> BuiltBackbone:
+    """Build ``name`` (one of :data:`BACKBONES`) with random weights and an FPN of ``fpn_channels``."""
     norm_layer = norm_factory(norm)
     fpn_norm = norm_layer if norm == "group" else None
     if name.startswith("resnet"):
@@ -198,27 +179,24 @@ def build_backbone(*, name: str, norm: str, fpn_channels: int, fine: bool = Fals
             norm_layer=fpn_norm,
         )
     elif name in LITE0_BACKBONES:
-        blocks: tuple[int, ...] = FPN_BLOCKS_S16 if name == "efficientnet_lite0_fpn_s16" else FPN_BLOCKS
-        if fine:
-            blocks = (FINE_BLOCK, *blocks)
+        blocks = FPN_BLOCKS_S16 if name == "efficientnet_lite0_fpn_s16" else FPN_BLOCKS
         # Lite0's own BN constants, so that its ImageNet statistics mean what they meant.
         body = Lite0Body(norm=norm_factory(norm, eps=BN_EPS, momentum=BN_MOMENTUM), return_blocks=blocks)
         in_channels = [EfficientNetLite0.block_channels(b) for b in blocks]
         if name == "efficientnet_lite0_fpn_s16_d8":
-            module = BodyWithFPNAndDetail(body, in_channels, fpn_channels, fpn_norm, fine=fine)
+            module = BodyWithFPNAndDetail(body, in_channels, fpn_channels, fpn_norm)
         else:
             module = BodyWithFPN(body, in_channels, fpn_channels, fpn_norm)
     else:
         raise ConfigError(f"model.backbone: must be one of {BACKBONES}, got {name!r}")
     names, strides = _probe_levels(module)
-    rpn_levels = [(n, s) for n, s in zip(names, strides, strict=True) if n not in (DETAIL, FINE)]
+    rpn_levels = [(n, s) for n, s in zip(names, strides, strict=True) if n != DETAIL]
     return BuiltBackbone(
         module=module,
         level_names=tuple(n for n, _ in rpn_levels),
         roi_level_names=tuple(n for n, _ in rpn_levels if n != "pool"),
         strides_px=tuple(s for _, s in rpn_levels),
         mask_level_names=(DETAIL,) if DETAIL in names else (),
-        fine_channels=EfficientNetLite0.block_channels(FINE_BLOCK) if fine else 0,
     )
 
 

@@ -30,7 +30,6 @@ from train.model.centre_head import CentrePredictor
 from train.model.centre_map import CentreMapHead
 from train.model.config import LITE0_BACKBONES, ConfigError, ModelConfig
 from train.model.efficientnet_lite import LITE_MEAN, LITE_STD
-from train.model.mask_fine import MaskFine
 from train.model.roi_heads import CENTRE_MAP_PREFIX, NutsedgeRoIHeads
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -76,7 +75,7 @@ class FixedSizeTransform(GeneralizedRCNNTransform):  # torchvision is untyped (A
 
 def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
     """The detector ``cfg`` describes, random weights, in train mode."""
-    bb = build_backbone(name=cfg.backbone, norm=cfg.norm, fpn_channels=cfg.fpn_channels, fine=cfg.mask_fine)
+    bb = build_backbone(name=cfg.backbone, norm=cfg.norm, fpn_channels=cfg.fpn_channels)
     sizes = cfg.anchor_sizes_px or default_anchor_sizes_px(bb.strides_px)
     if len(sizes) != len(bb.level_names):
         raise ConfigError(
@@ -142,10 +141,6 @@ def build_model(cfg: ModelConfig) -> MaskRCNN | FasterRCNN:
             f"efficientnet_lite0_fpn_s16_d8), {cfg.backbone!r} has levels {list(bb.level_names)}"
         )
     model.roi_heads = _swap_roi_heads(model.roi_heads, cfg)
-    if bb.fine_channels:
-        model.roi_heads.mask_fine = MaskFine(
-            bb.fine_channels, cfg.mask_predictor_channels, cfg.mask_resolution
-        )
     return model
 
 

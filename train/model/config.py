@@ -133,11 +133,6 @@ class ModelConfig:
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)
     """3×3 conv widths of the mask head (torchvision: four of 256; lighter for the cart)."""
     mask_predictor_channels: int = 256
-    mask_fine: bool = False
-    """The mask predictor also reads the backbone's raw stride-4 block (train/model/mask_fine.py;
-    backbone ``efficientnet_lite0_fpn_s16_d8`` only); its projection starts at zero, so weights
-    without it load and give the same masks (list ``roi_heads.mask_fine.`` in
-    ``init.ignore_prefixes``)."""
     centre_head: bool = False
     """Add the plant-centre head (train/model/centre_head.py) on the mask head's features."""
     centre_loss_weight: float = 0.2
@@ -188,13 +183,6 @@ class ModelConfig:
         if self.norm == "group" and self.fpn_channels % 32:
             raise ConfigError(
                 f"{w}.fpn_channels: must be a multiple of 32 with norm='group', got {self.fpn_channels}"
-            )
-        if self.mask_fine and not self.has_mask:
-            raise ConfigError(f"{w}.mask_fine: needs architecture 'mask_rcnn' (it feeds the mask predictor)")
-        if self.mask_fine and self.backbone != "efficientnet_lite0_fpn_s16_d8":
-            raise ConfigError(
-                f"{w}.mask_fine: needs backbone 'efficientnet_lite0_fpn_s16_d8' (its stride-4 block), "
-                f"got {self.backbone!r}"
             )
         if self.centre_head and not self.has_mask:
             raise ConfigError(f"{w}.centre_head: needs architecture 'mask_rcnn' (it sits on the mask head)")

@@ -37,7 +37,6 @@ from train.model.centre_map import (
 )
 from train.model.config import SEED_SIDES_PX
 from train.model.losses import ce_mask_loss, kl_mask_loss
-from train.model.mask_fine import MaskFine, fine_mask_logits
 from train.model.suppression import mask_nms
 
 CENTRE_MAP_PREFIX = "roi_heads.centre_map_head."
@@ -74,7 +73,6 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         seed_threshold: float = 0.2,
         seed_sides_px: tuple[int, ...] = SEED_SIDES_PX,
         seed_in_training: bool = False,
-        mask_fine: MaskFine | None = None,
         **kwargs: Any,
     ):
         super().__init__(*args, **kwargs)
@@ -90,7 +88,6 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
         self.seed_threshold = seed_threshold
         self.seed_sides_px = seed_sides_px
         self.seed_in_training = seed_in_training
-        self.mask_fine = mask_fine
 
     def check_targets(self, targets: list[dict[str, torch.Tensor]] | None) -> None:
         if targets is None:
@@ -194,7 +191,7 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
                 pos_matched_idxs.append(matched_idxs[img_id][pos])
             # The mask head runs even on zero RoIs, so its parameters stay in the graph (DDP).
             mask_features = self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
-            mask_logits = self._mask_logits(features, mask_proposals, image_shapes, mask_features)
+            mask_logits = self.mask_predictor(mask_features)
             gt_labels = [t["labels"] for t in targets]
             loss_fn = kl_mask_loss if self.mask_loss == "kl" else ce_mask_loss
             losses["loss_mask"] = loss_fn(mask_logits, mask_proposals, gt_maps, gt_labels, pos_matched_idxs)
@@ -207,7 +204,7 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
 
         mask_proposals = [r["boxes"] for r in result]
         mask_features = self.mask_head(self.mask_roi_pool(features, mask_proposals, image_shapes))
-        mask_logits = self._mask_logits(features, mask_proposals, image_shapes, mask_features)
+        mask_logits = self.mask_predictor(mask_features)
         masks_probs = maskrcnn_inference(mask_logits, [r["labels"] for r in result])
         keys = ["boxes", "labels", "scores", "masks"]
         if self.centre_predictor is not None:
@@ -225,20 +222,6 @@ class NutsedgeRoIHeads(RoIHeads):  # torchvision ships no types: the base is Any
                 for k in keys:
                     r[k] = r[k][keep]
         return result, losses
-
-    def _mask_logits(
-        self,
-        features: dict[str, torch.Tensor],
-        proposals: list[torch.Tensor],
-        image_shapes: list[tuple[int, int]],
-        mask_features: torch.Tensor,
-    ) -> torch.Tensor:
-        """The predictor's logits, with the stride-4 path where the model has one (train/model/mask_fine.py)."""
-        if self.mask_fine is None:
-            out: torch.Tensor = self.mask_predictor(mask_features)
-            return out
-        fine = self.mask_fine(features, proposals, image_shapes)
-        return fine_mask_logits(self.mask_predictor, mask_features, fine)
 
     def _centre_map_logits(
         self, features: dict[str, torch.Tensor], image_shapes: list[tuple[int, int]]

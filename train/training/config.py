@@ -47,8 +47,11 @@ PARTS_BEFORE_CENTRE_MAP: tuple[Part, ...] = ("backbone", "rpn", "box_head", "mas
 @dataclass(frozen=True, kw_only=True)
 class InitConfig:
     weights_path: str = ""
-    """A local .pt/.pth state_dict (e.g. a torchvision COCO checkpoint); "" = random init."""
+    """A local .pt/.pth state_dict (e.g. a torchvision COCO checkpoint) or an exported .onnx file
+    (train/model/from_onnx.py); "" = random init."""
     ignore_prefixes: tuple[str, ...] = ()
+    """Parameter-name prefixes of layers new to the model: they may be absent from the file (a
+    .pt or an .onnx one) and keep their built values."""
     backbone_weights_path: str = ""
     """ImageNet weights for the backbone body only (efficientnet_lite0_fpn): a local .pth, or
     ``pkg:PACKAGE/file`` for a file inside an installed package, e.g.
