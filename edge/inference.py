@@ -435,6 +435,7 @@ class InferenceEngine(Detector):
                 "the output 'centre_map'; re-export the checkpoint with `nutsedge export`"
             )
         self.score_threshold = self.contract.score_threshold if score_threshold is None else score_threshold
+        self.graph_score_floor = _postprocess_score_floor(postprocess, where=str(path))
 
     @property
     def has_masks(self) -> bool:
@@ -457,6 +458,19 @@ def _postprocess(extra: dict[str, str], *, where: str) -> dict[str, Any]:
     if not isinstance(doc, dict):
         raise ModelError(f"{where}: metadata nutsedge.postprocess is not a JSON object: {raw!r}")
     return doc
+
+
+def _postprocess_score_floor(postprocess: dict[str, Any], *, where: str) -> float | None:
+    """Its ``box_score_thresh_in_graph``: the score under which the graph itself drops detections
+    (they never reach the mask head, so a lower edge threshold finds nothing more); None if unsaid."""
+    value = postprocess.get("box_score_thresh_in_graph")
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise ModelError(
+            f"{where}: metadata nutsedge.postprocess.box_score_thresh_in_graph must be in [0, 1], got {value!r}"
+        )
+    return float(value)
 
 
 def _postprocess_centre_map(postprocess: dict[str, Any], *, where: str) -> CentreMapSpec | None:

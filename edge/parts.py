@@ -212,6 +212,15 @@ class Parts:
             )
         except ModelError as exc:
             raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
+        asked, floor = score_threshold(cfg), getattr(self.engine, "graph_score_floor", None)
+        if asked is not None and floor is not None and asked < floor:
+            raise StartupError(
+                f"model.score_threshold = {asked:g} is below {floor:g}, the score under which {self.model} "
+                "drops detections inside its graph (metadata nutsedge.postprocess.box_score_thresh_in_graph), "
+                f'so it would find no more plants; set model.score_threshold to at least {floor:g} (or "model"), '
+                f"or export the model again with `nutsedge export MODEL.onnx --config CONFIG.toml --box-score-thresh {asked:g}`",
+                exit_code=EXIT_CONFIG,
+            )
         self.rig = rig if rig is not None else build_rig(cfg, realtime=realtime)
         try:
             source = open_frame_source(cfg, camera, realtime=realtime, rig=self.rig)

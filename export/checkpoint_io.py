@@ -1,4 +1,5 @@
-"""Read a trained model for export: a training checkpoint, ``model_final.pt`` or a run folder.
+"""Read a trained model for export: a training checkpoint, ``model_final.pt``, a run folder, or
+an exported ONNX file with the training config it was trained with (:func:`load_onnx_weights`).
 
 Both files train/training writes hold ``model`` (a state_dict) and ``config``
 (:meth:`train.training.config.RunConfig.to_dict`); checkpoints also hold optimiser and RNG state,
@@ -107,4 +108,33 @@ def write_random_checkpoint(*, config_path: Path, run_dir: Path, seed: int = 0) 
         config=cfg.to_dict(),
         data_digest="random-weights",
         code_version=git_commit(),
+    )
+
+
+def load_onnx_weights(onnx_path: Path, config_path: Path) -> LoadedModel:
+    """The weights of an exported ONNX file in the model ``config_path`` describes (its BatchNorm
+    folded: ``[model] norm = "frozen"``; train/model/from_onnx.py gives them back exactly), so that
+    a shipped file can be exported again with other inference settings without its checkpoint."""
+    from train.model.config import ConfigError
+    from train.model.weights import InitWeightsError, load_initial_weights
+
+    if not onnx_path.is_file():
+        raise CheckpointReadError(f"{onnx_path}: no such ONNX file")
+    try:
+        cfg = load_config(config_path)
+        model = build_model(cfg.model)
+        load_initial_weights(model, onnx_path)
+    except (ConfigError, InitWeightsError, OSError) as exc:
+        raise CheckpointReadError(f"{onnx_path} with --config {config_path}: {exc}") from exc
+    model.eval()
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load(str(onnx_path), load_external_data=False).metadata_props}
+    return LoadedModel(
+        model=model,
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        code_version=meta.get("nutsedge.code_version", "unknown"),  # the code that trained the weights
+        evaluation={},
+        source=onnx_path,
     )

@@ -18,7 +18,19 @@ def _parser() -> argparse.ArgumentParser:
         description="Export a trained checkpoint to one ONNX file (edge/model_contract.py) and "
         "check it against torch in onnxruntime; fails (exit 1) when parity does not hold.",
     )
-    p.add_argument("checkpoint", type=Path, help="a .pt checkpoint, model_final.pt, or a training run folder")
+    p.add_argument(
+        "checkpoint",
+        type=Path,
+        help="a .pt checkpoint, model_final.pt, a training run folder, or an exported .onnx file "
+        "(with --config) to export again with other inference settings",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="with an .onnx file: the training config it was trained with (e.g. "
+        "configs/edge_v4_stage15.toml for the shipped model); its weights are read back exactly",
+    )
     p.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
     p.add_argument(
         "--eval-json",
@@ -126,6 +138,22 @@ def _read_eval(path: Path | None) -> dict[str, Any] | None:
     if not isinstance(doc, dict):
         raise ValueError(f"--eval-json {path}: must hold a JSON object, got {type(doc).__name__}")
     return doc
+
+
+def _load(checkpoint: Path, config: Path | None) -> Any:
+    """The trained model: a checkpoint or run folder, or an ONNX file read with ``--config``."""
+    from export.checkpoint_io import CheckpointReadError, load_onnx_weights, load_trained
+
+    if checkpoint.suffix == ".onnx":
+        if config is None:
+            raise CheckpointReadError(
+                f"{checkpoint}: an ONNX file carries no training config; give the one it was trained with, "
+                "--config CONFIG.toml (the shipped model: configs/edge_v4_stage15.toml)"
+            )
+        return load_onnx_weights(checkpoint, config)
+    if config is not None:
+        raise CheckpointReadError(f"--config: only with an .onnx file; {checkpoint} carries its own config")
+    return load_trained(checkpoint)
 
 
 def with_inference_limits(
@@ -256,7 +284,7 @@ def main(argv: list[str]) -> int:
         )
         return 2
     torch.set_num_threads(max(args.threads, 1))
-    from export.checkpoint_io import CheckpointReadError, load_trained
+    from export.checkpoint_io import CheckpointReadError
     from export.onnx_export import ExportError
     from export.parity import ParityError
     from export.pipeline import export_model
@@ -267,7 +295,10 @@ def main(argv: list[str]) -> int:
         evaluation = _read_eval(args.eval_json)
         size = parse_input_size(args.input_size) if args.input_size is not None else None
         trained = with_inference_limits(
-            load_trained(args.checkpoint), args.detections_per_img, args.box_score_thresh, args.box_nms_thresh
+            _load(args.checkpoint, args.config),
+            args.detections_per_img,
+            args.box_score_thresh,
+            args.box_nms_thresh,
         )
         loaded = with_rpn_proposals(trained, args.rpn_proposals)
         loaded = with_input_size(loaded, size)

@@ -27,6 +27,14 @@ def main() -> int:
     a = p.parse_args()
     thresholds = [float(t) for t in a.thresholds.split(",")]
     engine = InferenceEngine(model_path=a.model, threads=2, score_threshold=min(thresholds))
+    floor = engine.graph_score_floor
+    if floor is not None and floor > min(thresholds):
+        print(
+            f"score_sweep: {a.model} drops detections under {floor:g} inside its graph, so thresholds under it "
+            f"would all read as {floor:g}; sweep a file exported with `nutsedge export --box-score-thresh "
+            f"{min(thresholds):g}` (an ONNX file exports again with --config, its training config)"
+        )
+        return 2
     seen = []
     for rec in load_coco(a.dataset, decode_masks=False):
         truth = np.array([i.box_xyxy_px for i in rec.instances], np.float64).reshape(-1, 4)

@@ -76,6 +76,10 @@ CASES: dict[str, tuple[MakeModel, str]] = {
         lambda m, out: with_metadata(m, out, postprocess=json.dumps({"mask_nms_iou": 7})),
         r"mask_nms_iou must be in \(0, 1\]",
     ),
+    "bad graph score floor": (
+        lambda m, out: with_metadata(m, out, postprocess=json.dumps({"box_score_thresh_in_graph": "high"})),
+        r"box_score_thresh_in_graph must be in \[0, 1\]",
+    ),
 }
 
 
@@ -115,3 +119,34 @@ def test_the_good_model_starts_against_the_same_autopilot(
         summary = d.run()
         assert summary["frames"] == 2 and summary["targets_sent"] > 0, summary
     assert autopilot.received("TIMESYNC") and autopilot.received("NUTSEDGE_SPRAY_TARGET")
+
+
+def test_a_score_threshold_under_the_graphs_own_floor_is_refused_with_what_to_do(
+    edge_model: Path, tmp_path: Path, autopilot: SimAutopilot
+) -> None:
+    """A file exported with --box-score-thresh 0.6 drops weaker detections inside its graph: a cart
+    set to 0.5 would believe it sprays plants of 0.5-0.6 that it never sees, so it does not start."""
+    post = json.loads(
+        {p.key: p.value for p in onnx.load(str(edge_model)).metadata_props}["nutsedge.postprocess"]
+    )
+    floored = with_metadata(
+        edge_model,
+        tmp_path / "floored.onnx",
+        postprocess=json.dumps({**post, "box_score_thresh_in_graph": 0.6}),
+    )
+    d = make_daemon(
+        floored, tmp_path / "low", f'link.url="{autopilot.peer_url}"', "model.score_threshold=0.5"
+    )
+    with pytest.raises(
+        StartupError, match=r"model\.score_threshold = 0\.5 is below 0\.6.*--box-score-thresh 0\.5"
+    ):
+        d.run()
+    assert d.parts.link is None and not wait_until(lambda: bool(autopilot.received()), timeout_s=0.3)
+    d = make_daemon(
+        floored,
+        tmp_path / "at",
+        f'link.url="{autopilot.peer_url}"',
+        "model.score_threshold=0.6",
+        "run.max_frames=2",
+    )
+    assert d.run()["frames"] == 2

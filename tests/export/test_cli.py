@@ -147,3 +147,69 @@ def test_the_peak_threshold_is_refused_for_a_model_without_a_centre_map(
     """--peak-threshold needs a centre map (tests/export/test_centre_map_export.py sets one)."""
     assert main([str(run_dir), "--out", str(tmp_path / "x.onnx"), "--peak-threshold", "0.5"]) == 1
     assert "has no centre map" in capsys.readouterr().err
+
+
+def test_an_exported_file_exports_again_with_a_higher_score_floor(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The shipped model's way to a faster file: its own weights (read back from the ONNX file with
+    the training config, `--config`) exported with the edge's threshold as the graph's score floor
+    give the same plants above it."""
+    import dataclasses
+
+    import numpy as np
+
+    from export.pipeline import export_model
+    from train.model.builders import build_model
+    from train.training.config import load_config
+
+    torch.set_num_threads(1)
+    text = (Path(__file__).resolve().parents[2] / "configs" / "tiny_test.toml").read_text()
+    text = text.replace('backbone = "resnet18_fpn"', 'backbone = "mobilenet_v3_large_fpn"')
+    trained_toml, frozen_toml = tmp_path / "trained.toml", tmp_path / "frozen.toml"
+    trained_toml.write_text(text)
+    frozen_toml.write_text(text.replace('norm = "batch"', 'norm = "frozen"'))
+    cfg = load_config(trained_toml)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, box_score_thresh=0.0))
+    torch.manual_seed(0)
+    model = build_model(cfg.model).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.01)
+    first = tmp_path / "first.onnx"
+    export_model(
+        model=model,
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=first,
+        evaluation={},
+        code_version="t",
+        score_threshold=0.0,
+    )
+    x = np.random.default_rng(3).random((128, 128, 3)) * 255
+    frame = x.astype(np.uint8)
+    scores = sorted(i.score for i in InferenceEngine(model_path=first, threads=1).infer(frame).instances)
+    assert len(scores) >= 4
+    floor = scores[len(scores) // 2]
+    again = tmp_path / "again.onnx"
+    argv = [
+        str(first),
+        "--out",
+        str(again),
+        "--box-score-thresh",
+        f"{floor:.6f}",
+        "--score-threshold",
+        f"{floor:.6f}",
+    ]
+    assert main(argv) == 1  # as any unreadable checkpoint
+    assert "--config CONFIG.toml" in capsys.readouterr().err
+    assert main([*argv, "--config", str(frozen_toml)]) == 0
+    high = InferenceEngine(model_path=again, threads=1)
+    assert high.graph_score_floor == pytest.approx(floor, abs=1e-6)
+    low = InferenceEngine(model_path=first, threads=1, score_threshold=high.score_threshold)
+    a, b = low.infer(frame).instances, high.infer(frame).instances
+    assert 0 < len(b) == len(a) < len(scores)
+    for p, q in zip(a, b, strict=True):
+        assert p.score == pytest.approx(q.score, abs=1e-4)
+        np.testing.assert_allclose(p.box_xyxy_px, q.box_xyxy_px, atol=1e-2)
+        np.testing.assert_allclose(p.prob_box, q.prob_box, atol=1e-3)
