@@ -202,17 +202,16 @@ class Parts:
         except (ValueError, OSError, cv2.error) as exc:  # CalibrationError is a ValueError
             raise StartupError(f"camera calibration: {exc}", exit_code=EXIT_CONFIG) from exc
         self.model = model_path(cfg)
+        asked = score_threshold(cfg)
         try:
             self.engine = (
                 engine
                 if engine is not None
-                else InferenceEngine(
-                    model_path=self.model, threads=cfg.model.threads, score_threshold=score_threshold(cfg)
-                )
+                else InferenceEngine(model_path=self.model, threads=cfg.model.threads, score_threshold=asked)
             )
         except ModelError as exc:
             raise StartupError(f"model: {exc}", exit_code=EXIT_MODEL) from exc
-        asked, floor = score_threshold(cfg), getattr(self.engine, "graph_score_floor", None)
+        floor = getattr(self.engine, "graph_score_floor", None)
         if asked is not None and floor is not None and asked < floor:
             raise StartupError(
                 f"model.score_threshold = {asked:g} is below {floor:g}, the score under which {self.model} "

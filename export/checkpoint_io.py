@@ -127,9 +127,9 @@ def load_onnx_weights(onnx_path: Path, config_path: Path) -> LoadedModel:
     except (ConfigError, InitWeightsError, OSError) as exc:
         raise CheckpointReadError(f"{onnx_path} with --config {config_path}: {exc}") from exc
     model.eval()
-    import onnx
+    from export.metadata import read_metadata
 
-    meta = {p.key: p.value for p in onnx.load(str(onnx_path), load_external_data=False).metadata_props}
+    meta = read_metadata(onnx_path)
     return LoadedModel(
         model=model,
         config=cfg,

@@ -158,8 +158,8 @@ def test_an_exported_file_exports_again_with_a_higher_score_floor(
     import dataclasses
 
     import numpy as np
+    from helpers.tiny_model import write_onnx
 
-    from export.pipeline import export_model
     from train.model.builders import build_model
     from train.training.config import load_config
 
@@ -176,16 +176,7 @@ def test_an_exported_file_exports_again_with_a_higher_score_floor(
     with torch.no_grad():
         for p in model.parameters():
             p.add_(torch.randn_like(p) * 0.01)
-    first = tmp_path / "first.onnx"
-    export_model(
-        model=model,
-        config=cfg,
-        config_dict=cfg.to_dict(),
-        out=first,
-        evaluation={},
-        code_version="t",
-        score_threshold=0.0,
-    )
+    first = write_onnx(model, cfg, tmp_path / "first.onnx")
     x = np.random.default_rng(3).random((128, 128, 3)) * 255
     frame = x.astype(np.uint8)
     scores = sorted(i.score for i in InferenceEngine(model_path=first, threads=1).infer(frame).instances)

@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from train.training.config import RunConfig, load_config
+
+if TYPE_CHECKING:
+    import torch
 
 REPO = Path(__file__).resolve().parents[2]
 TINY_TOML = REPO / "configs" / "tiny_test.toml"
@@ -26,3 +29,19 @@ def tiny_config(**model_changes: Any) -> RunConfig:
         **model_changes,
     )
     return dataclasses.replace(cfg, model=model)
+
+
+def write_onnx(model: torch.nn.Module, cfg: RunConfig, out: Path) -> Path:
+    """``model`` (eval mode) exported to ``out`` with ``cfg``'s contract, threshold 0, no evaluation."""
+    from export.pipeline import export_model
+
+    export_model(
+        model=model.eval(),
+        config=cfg,
+        config_dict=cfg.to_dict(),
+        out=out,
+        evaluation={},
+        code_version="test",
+        score_threshold=0.0,
+    )
+    return out

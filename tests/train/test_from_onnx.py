@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from edge.inference import InferenceEngine
-from export.pipeline import export_model
 from train.model.builders import build_model
 from train.model.weights import InitWeightsError, load_initial_weights
 from train.training.config import RunConfig
@@ -44,16 +43,9 @@ def _export(cfg: RunConfig, out: Path, *, seed: int) -> Path:
 
 
 def _write(model: torch.nn.Module, cfg: RunConfig, out: Path) -> Path:
-    export_model(
-        model=model.eval(),
-        config=cfg,
-        config_dict=cfg.to_dict(),
-        out=out,
-        evaluation={},
-        code_version="test",
-        score_threshold=0.0,
-    )
-    return out
+    from helpers.tiny_model import write_onnx
+
+    return write_onnx(model, cfg, out)
 
 
 @pytest.mark.parametrize(
